@@ -1,0 +1,237 @@
+"""Typed parameter structs of the test bed and the controller (the functional core's inputs).
+
+These are the sections of the configuration that `control/` and `sim_backend/` both read:
+machine geometry and masses, drive-train, sensor calibrations, estimator, controller and
+safety limits. Values live in the shipped YAML (`hopperd/default_config.yaml`), never here;
+each field documents its unit in brackets and its thesis source. Derived quantities are
+properties so they are computed from one definition.
+"""
+
+from __future__ import annotations
+
+import math
+from typing import Annotated, Literal
+
+import msgspec
+from msgspec import Meta
+
+
+def num(doc: str, *, ge=None, gt=None, le=None, lt=None, kind: type = float):
+    """A number field with its unit/doc and its allowed range (checked at load and on `set`)."""
+    return Annotated[kind, Meta(ge=ge, gt=gt, le=le, lt=lt, description=doc)]
+
+
+def flag(doc: str):
+    return Annotated[bool, Meta(description=doc)]
+
+
+class Params(msgspec.Struct, frozen=True, forbid_unknown_fields=True, kw_only=True):
+    """Base of every config section: immutable, no unknown keys, keyword construction."""
+
+
+# --------------------------------------------------------------------------- machine
+class TestBed(Params):
+    l1: num("[m] segment length, thigh = shank (Table 3.1)", gt=0, le=2)
+    w1: num("[m] segment width (Table 3.1)", gt=0, le=0.5)
+    h1: num("[m] segment height (Table 3.1)", gt=0, le=0.5)
+    rho_al: num("[kg/m^3] segment material density (aluminium)", gt=0, le=25000)
+    m1: num("[kg] hip point mass", gt=0, le=100)
+    m3: num("[kg] knee point mass", ge=0, le=100)
+    m4: num("[kg] foot point mass", gt=0, le=100)
+    g: num("[m/s^2] gravitational acceleration", gt=0, le=20)
+    phi_max: num("[rad] knee stop angle (120 deg; pi = straight leg)", gt=0, lt=math.pi)
+    x_hs: num("[m] hip stop height (rest position of the hip)", ge=0, le=1)
+    x_f_max: num("[m] foot upper stop height", gt=0, le=1)
+    l_min: num("[m] fold limit: shortest leg length", gt=0, le=1)
+
+    @property
+    def m2(self) -> float:
+        """Segment mass m2 = l1 w1 h1 rho [kg]."""
+        return self.l1 * self.w1 * self.h1 * self.rho_al
+
+    @property
+    def theta_cm(self) -> float:
+        """Segment inertia about its centre, m2 (l1^2 + w1^2)/12 [kg m^2]."""
+        return self.m2 * (self.l1**2 + self.w1**2) / 12.0
+
+    @property
+    def l_max(self) -> float:
+        """Leg length at the knee stop, 2 l1 sin(phi_max/2) [m]."""
+        return 2.0 * self.l1 * math.sin(self.phi_max / 2.0)
+
+
+class DriveTrain(Params):
+    r_p: num("[m] pulley radius on the shank (0.049 m is the planned upgrade)", gt=0, le=0.5)
+    eta_c: num("[-] cable efficiency", gt=0, le=1)
+    k_c: num("[N/m] cable stiffness A_c 0.75 E_steel / l_c (3.25)", gt=0)
+    k_m: num("[N m/A] motor torque constant", gt=0, le=10)
+    r_m: num("[ohm] winding resistance", gt=0, le=100)
+    l_m: num("[H] winding inductance", gt=0, le=1)
+    k_e: num("[V s/rad] back-EMF constant, 1/(700 rpm/V)", gt=0, le=10)
+    theta_m: num("[kg m^2] rotor inertia", ge=0, le=1)
+    i_t: num("[-] planetary gear ratio GP 42 C (91/6)", gt=0, le=1000)
+    eta_t: num("[-] gear efficiency", gt=0, le=1)
+    theta_t: num("[kg m^2] gear inertia (catalogue 15 g cm^2; the thesis' 15e-6 is a typo)", ge=0, le=1)
+    p_bs: num("[m] ball-screw lead", gt=0, le=1)
+    d_bs: num("[m] ball-screw diameter", gt=0, le=1)
+    l_bs: num("[m] ball-screw length", gt=0, le=5)
+    theta_bs: num("[kg m^2] screw inertia, m_bs r^2 / 2 (Table 3.9 prints 5.3e-6)", ge=0, le=1)
+    alpha_bs: num("[rad] screw lead angle", gt=0, lt=math.pi / 2)
+    rho_bs: num("[rad] screw friction angle (1.2 x ideal 0.05)", ge=0, lt=math.pi / 2)
+    eta_bs: num("[-] screw efficiency used by the feed-forward (Table 3.9)", gt=0, le=1)
+    d_m: num("[N m s/rad] motor viscous damping (estimate)", ge=0)
+    u_supply: num("[V] motor supply voltage", gt=0, le=60)
+    i_supply_max: num("[A] supply current limit", gt=0, le=50)
+    carriage_length: num("[m] cable carriage length: screw travel is [0, l_bs - carriage_length]", ge=0)
+    layout: Annotated[
+        Literal["load_cell", "series_elastic"],
+        Meta(description="drive-train between the carriages: load cell, or series-elastic spring (thesis 4.3)"),
+    ]
+    k_sea: num("[N/m] series-elastic spring rate between the two carriages (estimate)", gt=0)
+    l_sea0: num("[m] series-elastic spring rest length (estimate)", ge=0, le=1)
+    m_sea: num("[kg] mass of the second (cable-side) carriage in the series-elastic layout (estimate)", gt=0, le=100)
+
+    @property
+    def i_bs(self) -> float:
+        """Ball-screw transmission 2 pi / p_bs [rad/m] (3.1)."""
+        return 2.0 * math.pi / self.p_bs
+
+    @property
+    def m_dt(self) -> float:
+        """Drive-train inertia reflected to the carriage, (theta_M + theta_T + theta_bs/i_T^2)(i_T i_bs)^2 [kg]."""
+        return (self.theta_m + self.theta_t + self.theta_bs / self.i_t**2) * (self.i_t * self.i_bs) ** 2
+
+    @property
+    def eta_fwd(self) -> float:
+        """Screw efficiency driving forward, tan a / tan(a + rho) (3.17)."""
+        return math.tan(self.alpha_bs) / math.tan(self.alpha_bs + self.rho_bs)
+
+    @property
+    def eta_back(self) -> float:
+        """Screw efficiency back-driven, tan(a - rho) / tan a (3.20)."""
+        return math.tan(self.alpha_bs - self.rho_bs) / math.tan(self.alpha_bs)
+
+
+# --------------------------------------------------------------------------- sensors
+class Potentiometer(Params):
+    u_zero: num("[V] potentiometer voltage at x_f = 0 (before tare)", ge=-10, le=10)
+    m_per_v: num("[m/V] potentiometer slope (foot travel per volt)", gt=0)
+    u_min: num("[V] ADC input range, low end", ge=-10, le=10)
+    u_max: num("[V] ADC input range, high end", ge=-10, le=10)
+    adc_bits: num("[bit] ADC resolution", ge=8, le=24, kind=int)
+
+
+class LoadCellDt(Params):
+    k_num: num("[-] numerator constant of (3.4)", gt=0)
+    k_den: num("[-] denominator constant of (3.4)", gt=0)
+    k_scale: num("[-] scale factor of (3.4)", gt=0)
+    f_preload: num("[N] cable pre-load subtracted in (3.4)", ge=0, le=2000)
+    window: num("[samples] moving-average window (3.7: N = 20 at 200 Hz)", ge=1, le=1000, kind=int)
+    amp_gain: num("[-] differential amplifier gain K (3.9)", gt=0)
+
+
+class LoadCellGrf(Params):
+    k_num: num("[-] numerator constant of (3.8)", gt=0)
+    k_den: num("[-] denominator constant of (3.8)", gt=0)
+    k_scale: num("[-] scale factor of (3.8)", gt=0)
+    amp_gain: num("[-] differential amplifier gain K (3.9)", gt=0)
+
+
+class CurrentMonitor(Params):
+    a_per_v: num("[A/V] ESCON analog monitor scaling (set in ESCON Studio)", gt=0)
+    u_offset: num("[V] monitor voltage at zero current", ge=-4, le=4)
+    u_min: num("[V] monitor output range, low end", ge=-10, le=0)
+    u_max: num("[V] monitor output range, high end", ge=0, le=10)
+    adc_bits: num("[bit] ADC resolution", ge=8, le=24, kind=int)
+
+
+class Imu(Params):
+    accel_range_g: Annotated[Literal[2, 4, 8, 16], Meta(description="[g] MPU-6050 accelerometer full scale")]
+    gyro_range_dps: Annotated[
+        Literal[250, 500, 1000, 2000], Meta(description="[deg/s] MPU-6050 gyro full scale")
+    ]
+
+
+class Calibration(Params):
+    pot: Potentiometer
+    load_cell_dt: LoadCellDt
+    load_cell_grf: LoadCellGrf
+    current_monitor: CurrentMonitor
+    imu: Imu
+
+
+# --------------------------------------------------------------------------- estimator
+class Estimator(Params):
+    tau_fusion: num("[s] complementary-filter time constant (gyro trusted below it)", gt=0, le=100)
+    accel_gate: num("[-] accelerometer used only while | |a|/g - 1 | is below this", gt=0, le=10)
+    spike_rate: num("[rad/s] gyro samples jumping more than this from the last are impact spikes", gt=0)
+    spike_hold: num("[samples] ticks the accelerometer stays gated after a spike", ge=0, le=1000, kind=int)
+    v_f_cutoff: num("[Hz] foot-velocity derivative filter cut-off", gt=0, le=500)
+    contact_height: num("[m] foot counts as on the ground below this height", ge=0, le=0.1)
+    knee_stop_margin: num("[m] leg counts as at the knee stop within this of L_max", ge=0, le=0.1)
+
+
+# --------------------------------------------------------------------------- controller
+class Pid(Params):
+    enabled: flag("force PID overlay on F_des - F_dt (4.15), off in FALL")
+    k_p: num("[-] proportional gain on the force error", ge=0)
+    k_i: num("[1/s] integral gain", ge=0)
+    k_d: num("[s] derivative gain", ge=0)
+    i_limit: num("[A] clamp of the PID current contribution", ge=0, le=50)
+
+
+class Thermal(Params):
+    i_cont: num("[A] continuous current the drive may carry (ESCON 50/5: 5 A)", gt=0, le=50)
+    i_peak: num("[A] peak current (ESCON 50/5: 15 A)", gt=0, le=100)
+    t_peak: num("[s] time at i_peak that exhausts the I^2t budget from cold", gt=0, le=600)
+
+
+class Sea(Params):
+    k_p: num("[A/m] series-elastic mode: carriage position gain on the deflection error (4.22)", ge=0)
+    k_d: num("[A s/m] series-elastic mode: carriage velocity gain", ge=0)
+
+
+class Controller(Params):
+    mode: Annotated[
+        Literal["vmc", "pid_force", "sea_position"],
+        Meta(description="vmc: feed-forward (4.6-4.8) + optional PID; pid_force: PID only (4.2); sea_position (4.3)"),
+    ]
+    schedule: Annotated[
+        Literal["bang_bang_continuous", "bang_bang", "continuous", "constant", "kalveram"],
+        Meta(description="stiffness schedule (4.1.1-4.1.3, 5.1.3)"),
+    ]
+    m: num("[kg] template mass", gt=0, le=100)
+    l0: num("[m] template rest length", gt=0, le=2)
+    x0: num("[m] template start length (leg length at rest)", gt=0, le=2)
+    delta_w: num("[J] energy injected per upward stroke (4.11)", ge=0, le=100)
+    k_const: num("[N/m] stiffness of the constant schedule", ge=0)
+    x_h_plus: num("[m] bang-bang: PUSH ends when x_h reaches this", gt=0, le=2)
+    x_h_minus: num("[m] bang-bang: FALL ends when x_h drops to this", gt=0, le=2)
+    i_m_plus: num("[A] loss-compensation current in PUSH", ge=-50, le=50)
+    i_m_minus: num("[A] loss-compensation current in FALL (back-drives the screw)", ge=-50, le=50)
+    i_max: num("[A] current command clamp (Table 4.1)", gt=0, le=50)
+    stall_timeout: num("[s] PUSH longer than this without reaching x_h+ releases to FALL", gt=0, le=600)
+    pid: Pid
+    thermal: Thermal
+    sea: Sea
+
+    def k0(self, g: float) -> float:
+        """Base stiffness k0 = 2 m g / (l0 - x0) (4.10)."""
+        return 2.0 * self.m * g / (self.l0 - self.x0)
+
+
+# --------------------------------------------------------------------------- safety
+class Safety(Params):
+    x_h_min: num("[m] hip height plausible range, low end", ge=-1, le=2)
+    x_h_max: num("[m] hip height plausible range, high end", ge=-1, le=2)
+    x_f_min: num("[m] foot height plausible range, low end", ge=-1, le=2)
+    x_f_max: num("[m] foot height plausible range, high end", ge=-1, le=2)
+    phi_min: num("[rad] knee angle plausible range, low end", ge=0, le=math.pi)
+    phi_max: num("[rad] knee angle plausible range, high end", ge=0, le=math.pi)
+    x_bs_min: num("[m] cable carriage range, low end", ge=-1, le=5)
+    x_bs_max: num("[m] cable carriage range, high end", ge=-1, le=5)
+    f_cable_max: num("[N] cable force limit (drive-train load cell)", gt=0)
+    i_meas_max: num("[A] measured current limit (ESCON monitor)", gt=0, le=100)
+    stale_ticks: num("[ticks] same sample sequence number this many ticks in a row = stale sensor", ge=1, kind=int)
+    max_seq_gap: num("[samples] a jump in the sample sequence bigger than this is a fault", ge=1, kind=int)
+    max_sample_age: num("[s] device timestamp older than this relative to the loop = stale", gt=0, le=10)

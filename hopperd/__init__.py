@@ -1,0 +1,8 @@
+"""hopperd: the real-time control daemon for the MARCO Hopper II hopping test bed."""
+
+from importlib.metadata import PackageNotFoundError, version
+
+try:
+    __version__ = version("hopperd")
+except PackageNotFoundError:  # running from a source tree that is not installed
+    __version__ = "0.0.0+unknown"

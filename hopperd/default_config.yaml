@@ -1,0 +1,242 @@
+# hopperd configuration (SI units). Every key is listed with its unit and meaning.
+# A file you pass with --config only needs the keys it changes.
+
+testbed:
+  l1: 0.25  # [m] segment length, thigh = shank (Table 3.1)
+  w1: 0.005  # [m] segment width (Table 3.1)
+  h1: 0.04  # [m] segment height (Table 3.1)
+  rho_al: 2700.0  # [kg/m^3] segment material density (aluminium)
+  m1: 1.102  # [kg] hip point mass
+  m3: 0.3  # [kg] knee point mass
+  m4: 0.297  # [kg] foot point mass
+  g: 9.81  # [m/s^2] gravitational acceleration
+  phi_max: 2.0943951023931953  # [rad] knee stop angle (120 deg; pi = straight leg)
+  x_hs: 0.2  # [m] hip stop height (rest position of the hip)
+  x_f_max: 0.2  # [m] foot upper stop height
+  l_min: 0.05  # [m] fold limit: shortest leg length
+
+drivetrain:
+  r_p: 0.034  # [m] pulley radius on the shank (0.049 m is the planned upgrade)
+  eta_c: 0.9  # [-] cable efficiency
+  k_c: 556650.0  # [N/m] cable stiffness A_c 0.75 E_steel / l_c (3.25)
+  k_m: 0.0136  # [N m/A] motor torque constant
+  r_m: 0.102  # [ohm] winding resistance
+  l_m: 1.63e-05  # [H] winding inductance
+  k_e: 0.013641852265019601  # [V s/rad] back-EMF constant, 1/(700 rpm/V)
+  theta_m: 3.33e-06  # [kg m^2] rotor inertia
+  i_t: 15.166666666666666  # [-] planetary gear ratio GP 42 C (91/6)
+  eta_t: 0.81  # [-] gear efficiency
+  theta_t: 1.5e-06  # [kg m^2] gear inertia (catalogue 15 g cm^2; the thesis' 15e-6 is a typo)
+  p_bs: 0.02  # [m] ball-screw lead
+  d_bs: 0.02  # [m] ball-screw diameter
+  l_bs: 0.428  # [m] ball-screw length
+  theta_bs: 5.3e-05  # [kg m^2] screw inertia, m_bs r^2 / 2 (Table 3.9 prints 5.3e-6)
+  alpha_bs: 0.31  # [rad] screw lead angle
+  rho_bs: 0.06  # [rad] screw friction angle (1.2 x ideal 0.05)
+  eta_bs: 0.72  # [-] screw efficiency used by the feed-forward (Table 3.9)
+  d_m: 5e-05  # [N m s/rad] motor viscous damping (estimate)
+  u_supply: 24.0  # [V] motor supply voltage
+  i_supply_max: 10.5  # [A] supply current limit
+  carriage_length: 0.06  # [m] cable carriage length: screw travel is [0, l_bs - carriage_length]
+  layout: "load_cell"  # drive-train between the carriages: load cell, or series-elastic spring (thesis 4.3)
+  k_sea: 20000.0  # [N/m] series-elastic spring rate between the two carriages (estimate)
+  l_sea0: 0.05  # [m] series-elastic spring rest length (estimate)
+  m_sea: 0.2  # [kg] mass of the second (cable-side) carriage in the series-elastic layout (estimate)
+
+calibration:
+  pot:
+    u_zero: 0.5  # [V] potentiometer voltage at x_f = 0 (before tare)
+    m_per_v: 0.05  # [m/V] potentiometer slope (foot travel per volt)
+    u_min: 0.0  # [V] ADC input range, low end
+    u_max: 5.0  # [V] ADC input range, high end
+    adc_bits: 12  # [bit] ADC resolution
+  load_cell_dt:
+    k_num: 0.0332223  # [-] numerator constant of (3.4)
+    k_den: 2.56466  # [-] denominator constant of (3.4)
+    k_scale: 100000.0  # [-] scale factor of (3.4)
+    f_preload: 200.0  # [N] cable pre-load subtracted in (3.4)
+    window: 20  # [samples] moving-average window (3.7: N = 20 at 200 Hz)
+    amp_gain: 100.0  # [-] differential amplifier gain K (3.9)
+  load_cell_grf:
+    k_num: 0.0215042  # [-] numerator constant of (3.8)
+    k_den: 6.51085  # [-] denominator constant of (3.8)
+    k_scale: 100000.0  # [-] scale factor of (3.8)
+    amp_gain: 100.0  # [-] differential amplifier gain K (3.9)
+  current_monitor:
+    a_per_v: 3.75  # [A/V] ESCON analog monitor scaling (set in ESCON Studio)
+    u_offset: 0.0  # [V] monitor voltage at zero current
+    u_min: -4.0  # [V] monitor output range, low end
+    u_max: 4.0  # [V] monitor output range, high end
+    adc_bits: 12  # [bit] ADC resolution
+  imu:
+    accel_range_g: 16  # [g] MPU-6050 accelerometer full scale
+    gyro_range_dps: 2000  # [deg/s] MPU-6050 gyro full scale
+
+estimator:
+  tau_fusion: 0.5  # [s] complementary-filter time constant (gyro trusted below it)
+  accel_gate: 0.2  # [-] accelerometer used only while | |a|/g - 1 | is below this
+  spike_rate: 2000.0  # [rad/s] gyro samples jumping more than this from the last are impact spikes
+  spike_hold: 20  # [samples] ticks the accelerometer stays gated after a spike
+  v_f_cutoff: 30.0  # [Hz] foot-velocity derivative filter cut-off
+  contact_height: 0.002  # [m] foot counts as on the ground below this height
+  knee_stop_margin: 0.003  # [m] leg counts as at the knee stop within this of L_max
+
+controller:
+  mode: "vmc"  # vmc: feed-forward (4.6-4.8) + optional PID; pid_force: PID only (4.2); sea_position (4.3)
+  schedule: "bang_bang_continuous"  # stiffness schedule (4.1.1-4.1.3, 5.1.3)
+  m: 1.0  # [kg] template mass
+  l0: 0.5  # [m] template rest length
+  x0: 0.2  # [m] template start length (leg length at rest)
+  delta_w: 5.0  # [J] energy injected per upward stroke (4.11)
+  k_const: 100.0  # [N/m] stiffness of the constant schedule
+  x_h_plus: 0.45  # [m] bang-bang: PUSH ends when x_h reaches this
+  x_h_minus: 0.22  # [m] bang-bang: FALL ends when x_h drops to this
+  i_m_plus: 1.0  # [A] loss-compensation current in PUSH
+  i_m_minus: -2.5  # [A] loss-compensation current in FALL (back-drives the screw)
+  i_max: 10.5  # [A] current command clamp (Table 4.1)
+  stall_timeout: 2.0  # [s] PUSH longer than this without reaching x_h+ releases to FALL
+  pid:
+    enabled: false  # force PID overlay on F_des - F_dt (4.15), off in FALL
+    k_p: 1.0  # [-] proportional gain on the force error
+    k_i: 33.333333333333336  # [1/s] integral gain
+    k_d: 0.03  # [s] derivative gain
+    i_limit: 3.0  # [A] clamp of the PID current contribution
+  thermal:
+    i_cont: 5.0  # [A] continuous current the drive may carry (ESCON 50/5: 5 A)
+    i_peak: 15.0  # [A] peak current (ESCON 50/5: 15 A)
+    t_peak: 4.0  # [s] time at i_peak that exhausts the I^2t budget from cold
+  sea:
+    k_p: 2000.0  # [A/m] series-elastic mode: carriage position gain on the deflection error (4.22)
+    k_d: 20.0  # [A s/m] series-elastic mode: carriage velocity gain
+
+safety:
+  x_h_min: 0.15  # [m] hip height plausible range, low end
+  x_h_max: 0.7  # [m] hip height plausible range, high end
+  x_f_min: -0.03  # [m] foot height plausible range, low end
+  x_f_max: 0.22  # [m] foot height plausible range, high end
+  phi_min: 0.15  # [rad] knee angle plausible range, low end
+  phi_max: 2.2  # [rad] knee angle plausible range, high end
+  x_bs_min: -0.005  # [m] cable carriage range, low end
+  x_bs_max: 0.375  # [m] cable carriage range, high end
+  f_cable_max: 1500.0  # [N] cable force limit (drive-train load cell)
+  i_meas_max: 16.0  # [A] measured current limit (ESCON monitor)
+  stale_ticks: 5  # [ticks] same sample sequence number this many ticks in a row = stale sensor
+  max_seq_gap: 10  # [samples] a jump in the sample sequence bigger than this is a fault
+  max_sample_age: 0.02  # [s] device timestamp older than this relative to the loop = stale
+
+loop:
+  rate_hz: 1000.0  # [Hz] control loop rate
+  rt_priority: 80  # [-] SCHED_FIFO priority of the RT loop (0 = do not ask)
+  cpu: 1  # [-] CPU the RT loop is pinned to (-1 = no affinity)
+  spin: 5e-05  # [s] busy-wait tail before each deadline (0 = sleep only)
+  lock_memory: true  # mlockall the RT process when permitted
+  overrun_budget: 10  # [ticks] overruns within overrun_window that raise FAULT
+  overrun_window: 1.0  # [s] window over which overruns are counted
+  heartbeat_timeout: 0.02  # [s] supervisor faults when the RT heartbeat is older than this
+
+hal:
+  backend: "sim"  # hardware backend
+  serial:
+    port: "/dev/ttyACM0"  # serial device (or pyserial URL) of the DAQ bridge
+    baudrate: 2000000  # [baud] serial line rate
+    watchdog_timeout: 0.005  # [s] bridge disables the drive after this long without a valid command
+    loss_budget: 0.05  # [-] fraction of bad/lost frames within a second that raises FAULT
+    link_timeout: 0.01  # [s] no valid frame for this long = link lost
+    setpoint: "analog"  # how the bridge drives the ESCON set value
+    analog_v_at_minus_imax: -10.0  # [V] set-value voltage for -i_max (ESCON Studio scaling)
+    analog_v_at_plus_imax: 10.0  # [V] set-value voltage for +i_max
+    pwm_duty_at_minus_imax: 0.1  # [-] PWM duty for -i_max (ESCON: 0.1)
+    pwm_duty_at_plus_imax: 0.9  # [-] PWM duty for +i_max (ESCON: 0.9)
+    pwm_hz: 5000.0  # [Hz] PWM set-value frequency (ESCON: 10 Hz - 5 kHz)
+  canopen:
+    interface: "socketcan"  # python-can interface (socketcan, virtual, ...)
+    channel: "can0"  # python-can channel (can0, ...)
+    bitrate: 1000000  # [bit/s] CAN bit rate
+    node_id: 1  # [-] CANopen node id of the EPOS4 drive
+    heartbeat_period: 0.01  # [s] host heartbeat period (drive's consumer time is twice this)
+    rated_torque: 0.0136  # [N m] drive's rated torque 0x6076 (target torque is per mille of it)
+  replay:
+    file: ""  # recording to replay (replay backend)
+
+sim:
+  drivetrain: "full"  # full: motor, screw, cable; ideal_torque: the commanded torque acts on the knee
+  substep: 1e-05  # [s] fixed integration step (10-20 us is stable)
+  seed: 0  # [-] random seed for noise and spikes
+  clock: "lockstep"  # plant advances per write, or with real time
+  watchdog_timeout: 0.005  # [s] simulated device disables the drive after this long without a command
+  friction:
+    enabled: true  # bearing, drive-train and screw friction on (off: the frictionless model rung)
+    tanh_gain: 800.0  # [s/m] steepness of the sign smoothing tanh(gain v) in (3.30)
+    hip:
+      f_s: 5.0  # [N] static (break-away) friction force
+      f_c: 4.0  # [N] Coulomb friction force
+      f_v: 5.0  # [N s/m] viscous friction coefficient
+      v_s: 0.001  # [m/s] Stribeck velocity
+      delta: 1.0  # [-] Stribeck exponent
+    foot:
+      f_s: 4.5  # [N] static (break-away) friction force
+      f_c: 3.6  # [N] Coulomb friction force
+      f_v: 5.0  # [N s/m] viscous friction coefficient
+      v_s: 0.001  # [m/s] Stribeck velocity
+      delta: 1.0  # [-] Stribeck exponent
+    drivetrain:
+      f_s: 5.0  # [N] static (break-away) friction force
+      f_c: 4.0  # [N] Coulomb friction force
+      f_v: 5.0  # [N s/m] viscous friction coefficient
+      v_s: 0.001  # [m/s] Stribeck velocity
+      delta: 1.0  # [-] Stribeck exponent
+    screw:
+      f_s: 290.0  # [N] static (break-away) friction force
+      f_c: 29.0  # [N] Coulomb friction force
+      f_v: 0.0  # [N s/m] viscous friction coefficient
+      v_s: 0.003  # [m/s] Stribeck velocity
+      delta: 1.0  # [-] Stribeck exponent
+    screw_model: "stribeck"  # ball-screw friction: Stribeck (3.19) or the backwards brake (3.21)
+    k_bsv: 10.0  # [N] brake model (3.21) force scale
+    brake_tanh: 30.0  # [s/m] brake model (3.21) tanh gain
+    brake_exp: 80.0  # [s/m] brake model (3.21) exponential decay
+  contacts:
+    ground_model: "cubic"  # ground under the foot: nonlinear (3.27) or linear (3.26)
+    ground_height: 0.0  # [m] ground height (can step during a run for perturbation experiments)
+    a_g: 250000000.0  # [N/m^3] cubic ground stiffness (3.27)
+    b_g: 3.0  # [s/m] cubic ground damping (3.27)
+    k_g: 1000000.0  # [N/m] linear ground / hip-stop stiffness (3.26)
+    d_g: 100.0  # [N s/m] linear ground / hip-stop damping (3.26)
+    k_ks: 200000.0  # [N/m] knee stop stiffness on the leg length
+    d_ks: 300.0  # [N s/m] knee stop damping (only while extending into the stop)
+    k_stop: 1000000.0  # [N/m] foot upper stop, fold limit and screw travel stops stiffness
+    d_stop: 300.0  # [N s/m] foot upper stop, fold limit and screw travel stops damping
+    dampers: true  # contact dampers on (off: for energy-conservation checks)
+  escon:
+    tau_i: 0.0003  # [s] current-loop first-order lag time constant
+    ripple_a: 0.0  # [A] injected current ripple amplitude (measured +-1 A, Fig. 5.4)
+    ripple_hz: 50.0  # [Hz] injected current ripple frequency
+    sag_fraction: 1.0  # [-] injected supply sag: actual current = fraction x set value (1 = none)
+    fault: false  # injected drive fault: output disabled, Ready low
+  noise:
+    pot_v: 0.001  # [V] potentiometer noise (1 sigma)
+    load_cell_v: 0.0005  # [V] load-cell amplifier output noise (1 sigma)
+    current_monitor_v: 0.005  # [V] current monitor noise (1 sigma)
+    accel_g: 0.01  # [g] accelerometer noise (1 sigma)
+    gyro_dps: 0.1  # [deg/s] gyro noise (1 sigma)
+    gyro_bias_dps: 0.5  # [deg/s] gyro bias
+    spike_prob: 0.3  # [-] probability per impact tick of an IMU spike sample
+    spike_g: 8.0  # [g] accelerometer spike magnitude
+    spike_dps: 600.0  # [deg/s] gyro spike magnitude
+
+recording:
+  enabled: true  # record every run
+  directory: "recordings"  # directory for .mcap files (relative = to the cwd)
+  chunk_size: 262144  # [byte] MCAP chunk size (a crash loses at most about one chunk)
+  compression: "zstd"  # MCAP chunk compression
+  split_size: 1073741824  # [byte] start a new file after this many bytes
+  split_duration: 3600.0  # [s] start a new file after this long
+  note: ""  # operator note written into the recording metadata
+
+api:
+  socket_path: "/run/hopperd/hopperd.sock"  # control socket path (Unix domain)
+  socket_group: ""  # group owning the socket (empty = the daemon's group)
+  allowed_uids: []  # peer uids allowed besides the daemon's own and root
+  allowed_gids: []  # peer gids allowed besides the socket group
+  max_line: 65536  # [byte] longest request line accepted
+  telemetry_hz: 50.0  # [Hz] telemetry subscription rate

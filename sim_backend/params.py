@@ -1,0 +1,90 @@
+"""Typed parameter structs of the simulated test bed: contacts, friction, ESCON, sensor noise, numerics.
+
+Only the simulator reads these; the machine itself (geometry, masses, drive-train) is in
+`control.params`, shared with the controller. Values live in `hopperd/default_config.yaml`.
+"""
+
+from __future__ import annotations
+
+from typing import Annotated, Literal
+
+from msgspec import Meta
+
+from control.params import Params, flag, num
+
+
+class Stribeck(Params):
+    """Continuous Stribeck friction (3.30) at one place."""
+
+    f_s: num("[N] static (break-away) friction force", ge=0)
+    f_c: num("[N] Coulomb friction force", ge=0)
+    f_v: num("[N s/m] viscous friction coefficient", ge=0)
+    v_s: num("[m/s] Stribeck velocity", gt=0)
+    delta: num("[-] Stribeck exponent", gt=0, le=10)
+
+
+class Friction(Params):
+    enabled: flag("bearing, drive-train and screw friction on (off: the frictionless model rung)")
+    tanh_gain: num("[s/m] steepness of the sign smoothing tanh(gain v) in (3.30)", gt=0)
+    hip: Stribeck
+    foot: Stribeck
+    drivetrain: Stribeck
+    screw: Stribeck
+    screw_model: Annotated[
+        Literal["stribeck", "brake"],
+        Meta(description="ball-screw friction: Stribeck (3.19) or the backwards brake (3.21)"),
+    ]
+    k_bsv: num("[N] brake model (3.21) force scale", ge=0)
+    brake_tanh: num("[s/m] brake model (3.21) tanh gain", gt=0)
+    brake_exp: num("[s/m] brake model (3.21) exponential decay", ge=0)
+
+
+class Contacts(Params):
+    ground_model: Annotated[
+        Literal["cubic", "linear"], Meta(description="ground under the foot: nonlinear (3.27) or linear (3.26)")
+    ]
+    ground_height: num("[m] ground height (can step during a run for perturbation experiments)", ge=-0.2, le=0.2)
+    a_g: num("[N/m^3] cubic ground stiffness (3.27)", gt=0)
+    b_g: num("[s/m] cubic ground damping (3.27)", ge=0)
+    k_g: num("[N/m] linear ground / hip-stop stiffness (3.26)", gt=0)
+    d_g: num("[N s/m] linear ground / hip-stop damping (3.26)", ge=0)
+    k_ks: num("[N/m] knee stop stiffness on the leg length", gt=0)
+    d_ks: num("[N s/m] knee stop damping (only while extending into the stop)", ge=0)
+    k_stop: num("[N/m] foot upper stop, fold limit and screw travel stops stiffness", gt=0)
+    d_stop: num("[N s/m] foot upper stop, fold limit and screw travel stops damping", ge=0)
+    dampers: flag("contact dampers on (off: for energy-conservation checks)")
+
+
+class Escon(Params):
+    tau_i: num("[s] current-loop first-order lag time constant", gt=0, le=0.1)
+    ripple_a: num("[A] injected current ripple amplitude (measured +-1 A, Fig. 5.4)", ge=0, le=20)
+    ripple_hz: num("[Hz] injected current ripple frequency", gt=0, le=10000)
+    sag_fraction: num("[-] injected supply sag: actual current = fraction x set value (1 = none)", ge=0, le=1)
+    fault: flag("injected drive fault: output disabled, Ready low")
+
+
+class SensorNoise(Params):
+    pot_v: num("[V] potentiometer noise (1 sigma)", ge=0)
+    load_cell_v: num("[V] load-cell amplifier output noise (1 sigma)", ge=0)
+    current_monitor_v: num("[V] current monitor noise (1 sigma)", ge=0)
+    accel_g: num("[g] accelerometer noise (1 sigma)", ge=0)
+    gyro_dps: num("[deg/s] gyro noise (1 sigma)", ge=0)
+    gyro_bias_dps: num("[deg/s] gyro bias", ge=-100, le=100)
+    spike_prob: num("[-] probability per impact tick of an IMU spike sample", ge=0, le=1)
+    spike_g: num("[g] accelerometer spike magnitude", ge=0)
+    spike_dps: num("[deg/s] gyro spike magnitude", ge=0)
+
+
+class Sim(Params):
+    drivetrain: Annotated[
+        Literal["full", "ideal_torque"],
+        Meta(description="full: motor, screw, cable; ideal_torque: the commanded torque acts on the knee"),
+    ]
+    substep: num("[s] fixed integration step (10-20 us is stable)", gt=0, le=1e-3)
+    seed: num("[-] random seed for noise and spikes", ge=0, kind=int)
+    clock: Annotated[Literal["lockstep", "wallclock"], Meta(description="plant advances per write, or with real time")]
+    watchdog_timeout: num("[s] simulated device disables the drive after this long without a command", gt=0, le=10)
+    friction: Friction
+    contacts: Contacts
+    escon: Escon
+    noise: SensorNoise
