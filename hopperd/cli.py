@@ -22,6 +22,20 @@ def _cmd_config_check(args) -> int:
     return 0
 
 
+def _cmd_bench(args) -> int:
+    """`hopperd bench NAME [ARGS]` runs `hopperd.bench_NAME.main(ARGS)`; each ends by printing one JSON line."""
+    import importlib
+
+    try:
+        mod = importlib.import_module(f"hopperd.bench_{args.name}")
+    except ModuleNotFoundError as exc:
+        if exc.name != f"hopperd.bench_{args.name}":
+            raise
+        print(f"hopperd: no benchmark named {args.name!r}", file=sys.stderr)
+        return 2
+    return mod.main(args.args)
+
+
 def build_parser() -> argparse.ArgumentParser:
     p = argparse.ArgumentParser(prog="hopperd", description="MARCO Hopper II control daemon and tools")
     sub = p.add_subparsers(dest="command", required=True, metavar="COMMAND")
@@ -34,6 +48,11 @@ def build_parser() -> argparse.ArgumentParser:
     check = csub.add_parser("check", help="validate FILE; exit non-zero and list every problem if it is invalid")
     check.add_argument("file", help="YAML configuration file")
     check.set_defaults(func=_cmd_config_check)
+
+    pb = sub.add_parser("bench", help="run a benchmark; it ends by printing one JSON line of its figures")
+    pb.add_argument("name", help="control, sim, loop, ...")
+    pb.add_argument("args", nargs=argparse.REMAINDER, help="the benchmark's own options (see hopperd bench NAME -h)")
+    pb.set_defaults(func=_cmd_bench)
     return p
 
 
