@@ -36,6 +36,74 @@ def _cmd_bench(args) -> int:
     return mod.main(args.args)
 
 
+def _load_with_sets(args, extra: dict | None = None) -> cfgmod.Config:
+    over: dict = {}
+    for text in getattr(args, "set", None) or []:
+        key, value = cfgmod.parse_assignment(text)
+        node = over
+        parts = key.split(".")
+        for part in parts[:-1]:
+            node = node.setdefault(part, {})
+        node[parts[-1]] = value
+    if extra:
+        over = cfgmod.merge(over, extra)
+    return cfgmod.load(args.config, over or None)
+
+
+def _cmd_run(args) -> int:
+    import asyncio
+
+    from hopperd.daemon import run_daemon
+
+    extra: dict = {}
+    if args.sim:
+        extra["hal"] = {"backend": "sim"}
+        extra["sim"] = {"clock": "wallclock"}
+    if args.socket:
+        extra["api"] = {"socket_path": args.socket}
+    return asyncio.run(run_daemon(_load_with_sets(args, extra), single_process=args.single_process))
+
+
+def _cmd_sim(args) -> int:
+    import asyncio
+
+    from hopperd.daemon import default_sim_socket, run_sim
+
+    extra: dict = {"hal": {"backend": "sim"}, "sim": {"clock": "wallclock"},
+                   "api": {"socket_path": args.socket or default_sim_socket()}}
+    if args.record:
+        extra["recording"] = {"enabled": True, "directory": args.record}
+    return asyncio.run(run_sim(_load_with_sets(args, extra), args.duration, single_process=args.single_process))
+
+
+def _socket_of(args) -> str:
+    if args.socket:
+        return args.socket
+    return cfgmod.load(args.config).api.socket_path
+
+
+def _cmd_client(args) -> int:
+    import json
+
+    from hopperd.client import DaemonError, call
+
+    req: dict = {}
+    if args.command == "set":
+        params = {}
+        for text in args.assignments:
+            key, value = cfgmod.parse_assignment(text)
+            params[key] = value
+        req["params"] = params
+    try:
+        resp = call(_socket_of(args), args.command, **req)
+    except DaemonError as exc:
+        print(f"hopperd {args.command}: {exc.message}", file=sys.stderr)
+        return 1
+    resp.pop("ok", None)
+    print(json.dumps(resp, indent=2))
+    return 0
+
+
 def build_parser() -> argparse.ArgumentParser:
     p = argparse.ArgumentParser(prog="hopperd", description="MARCO Hopper II control daemon and tools")
     sub = p.add_subparsers(dest="command", required=True, metavar="COMMAND")
@@ -48,6 +116,34 @@ def build_parser() -> argparse.ArgumentParser:
     check = csub.add_parser("check", help="validate FILE; exit non-zero and list every problem if it is invalid")
     check.add_argument("file", help="YAML configuration file")
     check.set_defaults(func=_cmd_config_check)
+
+    pr = sub.add_parser("run", help="run the daemon in the foreground")
+    pr.add_argument("--config", help="YAML configuration file")
+    pr.add_argument("--sim", action="store_true", help="use the simulated test bed (wall-clock)")
+    pr.add_argument("--socket", help="control socket path (default: api.socket_path)")
+    pr.add_argument("--single-process", action="store_true", help="RT loop in a thread instead of its own process")
+    pr.add_argument("--set", action="append", metavar="KEY=VALUE", help="override a config key")
+    pr.set_defaults(func=_cmd_run)
+
+    ps = sub.add_parser("sim", help="the whole daemon on the simulated test bed: home, hop, stop")
+    ps.add_argument("--config", help="YAML configuration file")
+    ps.add_argument("--duration", type=float, default=10.0, help="seconds of hopping (default 10)")
+    ps.add_argument("--record", metavar="DIR", help="write the recording to DIR")
+    ps.add_argument("--socket", help="control socket path (default: a per-user temporary path)")
+    ps.add_argument("--single-process", action="store_true", help="RT loop in a thread instead of its own process")
+    ps.add_argument("--set", action="append", metavar="KEY=VALUE", help="override a config key, e.g. controller.delta_w=3")
+    ps.set_defaults(func=_cmd_sim)
+
+    for name, text in (("status", "print the daemon's state"), ("start", "start hopping (from READY)"),
+                       ("stop", "ramp to zero current, leg down"), ("estop", "emergency stop: current 0, drive off, latched"),
+                       ("reset", "clear a latched e-stop or fault"), ("home", "home the carriage and tare the load cells"),
+                       ("set", "change controller parameters: KEY=VALUE ...")):
+        pcl = sub.add_parser(name, help=text)
+        pcl.add_argument("--socket", help="control socket path (default: api.socket_path of --config)")
+        pcl.add_argument("--config", help="YAML configuration file (for the socket path)")
+        if name == "set":
+            pcl.add_argument("assignments", nargs="+", metavar="KEY=VALUE")
+        pcl.set_defaults(func=_cmd_client)
 
     pb = sub.add_parser("bench", help="run a benchmark; it ends by printing one JSON line of its figures")
     pb.add_argument("name", help="control, sim, loop, ...")

@@ -37,6 +37,13 @@ class Loop(Params):
     overrun_budget: num("[ticks] overruns within overrun_window that raise FAULT", ge=1, kind=int)
     overrun_window: num("[s] window over which overruns are counted", gt=0, le=3600)
     heartbeat_timeout: num("[s] supervisor faults when the RT heartbeat is older than this", gt=0, le=10)
+    tare_time: num("[s] homing: drive off, sensors averaged for the tare", gt=0, le=60)
+    slack_current: num("[A] homing: current that takes up the cable slack", ge=0, le=5)
+    slack_force: num("[N] homing: cable force that means the slack is taken up", gt=0, le=500)
+    homing_timeout: num("[s] homing faults if the slack is not taken up within this", gt=0, le=600)
+    stop_ramp: num("[A/s] stopping: rate at which the current ramps to zero", gt=0)
+    rest_speed: num("[m/s] stopping ends when the hip moves slower than this on its stop", gt=0, le=1)
+    stop_timeout: num("[s] stopping ends at the latest after this", gt=0, le=600)
 
 
 class Serial(Params):

@@ -133,6 +133,13 @@ loop:
   overrun_budget: 10  # [ticks] overruns within overrun_window that raise FAULT
   overrun_window: 1.0  # [s] window over which overruns are counted
   heartbeat_timeout: 0.02  # [s] supervisor faults when the RT heartbeat is older than this
+  tare_time: 0.5  # [s] homing: drive off, sensors averaged for the tare
+  slack_current: 0.5  # [A] homing: current that takes up the cable slack
+  slack_force: 5.0  # [N] homing: cable force that means the slack is taken up
+  homing_timeout: 3.0  # [s] homing faults if the slack is not taken up within this
+  stop_ramp: 20.0  # [A/s] stopping: rate at which the current ramps to zero
+  rest_speed: 0.01  # [m/s] stopping ends when the hip moves slower than this on its stop
+  stop_timeout: 5.0  # [s] stopping ends at the latest after this
 
 hal:
   backend: "sim"  # hardware backend

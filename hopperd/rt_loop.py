@@ -1,0 +1,300 @@
+"""The 1 kHz real-time loop: read → estimate → control → safety → write → publish, on absolute deadlines.
+
+Runs in its own process (or a thread with `--single-process`). It owns the applied
+lifecycle mode: requests arrive through the mailbox and take effect between ticks, an
+e-stop in the tick it is seen. Nothing here allocates on the normal path, logs, locks or
+makes a syscall other than the backend's and the clock's.
+"""
+
+from __future__ import annotations
+
+import gc
+import math
+import operator
+import time
+
+import msgspec
+
+from control.core import ControlCore, TickOutput
+from control.params import Controller
+from hal.backend import Backend
+from hal.types import Command, Sample
+from hopperd.config import Config
+from hopperd.lifecycle import POWERED, Mode, TransitionError, next_mode
+from hopperd.mailbox import F, I, Mailbox, Verb
+from hopperd.ring import TickRing
+
+# Loop-level fault codes (the control core's own codes are positive and below 1000).
+FAULT_OVERRUN = 1001
+FAULT_HOMING = 1002
+
+_LOOP_COLUMNS = ("tick", "t", "wake_us", "compute_us", "overruns", "missed", "mode", "i_set", "enable", "estop")
+_SAMPLE_COLUMNS = tuple(n for n in Sample.__slots__)
+_OUT_COLUMNS = tuple(n for n in TickOutput.__slots__ if n != "fault_reason")
+ROW_COLUMNS = _LOOP_COLUMNS + tuple(f"raw_{n}" for n in _SAMPLE_COLUMNS) + _OUT_COLUMNS
+
+_HOME_TARE, _HOME_SLACK = 0, 1
+
+
+class RtLoop:
+    """One tick at a time (`tick()`), or forever on the clock (`run()`)."""
+
+    def __init__(self, cfg: Config, backend: Backend, mailbox: Mailbox, ring: TickRing, core: ControlCore | None = None):
+        self.cfg = cfg
+        self.backend = backend
+        self.box = mailbox
+        self.ring = ring
+        self.period_ns = int(round(1e9 / cfg.loop.rate_hz))
+        self.dt = self.period_ns * 1e-9
+        self.core = core or ControlCore(cfg.testbed, cfg.drivetrain, cfg.calibration, cfg.estimator,
+                                        cfg.controller, cfg.safety, self.dt)
+        self.cmd = Command()
+        self.mode = Mode.IDLE
+        self.n = 0
+        self.overruns = 0
+        self.missed = 0
+        self.wake_us = 0.0
+        self.compute_us = 0.0
+        self.t0_ns = 0
+        self._estop_seen = mailbox.q[I.ESTOP_REQ]
+        self._cmd_seen = mailbox.q[I.CMD_SEQ]
+        self._estop_applied = 0
+        self._i_stop = 0.0  # current at which STOPPING began its ramp
+        self._mode_t = 0.0  # [s] time the current mode was entered
+        self._home_phase = _HOME_TARE
+        self._tare_n = 0
+        self._overrun_times = [-math.inf] * cfg.loop.overrun_budget
+        self._ov_i = 0
+        lp = cfg.loop
+        self._tare_ticks = max(1, int(round(lp.tare_time * cfg.loop.rate_hz)))
+        self._get_sample = operator.attrgetter(*_SAMPLE_COLUMNS)
+        self._get_out = operator.attrgetter(*_OUT_COLUMNS)
+        self._stop_req = False
+
+    # ----------------------------------------------------------------- mode changes (between ticks)
+    def _enter(self, mode: Mode, t: float) -> None:
+        if mode == self.mode:
+            return
+        if self.mode == Mode.RUNNING:
+            self.core.stop()
+        if mode == Mode.RUNNING:
+            self.core.start()
+        elif mode == Mode.HOMING:
+            self._home_phase = _HOME_TARE
+            self._tare_n = 0
+            self.core.tare_begin()
+        elif mode == Mode.STOPPING:
+            self._i_stop = self.cmd.i_set
+        self.mode = mode
+        self._mode_t = t
+        self.box.q[I.MODE] = int(mode)
+
+    def _fault(self, code: int, reason: str, t: float) -> None:
+        """Latch FAULT with its reason (formatting happens only here, when something is wrong)."""
+        if self.mode == Mode.FAULT:
+            return
+        self.box.q[I.FAULT] = code
+        self.box.set_fault_reason(reason)
+        self._enter(Mode.FAULT, t)
+
+    def _handle_command(self, t: float) -> None:
+        seq, verb, payload = self.box.take()
+        self._cmd_seen = seq
+        try:
+            if verb == Verb.SET_PARAMS:
+                self.core.set_controller(msgspec.json.decode(payload, type=Controller))
+            elif verb == Verb.START:
+                self._enter(next_mode("start", self.mode), t)
+            elif verb == Verb.STOP:
+                self._enter(next_mode("stop", self.mode), t)
+            elif verb == Verb.HOME:
+                self._enter(next_mode("home", self.mode), t)
+            elif verb == Verb.RESET:
+                target = next_mode("reset", self.mode)
+                self.core.clear_fault()
+                self.box.q[I.FAULT] = 0
+                self.box.set_fault_reason("")
+                self._enter(target, t)
+            else:
+                self.box.answer(seq, 2, f"unknown verb {verb}")
+                return
+        except TransitionError as exc:
+            self.box.answer(seq, 1, str(exc))
+            return
+        except (msgspec.ValidationError, msgspec.DecodeError) as exc:
+            self.box.answer(seq, 1, f"bad parameters: {exc}")
+            return
+        self.box.answer(seq, 0, self.mode.name)
+
+    # ----------------------------------------------------------------- the tick
+    def tick(self, t_wake_ns: int, deadline_ns: int) -> None:
+        box_q = self.box.q
+        t = (t_wake_ns - self.t0_ns) * 1e-9
+        self.wake_us = (t_wake_ns - deadline_ns) * 1e-3
+        s = self.backend.read()
+        estop_req = box_q[I.ESTOP_REQ]
+        if estop_req != self._estop_seen:  # first thing: nothing else this tick may power the drive
+            self._estop_seen = estop_req
+            self._enter(Mode.ESTOP, t)
+            box_q[I.ESTOP_SEEN] = estop_req
+            box_q[I.ESTOP_TICK] = self.n
+            self._estop_applied = estop_req
+        if box_q[I.CMD_SEQ] != self._cmd_seen:
+            self._handle_command(t)
+        out = self.core.tick(s)
+        if out.fault and self.mode != Mode.ESTOP:
+            self._fault(out.fault, out.fault_reason, t)
+        mode = self.mode
+        cmd = self.cmd
+        if mode == Mode.RUNNING:
+            i_set = out.i_cmd
+        elif mode == Mode.STOPPING:
+            i_set = self._stopping(out, t)
+        elif mode == Mode.HOMING:
+            i_set = self._homing(s, out, t)
+        else:
+            i_set = 0.0
+        powered = self.mode in POWERED  # the homing/stopping steps may have changed the mode
+        if not powered or i_set != i_set:  # NaN can never reach the drive
+            i_set = 0.0
+        cmd.i_set = i_set
+        cmd.enable = powered
+        cmd.seq += 1
+        self.backend.write(cmd)
+        self.compute_us = (time.monotonic_ns() - t_wake_ns) * 1e-3
+        self.ring.publish(
+            (self.n, t, self.wake_us, self.compute_us, self.overruns, self.missed, int(self.mode), cmd.i_set,
+             cmd.enable, self._estop_applied) + self._get_sample(s) + self._get_out(out)
+        )
+        self.n += 1
+        box_q[I.TICK] = self.n
+        self.box.d[F.HEARTBEAT_T] = t
+
+    def _stopping(self, out: TickOutput, t: float) -> float:
+        """Ramp the current to zero, then wait for the leg to come to rest on the hip stop (→ READY)."""
+        lp = self.cfg.loop
+        dt_mode = t - self._mode_t
+        i0 = self._i_stop
+        ramp = abs(i0) / lp.stop_ramp
+        if dt_mode < ramp:
+            return i0 * (1.0 - dt_mode / ramp)
+        v_h = out.v_f + out.l_dot
+        if (abs(v_h) < lp.rest_speed and out.x_h < self.cfg.testbed.x_hs + 0.01) or dt_mode > ramp + lp.stop_timeout:
+            self._enter(Mode.READY, t)
+        return 0.0
+
+    def _homing(self, s, out: TickOutput, t: float) -> float:
+        """Tare with the drive off, then take up the cable slack with a small current (→ READY)."""
+        lp = self.cfg.loop
+        if self._home_phase == _HOME_TARE:
+            self.core.tare_add(s)
+            self._tare_n += 1
+            if self._tare_n >= self._tare_ticks:
+                self.core.tare_end()
+                self._home_phase = _HOME_SLACK
+            return 0.0
+        if out.f_dt >= lp.slack_force:
+            self._enter(Mode.READY, t)
+            return 0.0
+        if t - self._mode_t > lp.homing_timeout:
+            self._fault(FAULT_HOMING, f"homing: cable force stayed below {lp.slack_force:g} N for "
+                                      f"{lp.homing_timeout:g} s (cable detached or drive off?)", t)
+            return 0.0
+        return lp.slack_current
+
+    def _overrun(self, t: float) -> None:
+        self.overruns += 1
+        self.box.q[I.OVERRUNS] = self.overruns
+        times = self._overrun_times
+        times[self._ov_i] = t
+        self._ov_i = (self._ov_i + 1) % len(times)
+        oldest = times[self._ov_i]
+        if t - oldest <= self.cfg.loop.overrun_window:
+            self._fault(FAULT_OVERRUN, f"loop overran {len(times)} times within {self.cfg.loop.overrun_window:g} s", t)
+
+    # ----------------------------------------------------------------- the clock
+    def run(self, max_ticks: int | None = None, sleeper=None, spin_ns: int | None = None) -> None:
+        """Tick on absolute deadlines until the supervisor asks to exit (or max_ticks)."""
+        from hopperd.rt_setup import AbsoluteSleeper
+
+        sleeper = sleeper or AbsoluteSleeper()
+        spin_ns = int(self.cfg.loop.spin * 1e9) if spin_ns is None else spin_ns
+        period = self.period_ns
+        clock = time.monotonic_ns
+        box_q = self.box.q
+        gc.collect()
+        gc.freeze()
+        gc.disable()
+        self.t0_ns = clock()
+        self.box.d[F.START_T] = self.t0_ns * 1e-9
+        deadline = self.t0_ns + period
+        try:
+            while not box_q[I.EXIT_REQ] and (max_ticks is None or self.n < max_ticks):
+                if spin_ns:
+                    sleeper.sleep_until_ns(deadline - spin_ns)
+                    while clock() < deadline:
+                        pass
+                else:
+                    sleeper.sleep_until_ns(deadline)
+                now = clock()
+                self.tick(now, deadline)
+                deadline += period
+                now = clock()
+                if now >= deadline + period:  # the next tick would start after its successor's deadline:
+                    skipped = (now - deadline) // period  # skip to the next deadline, no catch-up burst
+                    deadline += skipped * period
+                    self.missed += skipped
+                    box_q[I.MISSED] = self.missed
+                    self._overrun((now - self.t0_ns) * 1e-9)
+        finally:
+            self.safe_off()
+            gc.enable()
+
+    def safe_off(self) -> None:
+        """Zero current and disable the drive (used on every way out of the loop)."""
+        self.cmd.i_set = 0.0
+        self.cmd.enable = False
+        self.cmd.seq += 1
+        try:
+            self.backend.write(self.cmd)
+        except Exception:  # noqa: BLE001 - the device watchdog is the last line if even this fails
+            pass
+
+
+def make_backend(cfg: Config, spec: dict) -> Backend:
+    """The configured backend, built inside the RT process."""
+    kind = spec["kind"]
+    if kind == "sim_link":
+        from sim_backend.device import SimLinkBackend
+
+        return SimLinkBackend(spec["name"])
+    if kind == "sim":
+        from sim_backend.backend import SimBackend
+
+        return SimBackend(cfg)
+    raise ValueError(f"hal.backend {kind!r} is not available in this build")
+
+
+def process_main(cfg_dict: dict, backend_spec: dict, box_name: str, ring_name: str) -> None:
+    """Entry of the RT process: real-time set-up (reported), backend, loop; motor off on every way out."""
+    import sys
+
+    from hopperd import config as cfgmod
+    from hopperd.rt_setup import setup_realtime
+
+    cfg = cfgmod.from_dict(cfg_dict, "rt")
+    box = Mailbox(box_name)
+    ring = TickRing(ring_name, ROW_COLUMNS)
+    granted, report = setup_realtime(cfg.loop.rt_priority, cfg.loop.cpu, cfg.loop.lock_memory)
+    box.q[I.GRANTED] = granted
+    box.q[I.PID] = __import__("os").getpid()
+    print("hopperd rt: " + "; ".join(report), file=sys.stderr, flush=True)
+    backend = make_backend(cfg, backend_spec)
+    backend.open()
+    loop = RtLoop(cfg, backend, box, ring)
+    box.q[I.MODE] = int(Mode.IDLE)
+    try:
+        loop.run()
+    finally:
+        loop.safe_off()
+        backend.close()

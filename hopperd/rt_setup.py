@@ -1,0 +1,93 @@
+"""Real-time process set-up and the absolute-deadline sleep: timer slack, SCHED_FIFO, mlockall, affinity.
+
+Each request is tried and its outcome reported; none is required (a laptop without root
+still runs, and says plainly what it did not get).
+"""
+
+from __future__ import annotations
+
+import ctypes
+import ctypes.util
+import os
+import time
+
+GRANT_TIMERSLACK = 1
+GRANT_FIFO = 2
+GRANT_MLOCK = 4
+GRANT_AFFINITY = 8
+GRANT_NAMES = {GRANT_TIMERSLACK: "timer_slack_1ns", GRANT_FIFO: "sched_fifo", GRANT_MLOCK: "mlockall",
+               GRANT_AFFINITY: "cpu_affinity"}
+
+_PR_SET_TIMERSLACK = 29
+_MCL_CURRENT, _MCL_FUTURE = 1, 2
+_TIMER_ABSTIME = 1
+
+_libc = ctypes.CDLL(ctypes.util.find_library("c") or "libc.so.6", use_errno=True)
+
+
+class _Timespec(ctypes.Structure):
+    _fields_ = [("tv_sec", ctypes.c_long), ("tv_nsec", ctypes.c_long)]
+
+
+_clock_nanosleep = _libc.clock_nanosleep
+_clock_nanosleep.argtypes = [ctypes.c_int, ctypes.c_int, ctypes.POINTER(_Timespec), ctypes.c_void_p]
+_clock_nanosleep.restype = ctypes.c_int
+
+
+class AbsoluteSleeper:
+    """clock_nanosleep(CLOCK_MONOTONIC, TIMER_ABSTIME) on a preallocated timespec (no allocation per call)."""
+
+    __slots__ = ("_ts", "_ref", "_clock")
+
+    def __init__(self) -> None:
+        self._ts = _Timespec()
+        self._ref = ctypes.byref(self._ts)
+        self._clock = time.CLOCK_MONOTONIC
+
+    def sleep_until_ns(self, t_ns: int) -> None:
+        self._ts.tv_sec = t_ns // 1_000_000_000
+        self._ts.tv_nsec = t_ns % 1_000_000_000
+        _clock_nanosleep(self._clock, _TIMER_ABSTIME, self._ref, None)
+
+
+def setup_realtime(priority: int, cpu: int, lock_memory: bool) -> tuple[int, list[str]]:
+    """Ask for each real-time feature; return (granted bit mask, one line per feature saying what happened)."""
+    granted, report = 0, []
+    if _libc.prctl(_PR_SET_TIMERSLACK, 1, 0, 0, 0) == 0:
+        granted |= GRANT_TIMERSLACK
+        report.append("timer slack 1 ns: granted")
+    else:
+        report.append(f"timer slack 1 ns: refused ({os.strerror(ctypes.get_errno())})")
+    if cpu >= 0:
+        try:
+            if cpu not in os.sched_getaffinity(0):
+                raise OSError(f"cpu {cpu} is not available to this process")
+            os.sched_setaffinity(0, {cpu})
+            granted |= GRANT_AFFINITY
+            report.append(f"cpu affinity {cpu}: granted")
+        except OSError as exc:
+            report.append(f"cpu affinity {cpu}: refused ({exc})")
+    else:
+        report.append("cpu affinity: not requested")
+    if priority > 0:
+        try:
+            os.sched_setscheduler(0, os.SCHED_FIFO, os.sched_param(priority))
+            granted |= GRANT_FIFO
+            report.append(f"SCHED_FIFO priority {priority}: granted")
+        except OSError as exc:
+            report.append(f"SCHED_FIFO priority {priority}: refused ({exc.strerror}); running SCHED_OTHER")
+    else:
+        report.append("SCHED_FIFO: not requested")
+    if lock_memory:
+        if _libc.mlockall(_MCL_CURRENT | _MCL_FUTURE) == 0:
+            granted |= GRANT_MLOCK
+            report.append("mlockall: granted")
+        else:
+            report.append(f"mlockall: refused ({os.strerror(ctypes.get_errno())})")
+    else:
+        report.append("mlockall: not requested")
+    return granted, report
+
+
+def granted_dict(mask: int) -> dict[str, bool]:
+    return {name: bool(mask & bit) for bit, name in GRANT_NAMES.items()}

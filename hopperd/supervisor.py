@@ -1,0 +1,499 @@
+"""The supervisor: owns the lifecycle and the control API, spawns and watches the RT loop (and recorder).
+
+Never on the 1 kHz path. It validates operator requests, hands them to the loop through the
+mailbox, watches the loop's heartbeat (loss → drive disabled through the device's own path,
+FAULT, report), streams decimated telemetry and keeps the event log.
+"""
+
+from __future__ import annotations
+
+import asyncio
+import collections
+import json
+import multiprocessing as mp
+import os
+import socket
+import struct
+import sys
+import time
+from typing import Any, Callable
+
+import msgspec
+
+from hopperd import config as cfgmod
+from hopperd.lifecycle import LATCHED, Mode, TransitionError, next_mode
+from hopperd.mailbox import I, Mailbox, Verb
+from hopperd.ring import TickRing
+from hopperd.rt_loop import ROW_COLUMNS
+
+# Telemetry fields streamed to subscribers (a subset of the row; the recorder gets all of it).
+TELEMETRY_FIELDS = (
+    "tick", "t", "mode", "x_h", "x_f", "phi", "psi", "l", "v_f", "f_grf", "f_dt", "i_cmd", "i_meas", "i_set",
+    "phase", "k_v", "tau", "f_des", "i_ff", "i_comp", "i_pid", "i_limit", "i2t", "stall_count", "f_err_int",
+    "fault", "wake_us", "compute_us", "overruns", "missed", "on_ground", "at_knee_stop", "est_valid",
+)
+_COL = {name: i for i, name in enumerate(ROW_COLUMNS)}
+_TEL_IDX = [(n, _COL[n]) for n in TELEMETRY_FIELDS if n in _COL]
+_INT_FIELDS = {"tick", "mode", "phase", "stall_count", "fault", "overruns", "missed"}
+_BOOL_FIELDS = {"on_ground", "at_knee_stop", "est_valid"}
+
+FAULT_RT_LOST = 2001
+
+
+class ApiError(Exception):
+    def __init__(self, code: str, message: str):
+        super().__init__(message)
+        self.code, self.message = code, message
+
+
+def _spawn_rt(cfg_dict: dict, backend_spec: dict, box_name: str, ring_name: str) -> None:
+    """Entry point of the RT loop process."""
+    from hopperd.rt_loop import process_main
+
+    process_main(cfg_dict, backend_spec, box_name, ring_name)
+
+
+class Supervisor:
+    def __init__(self, cfg: cfgmod.Config, *, single_process: bool = False, log: Callable[[str], None] | None = None):
+        self.cfg = cfg
+        self.single_process = single_process
+        self.log = log or (lambda line: print(line, file=sys.stderr, flush=True))
+        self.box = Mailbox(create=True)
+        self.ring = TickRing(None, ROW_COLUMNS, capacity=16384, create=True)
+        self.events: collections.deque = collections.deque(maxlen=500)
+        self.subscribers: set[asyncio.Queue] = set()
+        self.event_hooks: list[Callable[[dict], None]] = []  # the recorder attaches here
+        self.device = None
+        self.rt_proc: mp.Process | None = None
+        self.rt_thread = None
+        self.mode = Mode.IDLE  # last mode seen from the loop (or FAULT set here when the loop is lost)
+        self.fault_code = 0
+        self.fault_reason = ""
+        self.rt_report: list[str] = []
+        self._fault_seq = 0
+        self._lock = asyncio.Lock()
+        self._server: asyncio.base_events.Server | None = None
+        self._tasks: list[asyncio.Task] = []
+        self._stopping = False
+        self.estop_requests: list[tuple[int, float]] = []  # (request counter, monotonic time it was seen)
+        self.recorder = None  # set by the logs issue's recorder hook
+
+    # ----------------------------------------------------------------- events
+    def event(self, kind: str, message: str, **extra: Any) -> None:
+        ev = {"t_wall": time.time(), "t": time.monotonic(), "kind": kind, "message": message, **extra}
+        self.events.append(ev)
+        self.log(f"hopperd: {kind}: {message}")
+        for hook in self.event_hooks:
+            hook(ev)
+        for q in list(self.subscribers):
+            _offer(q, {"event": ev})
+
+    # ----------------------------------------------------------------- processes
+    def _backend_spec(self) -> dict:
+        if self.cfg.hal.backend == "sim":
+            return {"kind": "sim_link", "name": self.device.name}
+        return {"kind": self.cfg.hal.backend}
+
+    def start_device(self) -> None:
+        """The simulated test bed runs in its own process, like the real hardware."""
+        if self.cfg.hal.backend == "sim":
+            from sim_backend.device import SimDevice
+
+            self.device = SimDevice(self.cfg)
+            self.device.start()
+
+    def start_rt(self) -> None:
+        self.box.q[I.EXIT_REQ] = 0
+        self.box.q[I.TICK] = 0
+        spec = self._backend_spec()
+        cfg_dict = cfgmod.to_dict(self.cfg)
+        if self.single_process:
+            import threading
+
+            self.rt_thread = threading.Thread(
+                target=_spawn_rt, args=(cfg_dict, spec, self.box.name, self.ring.name), daemon=True
+            )
+            self.rt_thread.start()
+        else:
+            ctx = mp.get_context("spawn")
+            self.rt_proc = ctx.Process(target=_spawn_rt, args=(cfg_dict, spec, self.box.name, self.ring.name),
+                                       name="hopperd-rt", daemon=True)
+            self.rt_proc.start()
+
+    def rt_alive(self) -> bool:
+        if self.rt_proc is not None:
+            return self.rt_proc.is_alive()
+        return self.rt_thread is not None and self.rt_thread.is_alive()
+
+    async def wait_rt_up(self, timeout: float = 30.0) -> None:
+        t_end = time.monotonic() + timeout
+        while self.box.q[I.TICK] < 10:
+            if not self.rt_alive():
+                raise RuntimeError(f"RT loop process exited during start-up (exit code {self.rt_proc.exitcode})")
+            if time.monotonic() > t_end:
+                raise RuntimeError("RT loop did not start ticking")
+            await asyncio.sleep(0.01)
+        self.mode = Mode(self.box.q[I.MODE])
+
+    def _rt_lost(self, why: str) -> None:
+        """Layer 3: the loop is gone or frozen. Disable the drive through the device's own path, FAULT."""
+        if self.device is not None:
+            self.device.disable()
+        self.mode = Mode.FAULT
+        self.fault_code = FAULT_RT_LOST
+        self.fault_reason = why
+        self.event("fault", why, code=FAULT_RT_LOST)
+
+    async def _watch(self) -> None:
+        """Heartbeat and mode watch, every 2 ms."""
+        last_tick, last_change = -1, time.monotonic()
+        timeout = self.cfg.loop.heartbeat_timeout
+        while True:
+            await asyncio.sleep(0.002)
+            if self.fault_code == FAULT_RT_LOST:
+                continue
+            now = time.monotonic()
+            tick = self.box.q[I.TICK]
+            if tick != last_tick:
+                last_tick, last_change = tick, now
+            alive = self.rt_alive()
+            if not alive or now - last_change > timeout:
+                if alive and self.rt_proc is not None:
+                    why = f"RT loop heartbeat lost (no tick for {1e3 * (now - last_change):.0f} ms)"
+                else:
+                    code = self.rt_proc.exitcode if self.rt_proc is not None else None
+                    why = f"RT loop process died (exit code {code})" if code is None or code >= 0 else \
+                        f"RT loop process killed by signal {-code}"
+                self._rt_lost(why)
+                continue
+            self._sync_mode()
+
+    def _sync_mode(self) -> None:
+        mode = Mode(self.box.q[I.MODE])
+        fseq = self.box.q[I.FAULT_SEQ]
+        if fseq != self._fault_seq:
+            self._fault_seq = fseq
+            self.fault_reason = self.box.fault_reason()
+            self.fault_code = self.box.q[I.FAULT]
+        if mode != self.mode:
+            old, self.mode = self.mode, mode
+            if mode == Mode.FAULT:
+                self.event("fault", self.fault_reason or "fault", code=self.fault_code, previous=old.name)
+            else:
+                self.event("transition", f"{old.name} -> {mode.name}", previous=old.name, mode=mode.name)
+
+    async def _telemetry(self) -> None:
+        period = 1.0 / self.cfg.api.telemetry_hz
+        while True:
+            await asyncio.sleep(period)
+            if not self.subscribers:
+                continue
+            row = self.ring.latest()
+            if row is None:
+                continue
+            msg = {"telemetry": telemetry_of(row), "mode": self.mode.name, "fault_reason": self.fault_reason,
+                   "stale": self.fault_code == FAULT_RT_LOST}
+            for q in list(self.subscribers):
+                _offer(q, msg)
+
+    # ----------------------------------------------------------------- requests
+    async def _loop_request(self, verb: Verb, payload: bytes = b"", timeout: float = 1.0) -> str:
+        if self.fault_code == FAULT_RT_LOST and verb != Verb.RESET:
+            raise ApiError("rt_lost", f"the RT loop is gone ({self.fault_reason}); reset restarts it")
+        async with self._lock:
+            seq = self.box.post(verb, payload)
+            t_end = time.monotonic() + timeout
+            while not self.box.answered(seq):
+                if time.monotonic() > t_end:
+                    raise ApiError("timeout", f"the RT loop did not answer {verb.name.lower()} within {timeout} s")
+                await asyncio.sleep(0.0005)
+            code, message = self.box.result()
+        if code:
+            raise ApiError("invalid_state" if code == 1 else "internal", message)
+        self._sync_mode()
+        return message
+
+    def estop(self, source: str) -> None:
+        """Request the e-stop; the loop applies it in the next tick. Always accepted."""
+        self.box.request_estop()
+        self.estop_requests.append((self.box.q[I.ESTOP_REQ], time.monotonic()))
+        if self.device is not None and self.fault_code == FAULT_RT_LOST:
+            self.device.disable()
+        self.event("operator", f"estop ({source})")
+
+    async def reset(self) -> str:
+        if self.fault_code == FAULT_RT_LOST:
+            self.fault_code, self.fault_reason = 0, ""
+            if self.rt_proc is not None:
+                self.rt_proc.join(timeout=1.0)
+            self.box.q[I.MODE] = int(Mode.IDLE)
+            self.box.q[I.FAULT] = 0
+            self.start_rt()
+            await self.wait_rt_up()
+            self.mode = Mode.IDLE
+            self.event("transition", "FAULT -> IDLE (RT loop restarted)", mode="IDLE")
+            return "IDLE"
+        return await self._loop_request(Verb.RESET)
+
+    async def set_params(self, params: dict) -> dict:
+        if not isinstance(params, dict) or not params:
+            raise ApiError("bad_request", 'set needs "params": {"controller.KEY": value, ...}')
+        for key in params:
+            if not isinstance(key, str) or not key.startswith("controller."):
+                raise ApiError("bad_param", f"{key}: only controller.* parameters can be set while the daemon runs")
+        try:
+            new = cfgmod.replace(self.cfg, params)
+        except cfgmod.ConfigError as exc:
+            raise ApiError("invalid_param", "; ".join(exc.problems)) from None
+        await self._loop_request(Verb.SET_PARAMS, msgspec.json.encode(new.controller))
+        old = self.cfg
+        self.cfg = new
+        changed = {k: {"old": _dotted(old, k), "new": _dotted(new, k)} for k in params}
+        self.event("params", ", ".join(f"{k}: {v['old']} -> {v['new']}" for k, v in changed.items()), changed=changed)
+        return changed
+
+    def status(self) -> dict:
+        row = self.ring.latest()
+        from hopperd.rt_setup import granted_dict
+
+        return {
+            "mode": self.mode.name,
+            "fault_code": self.fault_code,
+            "fault_reason": self.fault_reason,
+            "tick": int(self.box.q[I.TICK]),
+            "overruns": int(self.box.q[I.OVERRUNS]),
+            "missed": int(self.box.q[I.MISSED]),
+            "realtime": granted_dict(self.box.q[I.GRANTED]),
+            "rt_alive": self.rt_alive(),
+            "backend": self.cfg.hal.backend,
+            "recording": self.recorder.status() if self.recorder is not None else {"active": False},
+            "telemetry": telemetry_of(row) if row is not None else None,
+        }
+
+    async def dispatch(self, req: Any) -> dict:
+        """One API request (already parsed JSON) → the response object."""
+        if not isinstance(req, dict):
+            raise ApiError("bad_request", "a request is a JSON object like {\"cmd\": \"status\"}")
+        cmd = req.get("cmd")
+        if not isinstance(cmd, str):
+            raise ApiError("bad_request", 'missing "cmd" (a string): status, start, stop, estop, reset, home, set, '
+                                          "record, config, events, subscribe")
+        if cmd == "estop":
+            self.estop("api")
+            return {"mode": "ESTOP"}
+        if cmd == "status":
+            return self.status()
+        if cmd in ("start", "stop", "home"):
+            if self.fault_code == FAULT_RT_LOST:
+                raise ApiError("invalid_state", f"cannot {cmd} in FAULT: {self.fault_reason}; reset first")
+            try:
+                next_mode(cmd, self.mode)  # refuse early with the same message the loop would give
+            except TransitionError as exc:
+                raise ApiError("invalid_state", str(exc)) from None
+            self.event("operator", cmd)
+            verb = {"start": Verb.START, "stop": Verb.STOP, "home": Verb.HOME}[cmd]
+            return {"mode": await self._loop_request(verb)}
+        if cmd == "reset":
+            if self.mode not in LATCHED:
+                raise ApiError("invalid_state", f"cannot reset in {self.mode.name}: nothing to reset")
+            self.event("operator", "reset")
+            return {"mode": await self.reset()}
+        if cmd == "set":
+            return {"changed": await self.set_params(req.get("params"))}
+        if cmd == "config":
+            return {"config": cfgmod.to_dict(self.cfg)}
+        if cmd == "events":
+            return {"events": list(self.events)}
+        if cmd == "record":
+            return await self.record(req)
+        raise ApiError("unknown_command", f"unknown cmd {cmd!r}")
+
+    async def record(self, req: dict) -> dict:
+        if self.recorder is None:
+            raise ApiError("unavailable", "no recorder in this daemon")
+        action = req.get("action")
+        if action not in ("start", "stop"):
+            raise ApiError("bad_request", 'record needs "action": "start" or "stop"')
+        note = req.get("note", "")
+        if not isinstance(note, str):
+            raise ApiError("bad_request", '"note" must be a string')
+        result = self.recorder.start(note) if action == "start" else self.recorder.stop()
+        self.event("operator", f"record {action}" + (f" ({note})" if note else ""))
+        return result
+
+    # ----------------------------------------------------------------- socket server
+    async def serve(self) -> None:
+        path = self.cfg.api.socket_path
+        os.makedirs(os.path.dirname(os.path.abspath(path)), exist_ok=True)
+        if os.path.exists(path):
+            os.unlink(path)
+        self._server = await asyncio.start_unix_server(self._client, path=path, limit=self.cfg.api.max_line)
+        gid = -1
+        if self.cfg.api.socket_group:
+            import grp
+
+            gid = grp.getgrnam(self.cfg.api.socket_group).gr_gid
+            os.chown(path, -1, gid)
+        os.chmod(path, 0o660)
+        self._sock_gid = gid if gid >= 0 else os.getgid()
+
+    def _peer_allowed(self, writer: asyncio.StreamWriter) -> tuple[bool, str]:
+        sock = writer.get_extra_info("socket")
+        creds = sock.getsockopt(socket.SOL_SOCKET, socket.SO_PEERCRED, struct.calcsize("3i"))
+        pid, uid, gid = struct.unpack("3i", creds)
+        api = self.cfg.api
+        if uid == 0 or uid == os.getuid() or uid in api.allowed_uids:
+            return True, ""
+        if gid == self._sock_gid or gid in api.allowed_gids:
+            return True, ""
+        return False, f"peer uid {uid} gid {gid} (pid {pid}) is not allowed"
+
+    async def _client(self, reader: asyncio.StreamReader, writer: asyncio.StreamWriter) -> None:
+        ok, why = self._peer_allowed(writer)
+        try:
+            if not ok:
+                writer.write(_err("forbidden", why))
+                await writer.drain()
+                return
+            while True:
+                try:
+                    line = await reader.readuntil(b"\n")
+                except asyncio.LimitOverrunError as exc:
+                    # Too long: drop it through its newline without buffering it, answer once.
+                    await _discard_line(reader, exc.consumed)
+                    writer.write(_err("line_too_long", f"request longer than {self.cfg.api.max_line} bytes"))
+                    await writer.drain()
+                    continue
+                except asyncio.IncompleteReadError as exc:
+                    if exc.partial.strip():
+                        writer.write(_err("incomplete", "connection closed before the end of the request line"))
+                        await writer.drain()
+                    return
+                await self._handle_line(line, writer)
+        except (ConnectionError, BrokenPipeError):
+            return
+        finally:
+            writer.close()
+
+    async def _handle_line(self, line: bytes, writer: asyncio.StreamWriter) -> None:
+        if not line.strip():
+            return
+        try:
+            req = json.loads(line)
+        except (json.JSONDecodeError, UnicodeDecodeError) as exc:
+            writer.write(_err("bad_json", f"not JSON: {exc}"))
+            await writer.drain()
+            return
+        rid = req.get("id") if isinstance(req, dict) else None
+        if isinstance(req, dict) and req.get("cmd") == "subscribe":
+            await self._subscribe(writer, rid)
+            return
+        try:
+            result = await self.dispatch(req)
+            resp = {"ok": True, **result}
+        except ApiError as exc:
+            resp = {"ok": False, "error": {"code": exc.code, "message": exc.message}}
+        except Exception as exc:  # noqa: BLE001 - a bug must answer, not kill the server
+            resp = {"ok": False, "error": {"code": "internal", "message": f"{type(exc).__name__}: {exc}"}}
+        if rid is not None:
+            resp["id"] = rid
+        writer.write(json.dumps(resp, default=_json_default).encode() + b"\n")
+        await writer.drain()
+
+    async def _subscribe(self, writer: asyncio.StreamWriter, rid) -> None:
+        """Stream telemetry and events on this connection until the peer goes away."""
+        q: asyncio.Queue = asyncio.Queue(maxsize=256)
+        self.subscribers.add(q)
+        try:
+            writer.write(json.dumps({"ok": True, "subscribed": True, "id": rid}).encode() + b"\n")
+            while True:
+                msg = await q.get()
+                writer.write(json.dumps(msg, default=_json_default).encode() + b"\n")
+                await writer.drain()
+        finally:
+            self.subscribers.discard(q)
+
+    # ----------------------------------------------------------------- whole life
+    async def start(self) -> None:
+        self.start_device()
+        self.start_rt()
+        await self.wait_rt_up()
+        self.rt_report = []
+        self._tasks = [asyncio.create_task(self._watch()), asyncio.create_task(self._telemetry())]
+        await self.serve()
+        self.event("daemon", f"up: backend {self.cfg.hal.backend}, socket {self.cfg.api.socket_path}")
+
+    async def shutdown(self) -> None:
+        """Motor off, loop ended, processes reaped, shared memory released."""
+        if self._stopping:
+            return
+        self._stopping = True
+        self.box.request_estop()
+        await asyncio.sleep(0.01)
+        self.box.q[I.EXIT_REQ] = 1
+        if self._server is not None:
+            self._server.close()
+            try:
+                os.unlink(self.cfg.api.socket_path)
+            except FileNotFoundError:
+                pass
+        for t in self._tasks:
+            t.cancel()
+        if self.rt_proc is not None:
+            self.rt_proc.join(timeout=2.0)
+            if self.rt_proc.is_alive():
+                self.rt_proc.kill()
+                self.rt_proc.join(timeout=1.0)
+        if self.rt_thread is not None:
+            self.rt_thread.join(timeout=2.0)
+        if self.recorder is not None:
+            self.recorder.close()
+        if self.device is not None:
+            self.device.stop()
+        self.ring.close()
+        self.box.close()
+
+
+def telemetry_of(row) -> dict:
+    out = {}
+    for name, i in _TEL_IDX:
+        v = float(row[i])
+        out[name] = int(v) if name in _INT_FIELDS else bool(v) if name in _BOOL_FIELDS else v
+    return out
+
+
+def _dotted(cfg, key: str):
+    obj = cfg
+    for part in key.split("."):
+        obj = getattr(obj, part)
+    return msgspec.to_builtins(obj)
+
+
+def _offer(q: asyncio.Queue, msg: dict) -> None:
+    """A slow subscriber loses its oldest messages, never slows anyone else."""
+    if q.full():
+        try:
+            q.get_nowait()
+        except asyncio.QueueEmpty:
+            pass
+    q.put_nowait(msg)
+
+
+async def _discard_line(reader: asyncio.StreamReader, consumed: int) -> None:
+    await reader.readexactly(consumed)
+    while True:
+        try:
+            await reader.readuntil(b"\n")
+            return
+        except asyncio.LimitOverrunError as exc:
+            await reader.readexactly(exc.consumed)
+
+
+def _err(code: str, message: str) -> bytes:
+    return json.dumps({"ok": False, "error": {"code": code, "message": message}}).encode() + b"\n"
+
+
+def _json_default(o):
+    if hasattr(o, "item"):
+        return o.item()
+    raise TypeError(type(o).__name__)
