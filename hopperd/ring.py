@@ -60,6 +60,11 @@ class TickRing:
 
     # ---------------------------------------------------------------- readers
     @property
+    def next_seq(self) -> int:
+        """Sequence number the next published row gets (writer side)."""
+        return self._written
+
+    @property
     def written(self) -> int:
         return self._count[0]
 

@@ -28,10 +28,20 @@ from hopperd.ring import TickRing
 FAULT_OVERRUN = 1001
 FAULT_HOMING = 1002
 
-_LOOP_COLUMNS = ("tick", "t", "wake_us", "compute_us", "overruns", "missed", "mode", "i_set", "enable", "estop")
+_LOOP_COLUMNS = ("seq", "tick", "t", "wake_us", "compute_us", "overruns", "missed", "mode", "i_set", "enable", "estop")
 _SAMPLE_COLUMNS = tuple(n for n in Sample.__slots__)
-_OUT_COLUMNS = tuple(n for n in TickOutput.__slots__ if n != "fault_reason")
+_OUT_COLUMNS = tuple(n for n in TickOutput.__slots__ if n not in ("fault_reason", "seq", "t_dev"))  # seq/t_dev: raw_*
 ROW_COLUMNS = _LOOP_COLUMNS + tuple(f"raw_{n}" for n in _SAMPLE_COLUMNS) + _OUT_COLUMNS
+
+
+def _kind(v) -> str:
+    return "bool" if isinstance(v, bool) else "int" if isinstance(v, int) else "float"
+
+
+_LOOP_KINDS = ("int", "int", "float", "float", "float", "int", "int", "int", "float", "bool", "int")
+ROW_KINDS = (_LOOP_KINDS + tuple(_kind(getattr(Sample(), n)) for n in _SAMPLE_COLUMNS)
+             + tuple(_kind(getattr(TickOutput(), n)) for n in _OUT_COLUMNS))
+assert len(ROW_KINDS) == len(ROW_COLUMNS)
 
 _HOME_TARE, _HOME_SLACK = 0, 1
 
@@ -163,7 +173,7 @@ class RtLoop:
         self.backend.write(cmd)
         self.compute_us = (time.monotonic_ns() - t_wake_ns) * 1e-3
         self.ring.publish(
-            (self.n, t, self.wake_us, self.compute_us, self.overruns, self.missed, int(self.mode), cmd.i_set,
+            (self.ring.next_seq, self.n, t, self.wake_us, self.compute_us, self.overruns, self.missed, int(self.mode), cmd.i_set,
              cmd.enable, self._estop_applied) + self._get_sample(s) + self._get_out(out)
         )
         self.n += 1

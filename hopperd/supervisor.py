@@ -54,7 +54,8 @@ def _spawn_rt(cfg_dict: dict, backend_spec: dict, box_name: str, ring_name: str)
 
 
 class Supervisor:
-    def __init__(self, cfg: cfgmod.Config, *, single_process: bool = False, log: Callable[[str], None] | None = None):
+    def __init__(self, cfg: cfgmod.Config, *, single_process: bool = False, log: Callable[[str], None] | None = None,
+                 recorder_slow_s: float = 0.0):
         self.cfg = cfg
         self.single_process = single_process
         self.log = log or (lambda line: print(line, file=sys.stderr, flush=True))
@@ -75,14 +76,17 @@ class Supervisor:
         self._server: asyncio.base_events.Server | None = None
         self._tasks: list[asyncio.Task] = []
         self._stopping = False
-        self.estop_requests: list[tuple[int, float]] = []  # (request counter, monotonic time it was seen)
-        self.recorder = None  # set by the logs issue's recorder hook
+        self.last_estop: dict | None = None  # the last e-stop request: counter, loop tick when it was seen
+        self.recorder = None  # hopperd.recording.RecorderHandle when recording is enabled
+        self.recorder_slow_s = recorder_slow_s  # test hook: an artificially slow recorder
 
     # ----------------------------------------------------------------- events
     def event(self, kind: str, message: str, **extra: Any) -> None:
         ev = {"t_wall": time.time(), "t": time.monotonic(), "kind": kind, "message": message, **extra}
         self.events.append(ev)
         self.log(f"hopperd: {kind}: {message}")
+        if self.recorder is not None:
+            self.recorder.event(ev)
         for hook in self.event_hooks:
             hook(ev)
         for q in list(self.subscribers):
@@ -119,6 +123,27 @@ class Supervisor:
             self.rt_proc = ctx.Process(target=_spawn_rt, args=(cfg_dict, spec, self.box.name, self.ring.name),
                                        name="hopperd-rt", daemon=True)
             self.rt_proc.start()
+
+    def start_recorder(self) -> None:
+        from hopperd.mailbox import F
+        from hopperd.recording import RecorderHandle
+
+        self.recorder = RecorderHandle(self.cfg, self.ring.name, self.box.d[F.START_T], slow_s=self.recorder_slow_s)
+        self.recorder.params(time.monotonic(), self.cfg.controller)
+
+    async def _watch_recorder(self) -> None:
+        while True:
+            await asyncio.sleep(0.2)
+            rec = self.recorder
+            if rec is None:
+                continue
+            for kind, payload in rec.poll():
+                if kind in ("opened", "closed"):
+                    self.event("recording", f"{kind} {payload['path']}", path=payload["path"])
+            if not rec.alive() and not rec.dead_reported:
+                rec.dead_reported = True
+                self.event("recorder", f"recorder process died (exit code {rec.proc.exitcode}); the loop is unaffected; "
+                                       "'record start' starts a new one")
 
     def rt_alive(self) -> bool:
         if self.rt_proc is not None:
@@ -216,7 +241,8 @@ class Supervisor:
     def estop(self, source: str) -> None:
         """Request the e-stop; the loop applies it in the next tick. Always accepted."""
         self.box.request_estop()
-        self.estop_requests.append((self.box.q[I.ESTOP_REQ], time.monotonic()))
+        self.last_estop = {"request": int(self.box.q[I.ESTOP_REQ]), "request_tick": int(self.box.q[I.TICK]),
+                           "t": time.monotonic()}
         if self.device is not None and self.fault_code == FAULT_RT_LOST:
             self.device.disable()
         self.event("operator", f"estop ({source})")
@@ -230,6 +256,10 @@ class Supervisor:
             self.box.q[I.FAULT] = 0
             self.start_rt()
             await self.wait_rt_up()
+            if self.recorder is not None:
+                from hopperd.mailbox import F
+
+                self.recorder.send("t0", {"t0": self.box.d[F.START_T]})
             self.mode = Mode.IDLE
             self.event("transition", "FAULT -> IDLE (RT loop restarted)", mode="IDLE")
             return "IDLE"
@@ -248,6 +278,8 @@ class Supervisor:
         await self._loop_request(Verb.SET_PARAMS, msgspec.json.encode(new.controller))
         old = self.cfg
         self.cfg = new
+        if self.recorder is not None:
+            self.recorder.params(time.monotonic(), new.controller)
         changed = {k: {"old": _dotted(old, k), "new": _dotted(new, k)} for k in params}
         self.event("params", ", ".join(f"{k}: {v['old']} -> {v['new']}" for k, v in changed.items()), changed=changed)
         return changed
@@ -264,11 +296,35 @@ class Supervisor:
             "overruns": int(self.box.q[I.OVERRUNS]),
             "missed": int(self.box.q[I.MISSED]),
             "realtime": granted_dict(self.box.q[I.GRANTED]),
+            "rt_pid": int(self.box.q[I.PID]),
+            "estop": self._estop_status(),
+            "device": self.device.truth() if self.device is not None else None,
             "rt_alive": self.rt_alive(),
             "backend": self.cfg.hal.backend,
-            "recording": self.recorder.status() if self.recorder is not None else {"active": False},
+            "recording": self.recorder.status() if self.recorder is not None else {"active": False, "alive": False},
             "telemetry": telemetry_of(row) if row is not None else None,
         }
+
+    def _estop_status(self) -> dict | None:
+        if self.last_estop is None:
+            return None
+        applied = self.box.q[I.ESTOP_SEEN] >= self.last_estop["request"]
+        return dict(self.last_estop, applied=bool(applied),
+                    applied_tick=int(self.box.q[I.ESTOP_TICK]) if applied else None)
+
+    def inject(self, req: dict) -> dict:
+        """Fault injection into the simulated test bed (refused on real hardware)."""
+        if self.device is None:
+            raise ApiError("unavailable", "fault injection needs the simulated test bed (hal.backend: sim)")
+        name, value = req.get("name"), req.get("value")
+        if not isinstance(name, str):
+            raise ApiError("bad_request", 'inject needs "name" (a string) and "value"')
+        try:
+            self.device.inject(name, value)
+        except (KeyError, ValueError, TypeError) as exc:
+            raise ApiError("bad_request", f"inject {name}: {exc}") from None
+        self.event("inject", f"{name} = {value!r}")
+        return {"injected": name}
 
     async def dispatch(self, req: Any) -> dict:
         """One API request (already parsed JSON) → the response object."""
@@ -306,12 +362,16 @@ class Supervisor:
             return {"events": list(self.events)}
         if cmd == "record":
             return await self.record(req)
+        if cmd == "inject":
+            return self.inject(req)
         raise ApiError("unknown_command", f"unknown cmd {cmd!r}")
 
     async def record(self, req: dict) -> dict:
-        if self.recorder is None:
-            raise ApiError("unavailable", "no recorder in this daemon")
         action = req.get("action")
+        if action == "start" and (self.recorder is None or not self.recorder.alive()):
+            self.start_recorder()
+        if self.recorder is None:
+            raise ApiError("unavailable", "recording is off in this daemon (recording.enabled: false)")
         if action not in ("start", "stop"):
             raise ApiError("bad_request", 'record needs "action": "start" or "stop"')
         note = req.get("note", "")
@@ -418,8 +478,10 @@ class Supervisor:
         self.start_device()
         self.start_rt()
         await self.wait_rt_up()
-        self.rt_report = []
-        self._tasks = [asyncio.create_task(self._watch()), asyncio.create_task(self._telemetry())]
+        if self.cfg.recording.enabled:
+            self.start_recorder()
+        self._tasks = [asyncio.create_task(self._watch()), asyncio.create_task(self._telemetry()),
+                       asyncio.create_task(self._watch_recorder())]
         await self.serve()
         self.event("daemon", f"up: backend {self.cfg.hal.backend}, socket {self.cfg.api.socket_path}")
 

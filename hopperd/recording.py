@@ -1,0 +1,97 @@
+"""The supervisor's side of the recorder: spawn the recorder process, feed it events and params, track it.
+
+The recorder may fall behind or die without touching the loop; the supervisor reports it
+and can start a new one.
+"""
+
+from __future__ import annotations
+
+import multiprocessing as mp
+import time
+
+import msgspec
+
+from hopperd import __version__
+from hopperd import config as cfgmod
+from hopperd.ring import TickRing
+from hopperd.rt_loop import ROW_COLUMNS, ROW_KINDS
+
+
+def _recorder_main(ring_name: str, rec: dict, metadata: dict, inbox, outbox, slow_s: float) -> None:
+    """Entry of the recorder process."""
+    import os
+
+    from logs.recorder import Recorder
+
+    try:
+        os.nice(5)  # below the loop and the supervisor
+    except OSError:
+        pass
+    ring = TickRing(ring_name, ROW_COLUMNS)
+    Recorder(ring, ROW_COLUMNS, ROW_KINDS, rec, metadata, inbox, outbox, slow_s=slow_s).run()
+
+
+class RecorderHandle:
+    def __init__(self, cfg: cfgmod.Config, ring_name: str, t0_mono: float, slow_s: float = 0.0):
+        import socket
+
+        ctx = mp.get_context("spawn")
+        self._to, their_in = ctx.Pipe()
+        their_out, self._from = ctx.Pipe()
+        rec = cfgmod.to_dict(cfg)["recording"]
+        metadata = {"version": __version__, "host": socket.gethostname(), "config_yaml": cfgmod.dump_yaml(cfg),
+                    "started": time.strftime("%Y-%m-%dT%H:%M:%S%z")}
+        self.proc = ctx.Process(target=_recorder_main, args=(ring_name, rec, metadata, their_in, their_out, slow_s),
+                                name="hopperd-recorder", daemon=True)
+        self.proc.start()
+        self._status = {"active": False, "path": "", "rows_written": 0, "rows_lost": 0, "files": []}
+        self.dead_reported = False
+        self.send("t0", {"t0": t0_mono})
+
+    def send(self, kind: str, payload: dict) -> bool:
+        try:
+            self._to.send((kind, payload))
+            return True
+        except (BrokenPipeError, OSError):
+            return False
+
+    def poll(self) -> list[tuple[str, dict]]:
+        """Messages from the recorder (status, opened, closed), without blocking."""
+        out = []
+        try:
+            while self._from.poll():
+                kind, payload = self._from.recv()
+                if kind == "status":
+                    self._status = payload
+                out.append((kind, payload))
+        except (EOFError, OSError):
+            pass
+        return out
+
+    def alive(self) -> bool:
+        return self.proc.is_alive()
+
+    def event(self, ev: dict) -> None:
+        self.send("event", ev)
+
+    def params(self, t: float, controller) -> None:
+        self.send("params", {"t": t, "controller": msgspec.to_builtins(controller)})
+
+    def start(self, note: str = "") -> dict:
+        self.send("start", {"note": note})
+        return {"recording": "starting", "note": note}
+
+    def stop(self) -> dict:
+        self.send("stop", {})
+        return {"recording": "stopping"}
+
+    def status(self) -> dict:
+        self.poll()
+        return dict(self._status, alive=self.alive())
+
+    def close(self, timeout: float = 10.0) -> None:
+        self.send("close", {})
+        self.proc.join(timeout)
+        if self.proc.is_alive():
+            self.proc.kill()
+            self.proc.join(1.0)

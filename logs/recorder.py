@@ -1,0 +1,268 @@
+"""The recorder: drains the tick ring into MCAP files (/state, /loop_stats, /events, /params), in its own process.
+
+It never blocks the loop: the ring overwrites when the recorder falls behind, and the
+recorder writes an event naming exactly which row sequence numbers it lost. It flushes a
+finished chunk at least once a second, so a killed recorder loses at most about a second.
+Runs are recorded automatically (a file opens when the leg is homed or started and closes
+once it has been idle for `linger` seconds) or on operator request (`record start|stop`).
+"""
+
+from __future__ import annotations
+
+import os
+import socket
+import time
+from datetime import datetime, timezone
+from pathlib import Path
+
+import numpy as np
+from mcap.writer import CompressionType, Writer
+
+from logs.schema import (EVENTS, LOOP_STATS, LOOP_STATS_FIELDS, EVENT_FIELDS, PARAMS, STATE, StateEncoder,
+                         object_schema, params_schema, state_schema)
+
+_COMPRESSION = {"zstd": CompressionType.ZSTD, "lz4": CompressionType.LZ4, "none": CompressionType.NONE}
+ACTIVE_MODES = {1, 3, 4}  # HOMING, RUNNING, STOPPING (lifecycle.Mode values; logs does not import hopperd)
+LINGER_S = 2.0
+FLUSH_S = 1.0
+
+
+class McapFile:
+    """One open recording file with its channels registered."""
+
+    def __init__(self, path: Path, rec: dict, columns, kinds, metadata: dict[str, str]):
+        self.path = path
+        self.stream = open(path, "wb")
+        self.writer = Writer(self.stream, chunk_size=int(rec["chunk_size"]), compression=_COMPRESSION[rec["compression"]])
+        self.writer.start(profile="", library=f"hopperd {metadata.get('version', '')}")
+        w = self.writer
+        s_state = w.register_schema("hopperd.State", "jsonschema", state_schema(columns, kinds))
+        s_stats = w.register_schema("hopperd.LoopStats", "jsonschema", object_schema("hopperd.LoopStats", LOOP_STATS_FIELDS))
+        s_ev = w.register_schema("hopperd.Event", "jsonschema", object_schema("hopperd.Event", EVENT_FIELDS))
+        s_par = w.register_schema("hopperd.Params", "jsonschema", params_schema())
+        self.ch = {
+            STATE: w.register_channel(STATE, "json", s_state),
+            LOOP_STATS: w.register_channel(LOOP_STATS, "json", s_stats),
+            EVENTS: w.register_channel(EVENTS, "json", s_ev),
+            PARAMS: w.register_channel(PARAMS, "json", s_par),
+        }
+        w.add_metadata("hopperd", metadata)
+        self.seq = {k: 0 for k in self.ch}
+        self.t_open = time.monotonic()
+        self.messages = 0
+
+    def add(self, topic: str, log_time_ns: int, data: bytes) -> None:
+        self.writer.add_message(self.ch[topic], log_time=log_time_ns, data=data, publish_time=log_time_ns,
+                                sequence=self.seq[topic])
+        self.seq[topic] += 1
+        self.messages += 1
+
+    def size(self) -> int:
+        return self.stream.tell()
+
+    def flush(self) -> None:
+        self.writer.flush()  # finishes the open chunk and writes it out
+        os.fsync(self.stream.fileno())
+
+    def close(self) -> None:
+        self.writer.finish()
+        self.stream.close()
+
+
+class Recorder:
+    """Drain loop; `inbox` is a multiprocessing connection carrying (kind, payload) from the supervisor."""
+
+    def __init__(self, ring, columns, kinds, rec: dict, metadata: dict[str, str], inbox=None, outbox=None,
+                 clock_offset: float | None = None, slow_s: float = 0.0):
+        self.ring = ring
+        self.columns, self.kinds = tuple(columns), tuple(kinds)
+        self.rec = rec
+        self.metadata = metadata
+        self.inbox, self.outbox = inbox, outbox
+        self.enc = StateEncoder(self.columns, self.kinds)
+        self.i_t = self.columns.index("t")
+        self.i_seq = self.columns.index("seq")
+        self.i_mode = self.columns.index("mode")
+        self.i_wake = self.columns.index("wake_us")
+        self.i_comp = self.columns.index("compute_us")
+        self.i_ovr = self.columns.index("overruns")
+        self.i_miss = self.columns.index("missed")
+        # wall time = monotonic time + offset (the loop's `t` is seconds since its start on CLOCK_MONOTONIC)
+        self.clock_offset = time.time() - time.monotonic() if clock_offset is None else clock_offset
+        self.t0_mono = 0.0
+        self.file: McapFile | None = None
+        self.files: list[str] = []
+        self.manual = False
+        self.idle_since: float | None = None
+        self.rows_written = 0
+        self.rows_lost = 0
+        self.lost_ranges: list[tuple[int, int]] = []
+        self.last_flush = time.monotonic()
+        self.stats_rows: list[np.ndarray] = []
+        self.stats_t = None
+        self.params: dict | None = None
+        self.slow_s = slow_s  # test hook: sleep per drain to simulate a recorder that falls behind
+        self.note = rec.get("note", "")
+        self.running = True
+
+    # ------------------------------------------------------------------ files
+    def _open(self) -> None:
+        directory = Path(self.rec["directory"])
+        directory.mkdir(parents=True, exist_ok=True)
+        stamp = datetime.now(timezone.utc).strftime("%Y%m%dT%H%M%S.%fZ")
+        path = directory / f"hopper_{stamp}.mcap"
+        meta = dict(self.metadata, note=self.note, start_time=datetime.now(timezone.utc).isoformat())
+        self.file = McapFile(path, self.rec, self.columns, self.kinds, meta)
+        self.files.append(str(path))
+        if self.params is not None:
+            self._write_params(self.params)
+        self._send("opened", {"path": str(path)})
+
+    def _close(self) -> None:
+        if self.file is not None:
+            self.file.close()
+            self._send("closed", {"path": str(self.file.path), "messages": self.file.messages})
+            self.file = None
+
+    def _split_due(self) -> bool:
+        f = self.file
+        return f is not None and (f.size() >= self.rec["split_size"] or time.monotonic() - f.t_open >= self.rec["split_duration"])
+
+    # ------------------------------------------------------------------ messages
+    def _send(self, kind: str, payload: dict) -> None:
+        if self.outbox is not None:
+            try:
+                self.outbox.send((kind, payload))
+            except (BrokenPipeError, OSError):
+                pass
+
+    def _wall_ns(self, t_mono: float) -> int:
+        return int((t_mono + self.clock_offset) * 1e9)
+
+    def _write_event(self, ev: dict) -> None:
+        if self.file is None:
+            return
+        msg = {k: ev.get(k, 0 if EVENT_FIELDS[k] != "string" else "") for k in EVENT_FIELDS}
+        msg["t"] = float(msg["t"])
+        msg["t_wall"] = float(msg["t_wall"])
+        import json
+
+        self.file.add(EVENTS, self._wall_ns(msg["t"]), json.dumps(msg).encode())
+
+    def _write_params(self, p: dict) -> None:
+        import json
+
+        self.params = p
+        if self.file is not None:
+            self.file.add(PARAMS, self._wall_ns(p["t"]), json.dumps(p).encode())
+
+    def _handle_inbox(self) -> None:
+        while self.inbox is not None and self.inbox.poll():
+            try:
+                kind, payload = self.inbox.recv()
+            except (EOFError, OSError):
+                self.running = False  # supervisor gone: finish the file and end
+                return
+            if kind == "event":
+                self._write_event(payload)
+            elif kind == "params":
+                self._write_params(payload)
+            elif kind == "start":
+                self.manual = True
+                self.note = payload.get("note", "") or self.note
+                if self.file is None:
+                    self._open()
+            elif kind == "stop":
+                self.manual = False
+                self._close()
+            elif kind == "t0":
+                self.t0_mono = payload["t0"]
+            elif kind == "close":
+                self.running = False
+
+    # ------------------------------------------------------------------ rows
+    def _drain(self) -> None:
+        rows, first, lost = self.ring.read_new()
+        if lost:
+            self.rows_lost += lost
+            lo, hi = first - lost, first - 1
+            self.lost_ranges.append((lo, hi))
+            t_now = time.monotonic()
+            self._write_event({"t": t_now, "t_wall": time.time(), "kind": "rows_lost",
+                               "message": f"recorder fell behind: rows {lo}..{hi} ({lost}) lost",
+                               "first_lost_seq": lo, "last_lost_seq": hi})
+        if len(rows) == 0:
+            return
+        modes = rows[:, self.i_mode]
+        now = time.monotonic()
+        active = bool(np.isin(modes, list(ACTIVE_MODES)).any())
+        if self.file is None and (active or self.manual):
+            self._open()
+        if self.file is not None:
+            t0 = self.t0_mono
+            for row in rows.tolist():
+                self.file.add(STATE, self._wall_ns(t0 + row[self.i_t]), self.enc.encode(row))
+            self.rows_written += len(rows)
+            self.stats_rows.append(rows[:, [self.i_t, self.i_wake, self.i_comp, self.i_ovr, self.i_miss]])
+            self._maybe_stats()
+            if not (active or self.manual) and modes[-1] not in ACTIVE_MODES:
+                self.idle_since = self.idle_since or now
+                if now - self.idle_since >= LINGER_S:
+                    self._close()
+                    self.idle_since = None
+            else:
+                self.idle_since = None
+
+    def _maybe_stats(self, force: bool = False) -> None:
+        block = np.concatenate(self.stats_rows) if self.stats_rows else None
+        if block is None or len(block) == 0:
+            return
+        if not force and block[-1, 0] - block[0, 0] < 1.0:
+            return
+        self.stats_rows = []
+        wake, comp = block[:, 1], block[:, 2]
+        msg = {
+            "t": float(block[-1, 0]), "ticks": int(len(block)),
+            "wake_p50_us": float(np.percentile(wake, 50)), "wake_p99_us": float(np.percentile(wake, 99)),
+            "wake_max_us": float(wake.max()), "compute_p50_us": float(np.percentile(comp, 50)),
+            "compute_p99_us": float(np.percentile(comp, 99)), "compute_max_us": float(comp.max()),
+            "overruns": int(block[-1, 3]), "missed": int(block[-1, 4]), "rows_lost": int(self.rows_lost),
+        }
+        import json
+
+        if self.file is not None:
+            self.file.add(LOOP_STATS, self._wall_ns(self.t0_mono + msg["t"]), json.dumps(msg).encode())
+        self._send("status", self.status())
+
+    def status(self) -> dict:
+        return {"active": self.file is not None, "path": str(self.file.path) if self.file else "",
+                "rows_written": self.rows_written, "rows_lost": self.rows_lost, "files": self.files[-5:],
+                "manual": self.manual}
+
+    # ------------------------------------------------------------------ main loop
+    def step(self) -> None:
+        self._handle_inbox()
+        self._drain()
+        if self.slow_s:
+            time.sleep(self.slow_s)
+        now = time.monotonic()
+        if self.file is not None and now - self.last_flush >= FLUSH_S:
+            self.file.flush()
+            self.last_flush = now
+        if self._split_due():
+            self._close()
+            self._open()
+
+    def run(self, period: float = 0.02) -> None:
+        try:
+            while self.running:
+                self.step()
+                time.sleep(period)
+            self._drain()
+        finally:
+            self._maybe_stats(force=True)
+            self._close()
+
+
+def host_metadata() -> dict[str, str]:
+    return {"host": socket.gethostname(), "pid": str(os.getpid())}

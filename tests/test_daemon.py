@@ -1,0 +1,203 @@
+"""The daemon as a process on the simulated test bed: lifecycle, e-stop, loss of the RT loop, faults, hostile peers."""
+
+from __future__ import annotations
+
+import json
+import os
+import random
+import signal
+import socket
+import time
+
+import pytest
+
+from hopperd.client import Client, DaemonError
+from tests.daemon_fixture import Daemon
+
+
+@pytest.fixture
+def daemon(tmp_path):
+    d = Daemon(tmp_path, "recording.enabled=false")
+    yield d
+    d.close()
+
+
+def _run_until(d: Daemon, t_loop: float) -> dict:
+    return d.wait_for(lambda: (s := d.status())["telemetry"]["t"] >= t_loop and s, t_loop + 30, f"loop time {t_loop}")
+
+
+def test_start_hop_stop_ends_ready_at_rest(daemon):
+    d = daemon
+    assert d.status()["mode"] == "IDLE"
+    with pytest.raises(DaemonError, match="cannot start in IDLE: home first"):
+        d.call("start")
+    d.home()
+    d.call("start")
+    t0 = d.status()["telemetry"]["t"]
+    phases, x_h = set(), []
+    t_end = t0 + 5.0
+    while (s := d.status())["telemetry"]["t"] < t_end:
+        assert s["mode"] == "RUNNING", s
+        phases.add(s["telemetry"]["phase"])
+        x_h.append(s["telemetry"]["x_h"])
+        time.sleep(0.02)
+    assert phases == {0, 1}, f"phase never alternated in 5 s: {phases}"
+    assert max(x_h) > 0.3, f"hip never rose: max x_h {max(x_h):.3f}"
+    d.call("stop")
+    s = d.wait_mode("READY", 15)
+    tel = s["telemetry"]
+    assert tel["i_set"] == 0.0
+    assert abs(tel["x_h"] - 0.2) < 0.01, f"leg not down: x_h {tel['x_h']:.4f}"
+    assert s["overruns"] == 0
+
+
+def test_estop_zero_current_within_two_ticks_and_latched(daemon):
+    d = daemon
+    d.home()
+    d.call("start")
+    _run_until(d, d.status()["telemetry"]["t"] + 1.0)
+    r = d.call("estop")
+    assert r["mode"] == "ESTOP"
+    s = d.wait_mode("ESTOP", 2)
+    est = s["estop"]
+    assert est["applied_tick"] - est["request_tick"] <= 2, est
+    assert s["telemetry"]["i_set"] == 0.0
+    for verb in ("start", "home"):
+        with pytest.raises(DaemonError, match="latched"):
+            d.call(verb)
+    assert d.status()["mode"] == "ESTOP"
+    d.call("reset")
+    assert d.wait_mode("IDLE", 5)["mode"] == "IDLE"
+
+
+def test_sigkill_rt_loop_faults_within_50ms_and_drive_watchdog_cuts_current(daemon):
+    d = daemon
+    d.home()
+    d.call("start")
+    _run_until(d, d.status()["telemetry"]["t"] + 1.0)
+    pid = d.status()["rt_pid"]
+    t_kill = time.monotonic()
+    os.kill(pid, signal.SIGKILL)
+    s = d.wait_mode("FAULT", 5)
+    assert "killed by signal 9" in s["fault_reason"], s["fault_reason"]
+    ev = [e for e in d.call("events")["events"] if e["kind"] == "fault"][-1]
+    assert ev["t"] - t_kill < 0.050, f"FAULT {1e3 * (ev['t'] - t_kill):.1f} ms after SIGKILL"
+    dev = d.wait_for(lambda: (x := d.status()["device"])["watchdog_trips"] >= 1 and x, 2, "device watchdog")
+    assert not dev["enabled"] and abs(dev["i_act"]) < 0.05, dev
+    # reset restarts the loop
+    d.call("reset")
+    assert d.wait_mode("IDLE", 30)["rt_alive"]
+
+
+@pytest.mark.parametrize("fault, reason", [("freeze", "stale"), ("nan", "NaN")])
+def test_injected_sensor_fault_faults_with_reason(daemon, fault, reason):
+    d = daemon
+    d.home()
+    d.call("start")
+    _run_until(d, d.status()["telemetry"]["t"] + 0.5)
+    if fault == "freeze":
+        d.call("inject", name="freeze", value=True)
+    else:
+        d.call("inject", name="nan", value="u_pot")
+    s = d.wait_mode("FAULT", 3)
+    assert reason in s["fault_reason"], s["fault_reason"]
+    assert s["telemetry"]["i_set"] == 0.0
+
+
+def _hostile_payloads(n: int, rng: random.Random, max_line: int) -> list[bytes]:
+    fixed = [b"not json\n", b"{\n", b"[]\n", b"42\n", b'"status"\n', b"{}\n", b'{"cmd": 7}\n',
+             b'{"cmd": "launch"}\n', b'{"cmd": "set", "params": 3}\n', b'{"cmd": "set", "params": {"x": 1}}\n',
+             b'{"cmd": "set", "params": {"controller.delta_w": "lots"}}\n', b'{"cmd": "start", "extra": [1,2]}\n',
+             b'{"cmd": "record"}\n', b'{"cmd": "reset"}\n', b"\xff\xfe\x00garbage\n", b'{"cmd": null}\n',
+             b'{"cmd": "set", "params": {"controller.delta_w": NaN}}\n',
+             b'{"cmd": "set", "params": {"testbed.m1": 1}}\n']
+    out = []
+    for k in range(n):
+        kind = k % 4
+        if kind == 0:
+            out.append(fixed[k // 4 % len(fixed)])
+        elif kind == 1:
+            out.append(bytes(rng.getrandbits(8) for _ in range(rng.randint(1, 200))).replace(b"\n", b"") + b"\n")
+        elif kind == 2 and k % 40 == 2:
+            out.append(b"x" * (max_line + 100) + b"\n")  # oversized line
+        else:
+            out.append(json.dumps({"cmd": rng.choice(["start", "zap", "set", "record", "home"]),
+                                   "params": {rng.choice(["controller.i_max", "controller.x0"]): rng.choice(
+                                       [-1e9, "a", None, [1], 1e300])}}).encode() + b"\n")
+    return out
+
+
+def test_thousand_hostile_requests_leave_the_loop_undisturbed(daemon):
+    d = daemon
+    before = d.status()
+    rng = random.Random(1)
+    payloads = _hostile_payloads(1000, rng, 65536)
+    replies = 0
+    with Client(d.socket, timeout=10) as c:
+        for p in payloads:
+            c.send_raw(p)
+            r = c.read()
+            replies += 1
+            assert isinstance(r, dict) and "ok" in r, r
+            if not r["ok"]:
+                assert set(r["error"]) == {"code", "message"} and r["error"]["message"], r
+    assert replies == 1000
+    # half-closed connection: a partial line then EOF gets a structured error, then the close
+    s = socket.socket(socket.AF_UNIX, socket.SOCK_STREAM)
+    s.connect(d.socket)
+    s.sendall(b'{"cmd": "stat')
+    s.shutdown(socket.SHUT_WR)
+    resp = json.loads(s.makefile().readline())
+    assert resp["ok"] is False and resp["error"]["code"] == "incomplete"
+    s.close()
+    after = d.status()
+    assert after["mode"] == before["mode"] == "IDLE"
+    assert after["overruns"] == before["overruns"], (before["overruns"], after["overruns"])
+    assert after["tick"] > before["tick"]
+
+
+def test_disallowed_peer_is_refused(daemon, tmp_path):
+    d = daemon
+    os.chmod(tmp_path, 0o777)  # let the other uid reach the socket file at all
+    assert oct(os.stat(d.socket).st_mode & 0o777) == "0o660"
+    r, w = os.pipe()
+    pid = os.fork()
+    if pid == 0:  # child: become nobody and try
+        try:
+            os.close(r)
+            os.setgid(65534)
+            os.setuid(65534)
+            try:
+                Client(d.socket).call("status")
+                msg = b"connected-and-allowed"
+            except DaemonError as exc:
+                msg = exc.code.encode() + b":" + exc.message.encode()
+            os.write(w, msg)
+        finally:
+            os._exit(0)
+    os.close(w)
+    os.waitpid(pid, 0)
+    denied = os.read(r, 1000).decode()
+    assert denied.startswith("unreachable") and "Permission denied" in denied, denied
+    # with the file mode opened up, SO_PEERCRED still refuses the peer
+    os.chmod(d.socket, 0o666)
+    r, w = os.pipe()
+    pid = os.fork()
+    if pid == 0:
+        try:
+            os.close(r)
+            os.setgid(65534)
+            os.setuid(65534)
+            try:
+                Client(d.socket).call("status")
+                msg = b"allowed"
+            except DaemonError as exc:
+                msg = exc.code.encode() + b":" + exc.message.encode()
+            os.write(w, msg)
+        finally:
+            os._exit(0)
+    os.close(w)
+    os.waitpid(pid, 0)
+    refused = os.read(r, 1000).decode()
+    assert refused.startswith("forbidden") and "uid 65534" in refused, refused
+    assert d.status()["mode"] == "IDLE"
