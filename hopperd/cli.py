@@ -104,6 +104,50 @@ def _cmd_client(args) -> int:
     return 0
 
 
+def _cmd_repair(args) -> int:
+    from logs.reader import repair
+
+    out = args.output or (args.file[:-5] if args.file.endswith(".mcap") else args.file) + ".repaired.mcap"
+    r = repair(args.file, out)
+    print(f"{args.file}: {r['messages']} messages recovered into {out}"
+          + (f" (source was cut short: {r['error']})" if r["truncated"] else ""))
+    return 0
+
+
+def _cmd_analyze(args) -> int:
+    from logs import analysis
+    from logs.reader import Recording
+
+    rec = Recording(args.file)
+    state = rec.state()
+    if not state:
+        print(f"hopperd analyze: {args.file} has no /state messages", file=sys.stderr)
+        return 1
+    cfg = cfgmod.load(args.config)
+    hs = analysis.hops(state, contact_height=cfg.estimator.contact_height)
+    print(analysis.format_table(hs))
+    summ = analysis.summary(hs)
+    print("summary: " + ", ".join(f"{k}={v:.4g}" if isinstance(v, float) else f"{k}={v}" for k, v in summ.items()))
+    if args.csv:
+        analysis.write_csv(hs, args.csv)
+        print(f"wrote {args.csv}")
+    if args.plots:
+        from logs.plots import plot_run
+
+        for p in plot_run(state, args.plots, cfg.testbed.l_max, title=str(args.file)):
+            print(f"wrote {p}")
+    return 0
+
+
+def _cmd_replay(args) -> int:
+    from hopperd.replay import replay
+
+    changes = dict(cfgmod.parse_assignment(t) for t in (args.set or []))
+    r = replay(args.file, changes or None, t_start=args.start, duration=args.duration)
+    print(r.report())
+    return 0 if (r.differing == 0 or changes) else 1
+
+
 def build_parser() -> argparse.ArgumentParser:
     p = argparse.ArgumentParser(prog="hopperd", description="MARCO Hopper II control daemon and tools")
     sub = p.add_subparsers(dest="command", required=True, metavar="COMMAND")
@@ -144,6 +188,27 @@ def build_parser() -> argparse.ArgumentParser:
         if name == "set":
             pcl.add_argument("assignments", nargs="+", metavar="KEY=VALUE")
         pcl.set_defaults(func=_cmd_client)
+
+    prec = sub.add_parser("recording", help="recording maintenance")
+    rsub = prec.add_subparsers(dest="recording_command", required=True, metavar="ACTION")
+    rep = rsub.add_parser("repair", help="write a properly indexed copy of a recording whose writer was killed")
+    rep.add_argument("file")
+    rep.add_argument("-o", "--output", help="output file (default: FILE.repaired.mcap)")
+    rep.set_defaults(func=_cmd_repair)
+
+    pa = sub.add_parser("analyze", help="per-hop metrics, summary, CSV and plots of a recording")
+    pa.add_argument("file")
+    pa.add_argument("--csv", help="write the per-hop table as CSV")
+    pa.add_argument("--plots", metavar="DIR", help="write PNG plots into DIR")
+    pa.add_argument("--config", help="YAML configuration (thresholds, L_max)")
+    pa.set_defaults(func=_cmd_analyze)
+
+    prp = sub.add_parser("replay", help="feed a recording's samples to the controller again and diff the commands")
+    prp.add_argument("file")
+    prp.add_argument("--set", action="append", metavar="KEY=VALUE", help="change a parameter for the replay")
+    prp.add_argument("--start", type=float, help="start at this loop time [s]")
+    prp.add_argument("--duration", type=float, help="replay this many seconds")
+    prp.set_defaults(func=_cmd_replay)
 
     pb = sub.add_parser("bench", help="run a benchmark; it ends by printing one JSON line of its figures")
     pb.add_argument("name", help="control, sim, loop, ...")

@@ -28,7 +28,8 @@ from hopperd.ring import TickRing
 FAULT_OVERRUN = 1001
 FAULT_HOMING = 1002
 
-_LOOP_COLUMNS = ("seq", "tick", "t", "wake_us", "compute_us", "overruns", "missed", "mode", "i_set", "enable", "estop")
+_LOOP_COLUMNS = ("seq", "tick", "t", "wake_us", "compute_us", "overruns", "missed", "mode", "i_set", "enable", "estop",
+                 "params_seq")
 _SAMPLE_COLUMNS = tuple(n for n in Sample.__slots__)
 _OUT_COLUMNS = tuple(n for n in TickOutput.__slots__ if n not in ("fault_reason", "seq", "t_dev"))  # seq/t_dev: raw_*
 ROW_COLUMNS = _LOOP_COLUMNS + tuple(f"raw_{n}" for n in _SAMPLE_COLUMNS) + _OUT_COLUMNS
@@ -38,7 +39,7 @@ def _kind(v) -> str:
     return "bool" if isinstance(v, bool) else "int" if isinstance(v, int) else "float"
 
 
-_LOOP_KINDS = ("int", "int", "float", "float", "float", "int", "int", "int", "float", "bool", "int")
+_LOOP_KINDS = ("int", "int", "float", "float", "float", "int", "int", "int", "float", "bool", "int", "int")
 ROW_KINDS = (_LOOP_KINDS + tuple(_kind(getattr(Sample(), n)) for n in _SAMPLE_COLUMNS)
              + tuple(_kind(getattr(TickOutput(), n)) for n in _OUT_COLUMNS))
 assert len(ROW_KINDS) == len(ROW_COLUMNS)
@@ -79,7 +80,7 @@ class RtLoop:
         self._tare_ticks = max(1, int(round(lp.tare_time * cfg.loop.rate_hz)))
         self._get_sample = operator.attrgetter(*_SAMPLE_COLUMNS)
         self._get_out = operator.attrgetter(*_OUT_COLUMNS)
-        self._stop_req = False
+        self.params_seq = 0  # parameter sets applied (a replay applies them at the same ticks)
 
     # ----------------------------------------------------------------- mode changes (between ticks)
     def _enter(self, mode: Mode, t: float) -> None:
@@ -113,6 +114,7 @@ class RtLoop:
         try:
             if verb == Verb.SET_PARAMS:
                 self.core.set_controller(msgspec.json.decode(payload, type=Controller))
+                self.params_seq += 1
             elif verb == Verb.START:
                 self._enter(next_mode("start", self.mode), t)
             elif verb == Verb.STOP:
@@ -131,7 +133,7 @@ class RtLoop:
         except TransitionError as exc:
             self.box.answer(seq, 1, str(exc))
             return
-        except (msgspec.ValidationError, msgspec.DecodeError) as exc:
+        except (msgspec.ValidationError, msgspec.DecodeError, ValueError) as exc:
             self.box.answer(seq, 1, f"bad parameters: {exc}")
             return
         self.box.answer(seq, 0, self.mode.name)
@@ -174,7 +176,7 @@ class RtLoop:
         self.compute_us = (time.monotonic_ns() - t_wake_ns) * 1e-3
         self.ring.publish(
             (self.ring.next_seq, self.n, t, self.wake_us, self.compute_us, self.overruns, self.missed, int(self.mode), cmd.i_set,
-             cmd.enable, self._estop_applied) + self._get_sample(s) + self._get_out(out)
+             cmd.enable, self._estop_applied, self.params_seq) + self._get_sample(s) + self._get_out(out)
         )
         self.n += 1
         box_q[I.TICK] = self.n
