@@ -128,6 +128,7 @@ class LoadCellDt(Params):
     f_preload: num("[N] cable pre-load subtracted in (3.4)", ge=0, le=2000)
     window: num("[samples] moving-average window (3.7: N = 20 at 200 Hz)", ge=1, le=1000, kind=int)
     amp_gain: num("[-] differential amplifier gain K (3.9)", gt=0)
+    linear_min_kg: num("[kg] a calibration fit refuses loads below this (the cell is non-linear there)", ge=0, le=100)
 
 
 class LoadCellGrf(Params):
@@ -135,6 +136,7 @@ class LoadCellGrf(Params):
     k_den: num("[-] denominator constant of (3.8)", gt=0)
     k_scale: num("[-] scale factor of (3.8)", gt=0)
     amp_gain: num("[-] differential amplifier gain K (3.9)", gt=0)
+    linear_min_kg: num("[kg] a calibration fit refuses loads below this (the cell is non-linear there)", ge=0, le=30)
 
 
 class CurrentMonitor(Params):
@@ -152,8 +154,14 @@ class Imu(Params):
     ]
 
 
+class Encoder(Params):
+    counts_per_rev: num("[counts] motor encoder counts per motor revolution (x_bs = phi_M / (i_T i_bs), 3.1)", ge=1, kind=int)
+
+
 class Calibration(Params):
     pot: Potentiometer
+    pot_c2: Potentiometer
+    encoder: Encoder
     load_cell_dt: LoadCellDt
     load_cell_grf: LoadCellGrf
     current_monitor: CurrentMonitor
@@ -164,8 +172,10 @@ class Calibration(Params):
 class Estimator(Params):
     tau_fusion: num("[s] complementary-filter time constant (gyro trusted below it)", gt=0, le=100)
     accel_gate: num("[-] accelerometer used only while | |a|/g - 1 | is below this", gt=0, le=10)
-    spike_rate: num("[rad/s] gyro samples jumping more than this from the last are impact spikes", gt=0)
+    spike_rate: num("[rad/s^2] gyro samples whose change from the last good one, per tick, exceeds this are impact spikes", gt=0)
+    spike_max: num("[samples] a rate step that persists longer than this is real, not a spike", ge=1, le=100, kind=int)
     spike_hold: num("[samples] ticks the accelerometer stays gated after a spike", ge=0, le=1000, kind=int)
+    accel_spike: num("[-] |a|/g above this is an impact spike (gates the accelerometer for spike_hold)", gt=1, le=100)
     v_f_cutoff: num("[Hz] foot-velocity derivative filter cut-off", gt=0, le=500)
     contact_height: num("[m] foot counts as on the ground below this height", ge=0, le=0.1)
     knee_stop_margin: num("[m] leg counts as at the knee stop within this of L_max", ge=0, le=0.1)
@@ -178,12 +188,14 @@ class Pid(Params):
     k_i: num("[1/s] integral gain", ge=0)
     k_d: num("[s] derivative gain", ge=0)
     i_limit: num("[A] clamp of the PID current contribution", ge=0, le=50)
+    d_cutoff: num("[Hz] low-pass cut-off of the derivative term", gt=0, le=500)
 
 
 class Thermal(Params):
     i_cont: num("[A] continuous current the drive may carry (ESCON 50/5: 5 A)", gt=0, le=50)
     i_peak: num("[A] peak current (ESCON 50/5: 15 A)", gt=0, le=100)
     t_peak: num("[s] time at i_peak that exhausts the I^2t budget from cold", gt=0, le=600)
+    derate_start: num("[-] budget fraction used at which the current limit starts to fall towards i_cont", ge=0, lt=1)
 
 
 class Sea(Params):
@@ -211,6 +223,8 @@ class Controller(Params):
     i_m_minus: num("[A] loss-compensation current in FALL (back-drives the screw)", ge=-50, le=50)
     i_max: num("[A] current command clamp (Table 4.1)", gt=0, le=50)
     stall_timeout: num("[s] PUSH longer than this without reaching x_h+ releases to FALL", gt=0, le=600)
+    stall_rest: num("[s] after a stall, FALL lasts at least this long before PUSH may restart", ge=0, le=600)
+    stall_limit: num("[-] stalls in one run that raise a fault (0 = never)", ge=0, kind=int)
     pid: Pid
     thermal: Thermal
     sea: Sea

@@ -50,6 +50,14 @@ calibration:
     u_min: 0.0  # [V] ADC input range, low end
     u_max: 5.0  # [V] ADC input range, high end
     adc_bits: 12  # [bit] ADC resolution
+  pot_c2:
+    u_zero: 0.5  # [V] potentiometer voltage at x_f = 0 (before tare)
+    m_per_v: 0.05  # [m/V] potentiometer slope (foot travel per volt)
+    u_min: 0.0  # [V] ADC input range, low end
+    u_max: 5.0  # [V] ADC input range, high end
+    adc_bits: 12  # [bit] ADC resolution
+  encoder:
+    counts_per_rev: 2048  # [counts] motor encoder counts per motor revolution (x_bs = phi_M / (i_T i_bs), 3.1)
   load_cell_dt:
     k_num: 0.0332223  # [-] numerator constant of (3.4)
     k_den: 2.56466  # [-] denominator constant of (3.4)
@@ -57,11 +65,13 @@ calibration:
     f_preload: 200.0  # [N] cable pre-load subtracted in (3.4)
     window: 20  # [samples] moving-average window (3.7: N = 20 at 200 Hz)
     amp_gain: 100.0  # [-] differential amplifier gain K (3.9)
+    linear_min_kg: 3.0  # [kg] a calibration fit refuses loads below this (the cell is non-linear there)
   load_cell_grf:
     k_num: 0.0215042  # [-] numerator constant of (3.8)
     k_den: 6.51085  # [-] denominator constant of (3.8)
     k_scale: 100000.0  # [-] scale factor of (3.8)
     amp_gain: 100.0  # [-] differential amplifier gain K (3.9)
+    linear_min_kg: 1.0  # [kg] a calibration fit refuses loads below this (the cell is non-linear there)
   current_monitor:
     a_per_v: 3.75  # [A/V] ESCON analog monitor scaling (set in ESCON Studio)
     u_offset: 0.0  # [V] monitor voltage at zero current
@@ -75,8 +85,10 @@ calibration:
 estimator:
   tau_fusion: 0.5  # [s] complementary-filter time constant (gyro trusted below it)
   accel_gate: 0.2  # [-] accelerometer used only while | |a|/g - 1 | is below this
-  spike_rate: 2000.0  # [rad/s] gyro samples jumping more than this from the last are impact spikes
+  spike_rate: 4000.0  # [rad/s^2] gyro samples whose change from the last good one, per tick, exceeds this are impact spikes
+  spike_max: 3  # [samples] a rate step that persists longer than this is real, not a spike
   spike_hold: 20  # [samples] ticks the accelerometer stays gated after a spike
+  accel_spike: 2.5  # [-] |a|/g above this is an impact spike (gates the accelerometer for spike_hold)
   v_f_cutoff: 30.0  # [Hz] foot-velocity derivative filter cut-off
   contact_height: 0.002  # [m] foot counts as on the ground below this height
   knee_stop_margin: 0.003  # [m] leg counts as at the knee stop within this of L_max
@@ -95,16 +107,20 @@ controller:
   i_m_minus: -2.5  # [A] loss-compensation current in FALL (back-drives the screw)
   i_max: 10.5  # [A] current command clamp (Table 4.1)
   stall_timeout: 2.0  # [s] PUSH longer than this without reaching x_h+ releases to FALL
+  stall_rest: 0.5  # [s] after a stall, FALL lasts at least this long before PUSH may restart
+  stall_limit: 0  # [-] stalls in one run that raise a fault (0 = never)
   pid:
     enabled: false  # force PID overlay on F_des - F_dt (4.15), off in FALL
     k_p: 1.0  # [-] proportional gain on the force error
     k_i: 33.333333333333336  # [1/s] integral gain
     k_d: 0.03  # [s] derivative gain
     i_limit: 3.0  # [A] clamp of the PID current contribution
+    d_cutoff: 50.0  # [Hz] low-pass cut-off of the derivative term
   thermal:
     i_cont: 5.0  # [A] continuous current the drive may carry (ESCON 50/5: 5 A)
     i_peak: 15.0  # [A] peak current (ESCON 50/5: 15 A)
     t_peak: 4.0  # [s] time at i_peak that exhausts the I^2t budget from cold
+    derate_start: 0.7  # [-] budget fraction used at which the current limit starts to fall towards i_cont
   sea:
     k_p: 2000.0  # [A/m] series-elastic mode: carriage position gain on the deflection error (4.22)
     k_d: 20.0  # [A s/m] series-elastic mode: carriage velocity gain

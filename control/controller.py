@@ -1,0 +1,227 @@
+"""Controller state machines: stiffness schedule with PUSH/FALL phases and stall timeout (4.1), force PID (4.15), I²t thermal budget.
+
+Small state objects with `__slots__`, stepped once per tick with plain floats; no allocation.
+"""
+
+from __future__ import annotations
+
+import math
+
+from control.params import Controller, DriveTrain, Pid, Thermal
+
+FALL = 0
+PUSH = 1
+
+SCHMITT_SCHEDULES = ("bang_bang_continuous", "bang_bang", "kalveram")
+
+
+class Schedule:
+    """Stiffness schedule (4.1.1-4.1.3, 5.1.3): phase, k_v, Δk and the loss-compensation current.
+
+    | schedule              | PUSH k_v              | FALL k_v | i_comp PUSH / FALL   |
+    |-----------------------|-----------------------|----------|----------------------|
+    | bang_bang_continuous  | k0 + Δk (L rising)    | 0        | i_M+ / i_M-          |
+    | bang_bang             | k0                    | 0        | i_M+ / i_M-          |
+    | kalveram (5.1.3)      | k0 + Δk (L rising)    | k0       | i_M+ / 0             |
+    | continuous (4.1.2)    | k0 + Δk (L rising), no phases (always PUSH)  | 0    |
+    | constant              | k_const, no phases (always PUSH)             | 0    |
+
+    Schmitt trigger on the hip: PUSH -> FALL at x_h >= x_h+, FALL -> PUSH at x_h <= x_h-.
+    A PUSH that lasts `stall_timeout` without reaching x_h+ releases to FALL, counts a stall
+    and keeps FALL for at least `stall_rest`.
+    """
+
+    __slots__ = (
+        "schmitt", "use_dk", "fall_k0", "constant", "k0", "k_const", "dk_gain", "x0", "x_plus", "x_minus",
+        "i_plus", "i_minus", "timeout", "rest", "phase", "t_phase", "rest_left", "stall_count",
+        "k_v", "delta_k", "i_comp", "stalled",
+    )
+
+    def __init__(self, ctl: Controller, g: float):
+        self.configure(ctl, g)
+        self.start()
+
+    def configure(self, ctl: Controller, g: float) -> None:
+        """Take new parameters (between ticks); the phase and counters are kept."""
+        sched = ctl.schedule
+        self.schmitt = sched in SCHMITT_SCHEDULES
+        self.use_dk = sched in ("bang_bang_continuous", "kalveram", "continuous")
+        self.fall_k0 = sched == "kalveram"
+        self.constant = sched == "constant"
+        self.k0 = 2.0 * ctl.m * g / (ctl.l0 - ctl.x0)  # (4.10)
+        self.k_const = ctl.k_const
+        d = ctl.l0 - ctl.x0
+        self.dk_gain = 6.0 * ctl.delta_w / (d * d * d)  # (4.11)
+        self.x0 = ctl.x0
+        self.x_plus = ctl.x_h_plus
+        self.x_minus = ctl.x_h_minus
+        self.i_plus = ctl.i_m_plus if self.schmitt else 0.0
+        self.i_minus = 0.0 if (self.fall_k0 or not self.schmitt) else ctl.i_m_minus
+        self.timeout = ctl.stall_timeout
+        self.rest = ctl.stall_rest
+
+    def start(self) -> None:
+        """A run begins in PUSH from rest, with no stalls counted."""
+        self.phase = PUSH
+        self.t_phase = 0.0
+        self.rest_left = 0.0
+        self.stall_count = 0
+        self.k_v = self.delta_k = self.i_comp = 0.0
+        self.stalled = False
+
+    def step(self, x_h: float, length: float, l_dot: float, dt: float) -> int:
+        """Advance one tick; sets phase, k_v, delta_k, i_comp. Returns the phase."""
+        self.stalled = False
+        if self.schmitt:
+            phase = self.phase
+            t = self.t_phase + dt
+            if phase == PUSH:
+                if x_h >= self.x_plus:
+                    phase = FALL
+                    t = 0.0
+                elif t >= self.timeout:
+                    phase = FALL
+                    t = 0.0
+                    self.stall_count += 1
+                    self.stalled = True
+                    self.rest_left = self.rest
+            else:
+                rest = self.rest_left
+                if rest > 0.0:
+                    rest -= dt
+                    self.rest_left = rest if rest > 0.0 else 0.0
+                if x_h <= self.x_minus and self.rest_left <= 0.0:
+                    phase = PUSH
+                    t = 0.0
+            self.phase = phase
+            self.t_phase = t
+        else:
+            phase = PUSH
+            self.t_phase += dt
+        if self.constant:
+            self.k_v = self.k_const
+            self.delta_k = 0.0
+            self.i_comp = 0.0
+            return phase
+        if phase == PUSH:
+            dk = 0.0
+            if self.use_dk and l_dot > 0.0:  # energy injection on the upward stroke only (4.11)
+                s = length - self.x0
+                if s > 0.0:
+                    dk = self.dk_gain * s
+            self.delta_k = dk
+            self.k_v = self.k0 + dk
+            self.i_comp = self.i_plus
+        else:
+            self.delta_k = 0.0
+            self.k_v = self.k0 if self.fall_k0 else 0.0
+            self.i_comp = self.i_minus
+        return phase
+
+
+class ForcePid:
+    """PID on the force error F_err = F_des - F_dt (4.14-4.15), output as current through (4.8).
+
+    Gains act on force (k_P [-], k_I [1/s], k_D [s]); the sum is a force correction turned
+    into current with 1/(i_bs i_T eta_bs eta_T k_M) and clamped to ±limit. The integrator
+    stops while the output is saturated in the error's direction (anti-windup); the
+    derivative is low-pass filtered. `reset()` on FALL (the knee-stop impact would wind it up).
+    """
+
+    __slots__ = ("k_p", "k_i", "k_d", "a_per_n", "limit", "beta", "integ", "e_prev", "d_f", "fresh", "i_out")
+
+    def __init__(self, pid: Pid, drive: DriveTrain, dt: float, limit: float):
+        self.configure(pid, drive, dt, limit)
+        self.reset()
+
+    def configure(self, pid: Pid, drive: DriveTrain, dt: float, limit: float) -> None:
+        self.k_p, self.k_i, self.k_d = pid.k_p, pid.k_i, pid.k_d
+        self.a_per_n = 1.0 / (drive.i_bs * drive.i_t * drive.eta_bs * drive.eta_t * drive.k_m)
+        self.limit = limit
+        self.beta = dt / (dt + 1.0 / (2.0 * math.pi * pid.d_cutoff))
+
+    def reset(self) -> None:
+        self.integ = 0.0
+        self.e_prev = 0.0
+        self.d_f = 0.0
+        self.fresh = True
+        self.i_out = 0.0
+
+    def step(self, f_err: float, dt: float) -> float:
+        """One tick; returns the PID current [A]."""
+        if self.fresh:
+            self.fresh = False
+            d = 0.0
+        else:
+            d = self.d_f + self.beta * ((f_err - self.e_prev) / dt - self.d_f)
+        self.d_f = d
+        self.e_prev = f_err
+        integ = self.integ + f_err * dt
+        a = self.a_per_n
+        i = a * (self.k_p * f_err + self.k_i * integ + self.k_d * d)
+        lim = self.limit
+        if i > lim:
+            if f_err > 0.0:
+                integ = self.integ  # hold: would wind further up
+                i = a * (self.k_p * f_err + self.k_i * integ + self.k_d * d)
+            if i > lim:
+                i = lim
+        elif i < -lim:
+            if f_err < 0.0:
+                integ = self.integ
+                i = a * (self.k_p * f_err + self.k_i * integ + self.k_d * d)
+            if i < -lim:
+                i = -lim
+        self.integ = integ
+        self.i_out = i
+        return i
+
+
+class ThermalBudget:
+    """I²t budget of the drive: used = ∫ (i² - i_cont²) dt, floored at 0, capacity (i_peak² - i_cont²) t_peak.
+
+    The current limit is min(i_max, i_peak) while the used fraction is below `derate_start`
+    and falls linearly to i_cont when the budget is exhausted — at i_cont the budget stops
+    growing, so a drive held against the knee stop settles at its continuous rating.
+    """
+
+    __slots__ = ("i_cont2", "cap", "ds", "lim_cold", "i_cont", "used", "fraction", "limit")
+
+    def __init__(self, th: Thermal, i_max: float):
+        self.used = 0.0
+        self.configure(th, i_max)
+
+    def configure(self, th: Thermal, i_max: float) -> None:
+        self.i_cont = min(th.i_cont, i_max)
+        self.i_cont2 = th.i_cont * th.i_cont
+        self.cap = (th.i_peak * th.i_peak - self.i_cont2) * th.t_peak
+        self.ds = th.derate_start
+        self.lim_cold = min(i_max, th.i_peak)
+        self._derate()
+
+    def reset(self) -> None:
+        """Cold drive (e.g. after a long pause the supervisor knows of)."""
+        self.used = 0.0
+        self._derate()
+
+    def _derate(self) -> None:
+        frac = self.used / self.cap
+        if frac > 1.0:
+            frac = 1.0
+        self.fraction = frac
+        lim = self.lim_cold
+        if frac > self.ds:
+            lim -= (lim - self.i_cont) * (frac - self.ds) / (1.0 - self.ds)
+        self.limit = lim
+
+    def step(self, i_sq: float, dt: float) -> float:
+        """Integrate one tick of current² [A²]; returns the derated limit [A] for the next tick."""
+        used = self.used + (i_sq - self.i_cont2) * dt
+        cap = self.cap
+        if used < 0.0:
+            used = 0.0
+        elif used > cap:
+            used = cap
+        self.used = used
+        self._derate()
+        return self.limit

@@ -1,0 +1,376 @@
+"""ControlCore: the per-tick pipeline calibrate -> estimate -> control -> safety over one preallocated TickOutput.
+
+One `tick(sample)` per loop period. Nothing is allocated on the normal path: parameters are
+copied into plain float slots when they are set, the output record is overwritten in place,
+and fault reasons are formatted only when a fault happens. Faults latch until
+`clear_fault()`; a fault also stops the controller (`start()` again after clearing).
+
+Modes (controller.mode):
+- `vmc`: i_cmd = clamp(i_ff (4.6-4.8) + i_comp + i_pid (4.15, PUSH only, if pid.enabled))
+- `pid_force` (4.2): no feed-forward; i_pid = PID on F_des - F_dt in PUSH, clamped to ±i_max
+- `sea_position` (4.3): carriage position loop on the spring length towards δ_des (4.22);
+  its current is reported in `i_pid`, F_dt is the spring force (4.21).
+"""
+
+from __future__ import annotations
+
+import math
+from typing import Iterable
+
+import msgspec
+
+from control import safety as S
+from control.calibration import MovingAverage, m_per_count
+from control.controller import FALL, PUSH, ForcePid, Schedule, ThermalBudget
+from control.estimator import LegEstimator, accel_scale, gyro_scale, lowpass_alpha
+from control.params import Calibration, Controller, DriveTrain, Estimator, Safety, TestBed
+from control.safety import FAULT_COMMAND, FAULT_ESTIMATE, FAULT_NAMES, FAULT_NONE, FAULT_STALL_LIMIT, SafetyMonitor
+
+__all__ = ["ControlCore", "TickOutput", "validate_controller", "FALL", "PUSH"]
+
+
+class TickOutput:
+    """One tick's calibrated values, estimates, controller terms and fault state (the recorded /state row)."""
+
+    __slots__ = (
+        "seq", "t_dev",
+        # calibrated
+        "x_f", "f_dt", "f_grf", "i_meas", "x_c2", "x_bs", "v_bs",
+        # estimates
+        "psi", "psi_dot", "phi", "x_h", "l", "l_dot", "v_f", "on_ground", "at_knee_stop", "est_valid", "imu_spike",
+        # controller
+        "active", "phase", "t_phase", "k_v", "delta_k", "tau", "f_des", "i_ff", "i_comp", "i_pid", "i_cmd",
+        "i_limit", "i2t", "stall_count", "f_err_int",
+        # safety
+        "fault", "fault_reason",
+    )
+
+    FIELDS = __slots__
+
+    def __init__(self) -> None:
+        self.seq = -1
+        self.t_dev = 0.0
+        self.x_f = self.f_dt = self.f_grf = self.i_meas = self.x_c2 = self.x_bs = self.v_bs = 0.0
+        self.psi = self.psi_dot = self.phi = self.x_h = self.l = self.l_dot = self.v_f = 0.0
+        self.on_ground = self.at_knee_stop = self.est_valid = self.imu_spike = False
+        self.active = False
+        self.phase = PUSH
+        self.t_phase = 0.0
+        self.k_v = self.delta_k = self.tau = self.f_des = 0.0
+        self.i_ff = self.i_comp = self.i_pid = self.i_cmd = 0.0
+        self.i_limit = 0.0
+        self.i2t = 0.0
+        self.stall_count = 0
+        self.f_err_int = 0.0
+        self.fault = 0
+        self.fault_reason = ""
+
+    def as_dict(self) -> dict:
+        return {name: getattr(self, name) for name in TickOutput.__slots__}
+
+
+def validate_controller(ctl: Controller, drivetrain: DriveTrain | None = None) -> Controller:
+    """Check a Controller struct like a config file would (ranges and relations); raise ValueError listing problems."""
+    if not isinstance(ctl, Controller):
+        raise ValueError(f"expected a control.params.Controller, got {type(ctl).__name__}")
+    try:
+        ctl = msgspec.convert(msgspec.to_builtins(ctl), Controller)  # enforces every field's range
+    except msgspec.ValidationError as exc:
+        raise ValueError(f"controller: {exc}") from None
+    problems = []
+    if ctl.x_h_minus >= ctl.x_h_plus:
+        problems.append(f"x_h_minus {ctl.x_h_minus:g} must be below x_h_plus {ctl.x_h_plus:g}")
+    if ctl.x0 >= ctl.l0:
+        problems.append(f"x0 {ctl.x0:g} must be below l0 {ctl.l0:g}")
+    if ctl.thermal.i_cont >= ctl.thermal.i_peak:
+        problems.append(f"thermal.i_cont {ctl.thermal.i_cont:g} must be below thermal.i_peak {ctl.thermal.i_peak:g}")
+    if drivetrain is not None and ctl.mode == "sea_position" and drivetrain.layout != "series_elastic":
+        problems.append("mode sea_position needs drivetrain.layout series_elastic")
+    if problems:
+        raise ValueError("controller: " + "; ".join(problems))
+    return ctl
+
+
+class ControlCore:
+    """Per-tick pipeline: calibrate -> estimate -> control -> safety. No allocation per tick."""
+
+    __slots__ = (
+        "tb", "drive", "cal", "est_p", "ctl", "safety_p", "dt", "out",
+        "est", "ma_dt", "monitor", "schedule", "pid", "thermal", "_pending",
+        # calibration constants and tare offsets
+        "pot_zero", "pot_mpv", "x_f_off", "c2_zero", "c2_mpv", "x_c2_off", "lc_gain", "lc_pre", "f_dt_off",
+        "grf_gain", "f_grf_off", "im_off", "im_apv", "m_per_count", "x_bs_off", "sea", "k_sea", "l_sea0",
+        "alpha_v", "x_bs_prev",
+        # controller constants
+        "mode", "pid_on", "l0", "m_g", "m_u_over_m", "w_g", "two_l1", "inv_rp_eta", "a_per_n", "i_max",
+        "sea_kp", "sea_kd", "stall_limit",
+        # run state
+        "active", "fault", "fault_reason", "seq_prev",
+    )
+
+    def __init__(self, testbed: TestBed, drivetrain: DriveTrain, calibration: Calibration, estimator: Estimator,
+                 controller: Controller, safety: Safety, dt: float):
+        if not (dt > 0.0 and math.isfinite(dt)):
+            raise ValueError(f"dt must be a positive number of seconds, got {dt!r}")
+        controller = validate_controller(controller, drivetrain)
+        self.tb, self.drive, self.cal, self.est_p, self.safety_p, self.dt = (
+            testbed, drivetrain, calibration, estimator, safety, dt)
+        self.out = TickOutput()
+        self.est = LegEstimator(testbed, calibration.imu, estimator, dt)
+        self.ma_dt = MovingAverage(calibration.load_cell_dt.window)
+        self.sea = drivetrain.layout == "series_elastic"
+        self.monitor = SafetyMonitor(safety, calibration, self.sea)
+        self._pending = None
+        g = testbed.g
+        # calibration constants (3.1, 3.4, 3.8)
+        cal = calibration
+        self.pot_zero, self.pot_mpv, self.x_f_off = cal.pot.u_zero, cal.pot.m_per_v, 0.0
+        self.c2_zero, self.c2_mpv, self.x_c2_off = cal.pot_c2.u_zero, cal.pot_c2.m_per_v, 0.0
+        lc = cal.load_cell_dt
+        self.lc_gain = (g / 1000.0) * (-(lc.k_num / lc.k_den) * lc.k_scale)
+        self.lc_pre = lc.f_preload
+        self.f_dt_off = 0.0
+        lg = cal.load_cell_grf
+        self.grf_gain = (g / 1000.0) * (-(lg.k_num / lg.k_den) * lg.k_scale)
+        self.f_grf_off = 0.0
+        self.im_off, self.im_apv = cal.current_monitor.u_offset, cal.current_monitor.a_per_v
+        self.m_per_count = m_per_count(cal.encoder, drivetrain)
+        self.x_bs_off = 0.0
+        self.k_sea, self.l_sea0 = drivetrain.k_sea, drivetrain.l_sea0
+        self.alpha_v = lowpass_alpha(estimator.v_f_cutoff, dt)
+        self.x_bs_prev = math.nan
+        # controller
+        self.schedule = Schedule(controller, g)
+        self.pid = ForcePid(controller.pid, drivetrain, dt, controller.pid.i_limit)
+        self.thermal = ThermalBudget(controller.thermal, controller.i_max)
+        self._configure(controller)
+        self.active = False
+        self.fault = FAULT_NONE
+        self.fault_reason = ""
+        self.seq_prev = -1
+        self.out.i_limit = self.thermal.limit
+
+    # ----------------------------------------------------------------- parameters
+    def _configure(self, ctl: Controller) -> None:
+        tb, drive, g = self.tb, self.drive, self.tb.g
+        self.ctl = ctl
+        self.mode = ctl.mode
+        self.pid_on = ctl.pid.enabled or ctl.mode == "pid_force"
+        self.l0 = ctl.l0
+        self.m_g = ctl.m * g
+        self.m_u_over_m = (tb.m1 + 0.75 * tb.m2 + 0.25 * tb.m3) / ctl.m  # (2.45) mass over template mass
+        self.w_g = (tb.m1 + tb.m2 + 0.5 * tb.m3) * g
+        self.two_l1 = 2.0 * tb.l1
+        self.inv_rp_eta = 1.0 / (drive.r_p * drive.eta_c)  # (4.7)
+        self.a_per_n = 1.0 / (drive.i_bs * drive.i_t * drive.eta_bs * drive.eta_t * drive.k_m)  # (4.8)
+        self.i_max = ctl.i_max
+        self.sea_kp, self.sea_kd = ctl.sea.k_p, ctl.sea.k_d
+        self.stall_limit = ctl.stall_limit
+        self.schedule.configure(ctl, g)
+        self.pid.configure(ctl.pid, drive, self.dt, ctl.i_max if ctl.mode == "pid_force" else ctl.pid.i_limit)
+        self.thermal.configure(ctl.thermal, ctl.i_max)
+
+    def set_controller(self, controller_params: Controller) -> None:
+        """Validate new controller parameters now (ValueError if invalid); they take effect at the next tick boundary."""
+        self._pending = validate_controller(controller_params, self.drive)
+
+    # ----------------------------------------------------------------- lifecycle
+    def start(self) -> None:
+        """Begin a run: schedule in PUSH from rest, PID reset, F_err,int and the stall count zeroed."""
+        self.schedule.start()
+        self.pid.reset()
+        self.out.f_err_int = 0.0
+        self.out.stall_count = 0
+        self.active = True
+
+    def stop(self) -> None:
+        """Controller inactive: i_cmd = 0 from the next tick; estimation and safety keep running."""
+        self.active = False
+        self.pid.reset()
+
+    def clear_fault(self) -> None:
+        """Unlatch the fault; the controller stays stopped, freshness tracking restarts."""
+        self.fault = FAULT_NONE
+        self.fault_reason = ""
+        self.monitor.reset()
+        self.seq_prev = -1
+        if not self.est.valid:
+            self.est.reset()
+
+    def _latch(self, code: int, reason: str) -> None:
+        if not self.fault:
+            self.fault = code
+            self.fault_reason = f"{FAULT_NAMES.get(code, 'fault')}: {reason}"
+        self.active = False
+        self.pid.reset()
+
+    def tare(self, samples: Iterable, *, x_f: float = 0.0, f_dt: float = 0.0, f_grf: float | None = None,
+             x_bs: float | None = None, gyro: bool = True) -> None:
+        """Zero offsets from readings averaged at rest (replaces the manual pre-load adjustment, §3).
+
+        samples: Sample-like objects taken at rest. Afterwards the foot pot reads `x_f`, the
+        drive-train force reads `f_dt` (in the series-elastic layout: the spring force, via the
+        second-carriage offset), the GRF cell reads `f_grf` (if given; usually it carries the
+        leg's weight at rest), the screw carriage reads `x_bs` (if given), the gyro bias is the
+        mean z rate (if `gyro`) and ψ starts at the mean accelerometer angle.
+        """
+        rows = [(s.u_pot, s.u_lc_dt, s.u_lc_grf, s.u_pot_c2, s.enc_m, s.acc_x, s.acc_y, s.gyr_z) for s in samples]
+        if not rows:
+            raise ValueError("tare needs at least one sample")
+        n = len(rows)
+        means = [math.fsum(r[k] for r in rows) / n for k in range(8)]
+        if not all(math.isfinite(v) for v in means):
+            raise ValueError(f"tare: non-finite readings (means {means})")
+        u_pot, u_lc, u_grf, u_c2, enc, ax, ay, gz = means
+        self.x_f_off = (u_pot - self.pot_zero) * self.pot_mpv - x_f
+        if x_bs is not None:
+            self.x_bs_off = enc * self.m_per_count - x_bs
+        if self.sea:
+            x_bs_now = enc * self.m_per_count - self.x_bs_off
+            self.x_c2_off = (u_c2 - self.c2_zero) * self.c2_mpv - (x_bs_now - self.l_sea0 - f_dt / self.k_sea)
+        else:
+            self.f_dt_off = self.lc_gain * u_lc - self.lc_pre - f_dt
+        self.ma_dt.reset()
+        if f_grf is not None:
+            self.f_grf_off = self.grf_gain * u_grf - f_grf
+        if gyro:
+            self.est.gyro_bias = gz * gyro_scale(self.cal.imu)
+        a_s = accel_scale(self.cal.imu)
+        self.est.set_attitude(math.atan2(ay * a_s, ax * a_s))
+
+    # ----------------------------------------------------------------- the tick
+    def tick(self, s) -> TickOutput:
+        """One loop period: calibrate, estimate, check, control; returns the (reused) TickOutput."""
+        if self._pending is not None:
+            ctl, self._pending = self._pending, None
+            self._configure(ctl)
+        o = self.out
+        dt = self.dt
+        seq = s.seq
+        new = seq != self.seq_prev and seq >= 0
+        self.seq_prev = seq
+        o.seq = seq
+        o.t_dev = s.t_dev
+        active = self.active
+
+        # --- safety on the raw sample (status, freshness, NaN, ADC ranges)
+        mon = self.monitor
+        code = mon.check_sample(s, active)
+
+        # --- calibration (3.1, 3.4, 3.7, 3.8)
+        x_f = (s.u_pot - self.pot_zero) * self.pot_mpv - self.x_f_off
+        o.x_f = x_f
+        x_bs = s.enc_m * self.m_per_count - self.x_bs_off
+        o.x_bs = x_bs
+        if new:
+            xp = self.x_bs_prev
+            if xp == xp:
+                o.v_bs += self.alpha_v * ((x_bs - xp) / dt - o.v_bs)
+            self.x_bs_prev = x_bs
+        if self.sea:
+            x_c2 = (s.u_pot_c2 - self.c2_zero) * self.c2_mpv - self.x_c2_off
+            o.x_c2 = x_c2
+            o.f_dt = self.k_sea * (x_bs - x_c2 - self.l_sea0)  # (4.20, 4.21)
+        else:
+            f_raw = self.lc_gain * s.u_lc_dt - self.lc_pre - self.f_dt_off
+            o.f_dt = self.ma_dt.push(f_raw) if new else self.ma_dt.mean
+            if not (-1e300 < f_raw < 1e300):
+                o.f_dt = f_raw  # show the bad value instead of the stale mean
+        o.f_grf = self.grf_gain * s.u_lc_grf - self.f_grf_off
+        o.i_meas = i_meas = (s.u_imon - self.im_off) * self.im_apv
+
+        # --- estimation
+        est = self.est
+        if new:
+            est.update(s.acc_x, s.acc_y, s.acc_z, s.gyr_z, x_f)
+        o.psi = est.psi
+        o.psi_dot = est.psi_dot
+        o.phi = est.phi
+        o.x_h = x_h = est.x_h
+        o.l = length = est.l
+        o.l_dot = est.l_dot
+        o.v_f = est.v_f
+        o.on_ground = est.on_ground
+        o.at_knee_stop = est.at_knee_stop
+        o.est_valid = valid = est.valid
+        o.imu_spike = est.spike
+
+        # --- safety on the state
+        if code == FAULT_NONE:
+            code = mon.check_state(o)
+            if code == FAULT_NONE and active and not valid:
+                code = FAULT_ESTIMATE
+                mon.reason = "no valid thigh-angle estimate while running"
+        if code:
+            self._latch(code, mon.reason)
+            active = False
+
+        # --- control
+        sched = self.schedule
+        if active:
+            phase = sched.step(x_h, length, o.l_dot, dt)
+            k_v = sched.k_v
+            # (4.6): cos(phi/2) = sin(psi)
+            tau = self.two_l1 * math.cos(0.5 * o.phi) * (
+                (k_v * (self.l0 - length) - self.m_g) * self.m_u_over_m + self.w_g)
+            f_des = tau * self.inv_rp_eta  # (4.7)
+            f_dt = o.f_dt
+            i_ff = 0.0
+            i_pid = 0.0
+            mode = self.mode
+            if mode == "sea_position":
+                # (4.22): drive the spring length to l_sea0 + F_des/k_sea with the screw nut
+                err = self.l_sea0 + f_des / self.k_sea - (x_bs - o.x_c2)
+                i_pid = self.sea_kp * err - self.sea_kd * o.v_bs
+            else:
+                if mode == "vmc":
+                    i_ff = f_des * self.a_per_n  # (4.8)
+                if self.pid_on:
+                    if phase == PUSH:
+                        i_pid = self.pid.step(f_des - f_dt, dt)  # (4.15)
+                    else:
+                        self.pid.reset()  # off in FALL: the knee-stop impact would wind it up
+            if phase == PUSH:  # (4.12), c_switch = 1 while the force is tracked
+                e = f_des - f_dt
+                o.f_err_int += (e if e >= 0.0 else -e) * dt
+            i_comp = sched.i_comp
+            lim = self.thermal.limit
+            i = i_ff + i_comp + i_pid
+            if i > lim:
+                i = lim
+            elif i < -lim:
+                i = -lim
+            elif not (-1e300 < i < 1e300):
+                self._latch(FAULT_COMMAND, f"i = {i!r} (i_ff {i_ff!r}, i_comp {i_comp!r}, i_pid {i_pid!r})")
+                i = 0.0
+            o.phase = phase
+            o.k_v = k_v
+            o.delta_k = sched.delta_k
+            o.tau = tau
+            o.f_des = f_des
+            o.i_ff = i_ff
+            o.i_comp = i_comp
+            o.i_pid = i_pid
+            o.stall_count = sched.stall_count
+            if sched.stalled and self.stall_limit and sched.stall_count >= self.stall_limit:
+                self._latch(FAULT_STALL_LIMIT, f"{sched.stall_count} stalls (limit {self.stall_limit})")
+                i = 0.0
+        else:
+            i = 0.0
+            o.k_v = o.delta_k = o.tau = o.f_des = o.i_ff = o.i_comp = o.i_pid = 0.0
+        o.i_cmd = i
+        o.t_phase = sched.t_phase
+        o.active = self.active
+
+        # --- thermal budget: the larger of commanded and measured current
+        i2 = i * i
+        im2 = i_meas * i_meas
+        if im2 > i2 and im2 < 1e300:
+            i2 = im2
+        th = self.thermal
+        th.step(i2, dt)
+        o.i_limit = th.limit
+        o.i2t = th.fraction
+        o.fault = self.fault
+        o.fault_reason = self.fault_reason
+        return o

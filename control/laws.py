@@ -1,0 +1,177 @@
+"""The control laws as pure functions: VMC torque/force/current (4.6-4.8), k0 and Δk (4.10-4.11), stiffness calculators, PID gain helpers, SEA force.
+
+Each takes plain floats and parameter structs and returns a float. ControlCore inlines the
+same arithmetic on its hot path; the tests check both against each other and against hand
+values.
+"""
+
+from __future__ import annotations
+
+import math
+
+from control.params import Controller, DriveTrain, TestBed
+
+
+# --------------------------------------------------------------------------- geometry (3.2, 3.3)
+def phi_from_psi(psi: float) -> float:
+    """Knee angle from the thigh angle, phi = 2 (pi/2 - psi) (3.2)."""
+    return 2.0 * (0.5 * math.pi - psi)
+
+
+def x_h_from_psi(x_f: float, psi: float, l1: float) -> float:
+    """Hip height, x_h = x_f + 2 l1 cos psi (3.3)."""
+    return x_f + 2.0 * l1 * math.cos(psi)
+
+
+def psi_from_length(length: float, l1: float) -> float:
+    """Thigh angle of a leg of length L = 2 l1 cos psi (inverse of 3.3)."""
+    return math.acos(length / (2.0 * l1))
+
+
+def l_dot_from_psi(psi: float, psi_dot: float, l1: float) -> float:
+    """Leg-length rate from the gyro, L_dot = -2 l1 sin(psi) psi_dot (derivative of 3.3)."""
+    return -2.0 * l1 * math.sin(psi) * psi_dot
+
+
+# --------------------------------------------------------------------------- VMC (4.6-4.8)
+def m_upper(tb: TestBed) -> float:
+    """Reduced-model mass above the spring, m1 + 3/4 m2 + 1/4 m3 (2.45)."""
+    return tb.m1 + 0.75 * tb.m2 + 0.25 * tb.m3
+
+
+def m_weight(tb: TestBed) -> float:
+    """Mass whose weight the knee carries, m1 + m2 + m3/2 (4.6)."""
+    return tb.m1 + tb.m2 + 0.5 * tb.m3
+
+
+def torque_law(k_v: float, x_h: float, x_f: float, phi: float, tb: TestBed, ctl: Controller) -> float:
+    """Knee torque making the leg a virtual spring (4.6) = (2.47) [N m].
+
+    tau = 2 cos(phi/2) l1 [ (k_v (l0 - x_h + x_f) - m g)/m (m1 + 3/4 m2 + 1/4 m3) + (m1 + m2 + m3/2) g ]
+    """
+    g = tb.g
+    return (
+        2.0 * math.cos(0.5 * phi) * tb.l1
+        * ((k_v * (ctl.l0 - x_h + x_f) - ctl.m * g) / ctl.m * m_upper(tb) + m_weight(tb) * g)
+    )
+
+
+def force_from_torque(tau: float, dt: DriveTrain) -> float:
+    """Cable force at the drive-train end, F_des = tau / (r_p eta_c) (4.7) [N]."""
+    return tau / (dt.r_p * dt.eta_c)
+
+
+def amps_per_newton(dt: DriveTrain) -> float:
+    """Feed-forward current per cable force, 1 / (i_bs i_T eta_bs eta_T k_M) (4.8) [A/N]."""
+    return 1.0 / (dt.i_bs * dt.i_t * dt.eta_bs * dt.eta_t * dt.k_m)
+
+
+def current_from_force(f_des: float, dt: DriveTrain) -> float:
+    """Motor current, i_ff = F_des / (i_bs i_T eta_bs eta_T k_M) (4.8) [A]."""
+    return f_des * amps_per_newton(dt)
+
+
+def k0(ctl: Controller, g: float) -> float:
+    """Base stiffness k0 = 2 m g / (l0 - x0) (4.10) [N/m]: the template rises exactly to l0."""
+    return 2.0 * ctl.m * g / (ctl.l0 - ctl.x0)
+
+
+def delta_k(length: float, ctl: Controller) -> float:
+    """Energy-injection stiffness, Δk = 6 ΔW (L - x0)/(l0 - x0)^3 (4.11) [N/m], with L = x_h - x_f.
+
+    ∫ Δk(l) (l0 - l) dl from x0 to l0 = ΔW. Zero below x0 (never softens the base spring);
+    the caller applies it only while the leg lengthens.
+    """
+    s = length - ctl.x0
+    if s <= 0.0:
+        return 0.0
+    d = ctl.l0 - ctl.x0
+    return 6.0 * ctl.delta_w * s / (d * d * d)
+
+
+def clamp(x: float, lim: float) -> float:
+    """x limited to [-lim, lim]."""
+    return lim if x > lim else (-lim if x < -lim else x)
+
+
+# --------------------------------------------------------------------------- calculators for the constant schedule
+# The template: mass m on a spring k of rest length l0, starting at rest at length x0.
+def apex_height(k: float, m: float, g: float, l0: float, x0: float) -> float:
+    """Apex height of the template mass (2.3): energy ½ k (l0-x0)^2 = m g (h - x0) [m]."""
+    return x0 + k * (l0 - x0) ** 2 / (2.0 * m * g)
+
+
+def k_for_apex(h: float, m: float, g: float, l0: float, x0: float) -> float:
+    """Stiffness that lifts the template mass to apex h, inverse of (2.3) [N/m]; k(l0) = k0 (4.10)."""
+    return 2.0 * m * g * (h - x0) / (l0 - x0) ** 2
+
+
+def stance_frequency(k: float, m: float) -> float:
+    """Natural frequency of the template in stance, f = sqrt(k/m) / (2 pi) (2.5) [Hz]."""
+    return math.sqrt(k / m) / (2.0 * math.pi)
+
+
+def k_for_frequency(f: float, m: float) -> float:
+    """Stiffness for a stance frequency f, k = m (2 pi f)^2, inverse of (2.5) [N/m]."""
+    return m * (2.0 * math.pi * f) ** 2
+
+
+def hop_height_template(k: float, m: float, g: float, l0: float, x0: float) -> float:
+    """Hop height Δh of the template above lift-off at l0 (2.42): k (l0-x0)^2 / (2 m g) - (l0 - x0) [m]."""
+    return k * (l0 - x0) ** 2 / (2.0 * m * g) - (l0 - x0)
+
+
+def k_for_hop_height(dh: float, m: float, g: float, l0: float, x0: float) -> float:
+    """Stiffness for a template hop height Δh, inverse of (2.42) [N/m]."""
+    return 2.0 * m * g * (dh + l0 - x0) / (l0 - x0) ** 2
+
+
+def hop_height_leg(k: float, tb: TestBed, ctl: Controller) -> float:
+    """Foot clearance of the real leg (2.48) [m], under the VMC template.
+
+    The hip moves like the template mass m on the virtual spring from x0 up to the knee stop
+    L_max (< l0); there the stop lifts the foot in a plastic impact: momentum of the upper
+    mass m1 + 3/4 m2 + 1/4 m3 (2.45) is shared with the whole leg, which then flies
+    ballistically. 0 if the hip does not reach the stop. (Reconstructed from the model; the
+    thesis' printed form of (2.48) was not available.)
+    """
+    g, x0, l0 = tb.g, ctl.x0, ctl.l0
+    l_max = tb.l_max
+    e = 0.5 * k * ((l0 - x0) ** 2 - (l0 - l_max) ** 2) - ctl.m * g * (l_max - x0)
+    if e <= 0.0:
+        return 0.0
+    v = math.sqrt(2.0 * e / ctl.m)
+    m_total = tb.m1 + 2.0 * tb.m2 + tb.m3 + tb.m4
+    v_after = v * m_upper(tb) / m_total
+    return v_after * v_after / (2.0 * g)
+
+
+# --------------------------------------------------------------------------- PID gain helpers
+def k_i_critical_model1(k_p: float, k_d: float) -> float:
+    """Integral gain for critical damping of the force loop, model I (4.17): k_I = (1 + k_P)^2 / (4 k_D)."""
+    return (1.0 + k_p) ** 2 / (4.0 * k_d)
+
+
+def k_i_critical_model2(k_p: float, k_d: float, dt: DriveTrain) -> float:
+    """Integral gain for critical damping, model II (4.19): k_I = (1/(i_T i_bs eta_T eta_bs) + k_M k_P)^2 / (4 k_M^2 k_D)."""
+    a = 1.0 / (dt.i_t * dt.i_bs * dt.eta_t * dt.eta_bs) + dt.k_m * k_p
+    return a * a / (4.0 * dt.k_m * dt.k_m * k_d)
+
+
+# --------------------------------------------------------------------------- series-elastic layout (4.3)
+def sea_deflection(x_bs: float, x_c2: float) -> float:
+    """Spring length between the screw nut and the cable carriage, δ = x_bs - x_c2 (4.20) [m].
+
+    Both positions grow in the pulling direction; the nut leads, the cable carriage follows.
+    """
+    return x_bs - x_c2
+
+
+def sea_force(x_bs: float, x_c2: float, dt: DriveTrain) -> float:
+    """Cable force from the spring deflection, F = k_sea (δ - l_sea0) (4.21) [N]."""
+    return dt.k_sea * (x_bs - x_c2 - dt.l_sea0)
+
+
+def sea_deflection_des(f_des: float, dt: DriveTrain) -> float:
+    """Desired spring length for a desired force, δ_des = l_sea0 + F_des / k_sea (4.22) [m]."""
+    return dt.l_sea0 + f_des / dt.k_sea
