@@ -1,0 +1,130 @@
+"""Sensor calibrations against hand values: load cells (3.4, 3.8), pots, current monitor, encoder (3.1), moving average (3.7), linear fit."""
+
+from __future__ import annotations
+
+import math
+import random
+
+import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
+
+from control import calibration as K
+from hopperd import config as C
+
+
+@pytest.fixture(scope="module")
+def cal():
+    return C.load().calibration
+
+
+G = 9.81
+
+
+@pytest.mark.parametrize(
+    "u, force",
+    [(0.0, -200.0), (-1.0, -187.2922429), (-20.0, 54.1551418), (-46.5, 390.9107047)],
+)
+def test_f_dt_3_4_hand_values(cal, u, force):
+    """(3.4): slope (g/1000)(-(0.0332223/2.56466) 1e5) = -12.7078 N/V, minus the 200 N pre-load."""
+    assert K.f_dt(u, cal.load_cell_dt, G) == pytest.approx(force, abs=1e-6)
+
+
+def test_f_dt_tare_offset_and_inverse(cal):
+    lc = cal.load_cell_dt
+    assert K.f_dt(-20.0, lc, G, offset=10.0) == pytest.approx(44.1551418, abs=1e-6)
+    for f in (-50.0, 0.0, 391.0, 1200.0):
+        assert K.f_dt(K.f_dt_volts(f, lc, G, 3.0), lc, G, 3.0) == pytest.approx(f)
+
+
+def test_load_cell_dt_voltage_at_rest_load_is_outside_the_adc_range(cal):
+    """Documents a problem in PHYSICS.md: with U in volts, (3.4) needs about -46.5 V for the 391 N rest load,
+    far outside the 0-5 V input (even 0 N needs -15.7 V because of the pre-load)."""
+    lc = cal.load_cell_dt
+    assert K.f_dt_volts(391.0, lc, G) == pytest.approx(-46.5, abs=0.1)
+    assert K.f_dt_volts(0.0, lc, G) == pytest.approx(-15.74, abs=0.01)
+
+
+@pytest.mark.parametrize("u, force", [(0.0, 0.0), (-1.0, 3.2400716), (-5.0, 16.2003580), (2.0, -6.4801432)])
+def test_f_grf_3_8_hand_values(cal, u, force):
+    """(3.8): slope (g/1000)(-(0.0215042/6.51085) 1e5) = -3.24007 N/V, no pre-load."""
+    assert K.f_grf(u, cal.load_cell_grf, G) == pytest.approx(force, abs=1e-6)
+    assert K.f_grf_volts(force, cal.load_cell_grf, G) == pytest.approx(u, abs=1e-6)
+
+
+def test_pot_and_current_monitor_linear(cal):
+    # pot: u_zero 0.5 V, 0.05 m/V
+    assert K.pot_position(0.5, cal.pot) == 0.0
+    assert K.pot_position(2.5, cal.pot) == pytest.approx(0.1)
+    assert K.pot_position(2.5, cal.pot, offset=0.01) == pytest.approx(0.09)
+    assert K.pot_volts(0.1, cal.pot) == pytest.approx(2.5)
+    # ESCON monitor: 3.75 A/V, 0 V offset -> +-4 V = +-15 A
+    assert K.current(4.0, cal.current_monitor) == pytest.approx(15.0)
+    assert K.current(-1.2, cal.current_monitor) == pytest.approx(-4.5)
+    assert K.current_volts(10.5, cal.current_monitor) == pytest.approx(2.8)
+
+
+def test_encoder_to_screw_position_3_1(cal):
+    dt = C.load().drivetrain
+    # one motor revolution = 2 pi rad -> x_bs = 2 pi / (i_T i_bs) = p_bs / i_T = 0.02 / 15.1667 m
+    n = cal.encoder.counts_per_rev
+    assert K.x_bs_from_counts(n, cal.encoder, dt) == pytest.approx(0.02 / (91 / 6))
+    assert K.x_bs_from_counts(0, cal.encoder, dt, offset=-0.01) == pytest.approx(0.01)
+
+
+def test_moving_average_matches_naive_and_is_exact_over_a_long_run():
+    rnd = random.Random(1)
+    ma = K.MovingAverage(20)
+    xs = []
+    for k in range(5000):
+        x = rnd.uniform(-500, 500) + (1e6 if k == 100 else 0.0)  # one huge value must leave no residue
+        xs.append(x)
+        m = ma.push(x)
+        window = xs[-20:]
+        assert m == pytest.approx(sum(window) / len(window), rel=1e-9, abs=1e-9)
+
+
+def test_moving_average_partial_window_and_nan_refused():
+    ma = K.MovingAverage(4)
+    assert ma.push(2.0) == 2.0
+    assert ma.push(4.0) == 3.0
+    assert ma.push(math.nan) == 3.0  # refused, mean unchanged
+    assert ma.push(math.inf) == 3.0
+    assert ma.push(6.0) == pytest.approx(4.0)
+    assert ma.push(8.0) == pytest.approx(5.0)
+    assert ma.push(10.0) == pytest.approx(7.0)
+    with pytest.raises(ValueError):
+        K.MovingAverage(0)
+
+
+@settings(max_examples=40, deadline=None)
+@given(
+    slope=st.floats(-200, -1),
+    intercept=st.floats(1100, 1200),
+    us=st.lists(st.integers(-50, 50), min_size=3, max_size=12, unique=True),
+)
+def test_fit_linear_recovers_an_exact_line(slope, intercept, us):
+    volts = [u / 10 for u in us]
+    masses = [slope * u + intercept for u in volts]
+    fit = K.fit_linear(masses, volts, 3.0)
+    assert fit.slope == pytest.approx(slope, rel=1e-6)
+    assert fit.intercept == pytest.approx(intercept, rel=1e-9)
+    assert fit.rms < 1e-6
+
+
+def test_fit_linear_refuses_low_load_and_bad_data(cal):
+    us = [-1.0, -2.0, -3.0, -4.0]
+    masses = [2.0, 5.0, 8.0, 11.0]
+    with pytest.raises(K.CalibrationError, match="non-linear"):
+        K.fit_linear(masses, us, cal.load_cell_dt.linear_min_kg)
+    fit = K.fit_linear(masses[1:], us[1:], cal.load_cell_dt.linear_min_kg)
+    assert fit.slope == pytest.approx(-3.0)
+    assert fit.force(-5.0, G) == pytest.approx(14.0 * G)
+    with pytest.raises(K.CalibrationError):
+        K.fit_linear([5.0], [1.0], 3.0)
+    with pytest.raises(K.CalibrationError):
+        K.fit_linear([5.0, 6.0], [1.0, 1.0], 3.0)
+    with pytest.raises(K.CalibrationError):
+        K.fit_linear([5.0, 6.0], [1.0], 3.0)
+    with pytest.raises(K.CalibrationError):
+        K.fit_linear([5.0, math.nan], [1.0, 2.0], 3.0)
