@@ -5,7 +5,8 @@ towards the knee side, z normal to the plane; gyro z = +dψ/dt. The hip moves on
 vertically, so the specific force is (ẍ_h + g)(cos ψ, sin ψ, 0) and ψ = atan2(f_y, f_x)
 whenever |f| ≈ g. The gyro is integrated every tick; the accelerometer pulls the estimate
 towards its angle with time constant `tau_fusion` only while it is trustworthy (|f| near
-g, no recent impact spike). Gyro samples that jump faster than `spike_rate` are replaced by
+g, no recent impact spike), and an integral term (`bias_gain`, Mahony-style) learns the
+gyro bias from the same error. Gyro samples that jump faster than `spike_rate` are replaced by
 the last good rate for at most `spike_max` samples. Outputs never become NaN silently:
 non-finite inputs are refused and clear `valid`.
 """
@@ -67,7 +68,7 @@ class LegEstimator:
 
     __slots__ = (
         # parameters (plain floats, read once)
-        "dt", "l1", "two_l1", "l_max", "a_scale", "w_scale", "alpha_fusion", "gate", "spike_jump",
+        "dt", "l1", "two_l1", "l_max", "a_scale", "w_scale", "alpha_fusion", "bias_step", "gate", "spike_jump",
         "spike_max", "spike_hold", "accel_spike", "alpha_v", "contact_height", "knee_limit",
         # state
         "gyro_bias", "initialized", "w_good", "rejects", "hold", "x_f_prev", "spikes",
@@ -84,6 +85,7 @@ class LegEstimator:
         self.a_scale = accel_scale(imu)
         self.w_scale = gyro_scale(imu)
         self.alpha_fusion = dt / (est.tau_fusion + dt)
+        self.bias_step = est.bias_gain * dt
         self.gate = est.accel_gate
         self.spike_jump = est.spike_rate * dt  # [rad/s] per tick
         self.spike_max = est.spike_max
@@ -156,7 +158,9 @@ class LegEstimator:
         if self.initialized:
             psi = self.psi + w * self.dt
             if use_acc:
-                psi += self.alpha_fusion * (math.atan2(fy, fx) - psi)
+                e = math.atan2(fy, fx) - psi
+                psi += self.alpha_fusion * e
+                self.gyro_bias -= self.bias_step * e  # integral term: a persistent error is gyro bias
         elif use_acc:
             psi = math.atan2(fy, fx)
             self.initialized = True

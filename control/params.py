@@ -171,6 +171,7 @@ class Calibration(Params):
 # --------------------------------------------------------------------------- estimator
 class Estimator(Params):
     tau_fusion: num("[s] complementary-filter time constant (gyro trusted below it)", gt=0, le=100)
+    bias_gain: num("[1/s^2] integral gain that learns the gyro bias from the accelerometer (Mahony-style; 0 = tare only)", ge=0, le=100)
     accel_gate: num("[-] accelerometer used only while | |a|/g - 1 | is below this", gt=0, le=10)
     spike_rate: num("[rad/s^2] gyro samples whose change from the last good one, per tick, exceeds this are impact spikes", gt=0)
     spike_max: num("[samples] a rate step that persists longer than this is real, not a spike", ge=1, le=100, kind=int)

@@ -84,6 +84,7 @@ calibration:
 
 estimator:
   tau_fusion: 0.5  # [s] complementary-filter time constant (gyro trusted below it)
+  bias_gain: 1.0  # [1/s^2] integral gain that learns the gyro bias from the accelerometer (Mahony-style; 0 = tare only)
   accel_gate: 0.2  # [-] accelerometer used only while | |a|/g - 1 | is below this
   spike_rate: 4000.0  # [rad/s^2] gyro samples whose change from the last good one, per tick, exceeds this are impact spikes
   spike_max: 3  # [samples] a rate step that persists longer than this is real, not a spike
