@@ -176,12 +176,14 @@ class ControlCore:
 
     # ----------------------------------------------------------------- lifecycle
     def start(self) -> None:
-        """Begin a run: schedule in PUSH from rest, PID reset, F_err,int and the stall count zeroed."""
+        """Begin a run: schedule in PUSH from rest, PID reset, F_err,int and the stall count zeroed.
+
+        While a fault is latched nothing starts (clear it first)."""
         self.schedule.start()
         self.pid.reset()
         self.out.f_err_int = 0.0
         self.out.stall_count = 0
-        self.active = True
+        self.active = not self.fault
 
     def stop(self) -> None:
         """Controller inactive: i_cmd = 0 from the next tick; estimation and safety keep running."""
@@ -308,6 +310,7 @@ class ControlCore:
         # --- control
         sched = self.schedule
         if active:
+            lim = self.thermal.limit
             phase = sched.step(x_h, length, o.l_dot, dt)
             k_v = sched.k_v
             # (4.6): cos(phi/2) = sin(psi)
@@ -334,7 +337,6 @@ class ControlCore:
                 e = f_des - f_dt
                 o.f_err_int += (e if e >= 0.0 else -e) * dt
             i_comp = sched.i_comp
-            lim = self.thermal.limit
             i = i_ff + i_comp + i_pid
             if i > lim:
                 i = lim
@@ -356,6 +358,7 @@ class ControlCore:
                 self._latch(FAULT_STALL_LIMIT, f"{sched.stall_count} stalls (limit {self.stall_limit})")
                 i = 0.0
         else:
+            lim = self.thermal.limit
             i = 0.0
             o.k_v = o.delta_k = o.tau = o.f_des = o.i_ff = o.i_comp = o.i_pid = 0.0
         o.i_cmd = i
@@ -369,7 +372,7 @@ class ControlCore:
             i2 = im2
         th = self.thermal
         th.step(i2, dt)
-        o.i_limit = th.limit
+        o.i_limit = lim  # the limit that applied to this tick's command
         o.i2t = th.fraction
         o.fault = self.fault
         o.fault_reason = self.fault_reason

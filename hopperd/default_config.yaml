@@ -136,7 +136,7 @@ safety:
   x_bs_min: -0.005  # [m] cable carriage range, low end
   x_bs_max: 0.375  # [m] cable carriage range, high end
   f_cable_max: 1500.0  # [N] cable force limit (drive-train load cell)
-  i_meas_max: 16.0  # [A] measured current limit (ESCON monitor)
+  i_meas_max: 12.5  # [A] measured current limit (ESCON monitor)
   stale_ticks: 5  # [ticks] same sample sequence number this many ticks in a row = stale sensor
   max_seq_gap: 10  # [samples] a jump in the sample sequence bigger than this is a fault
   max_sample_age: 0.02  # [s] device timestamp older than this relative to the loop = stale
