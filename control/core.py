@@ -102,7 +102,7 @@ class ControlCore:
         "grf_gain", "f_grf_off", "im_off", "im_apv", "m_per_count", "x_bs_off", "sea", "k_sea", "l_sea0",
         "alpha_v", "x_bs_prev",
         # controller constants
-        "mode", "pid_on", "l0", "m_g", "m_u_over_m", "w_g", "two_l1", "inv_rp_eta", "a_per_n", "i_max",
+        "mode", "sea_mode", "ff_on", "pid_on", "l0", "m_g", "m_u_over_m", "w_g", "two_l1", "inv_rp_eta", "a_per_n", "i_max",
         "sea_kp", "sea_kd", "stall_limit",
         # run state
         "active", "fault", "fault_reason", "seq_prev",
@@ -155,6 +155,8 @@ class ControlCore:
         tb, drive, g = self.tb, self.drive, self.tb.g
         self.ctl = ctl
         self.mode = ctl.mode
+        self.sea_mode = ctl.mode == "sea_position"
+        self.ff_on = ctl.mode == "vmc"
         self.pid_on = ctl.pid.enabled or ctl.mode == "pid_force"
         self.l0 = ctl.l0
         self.m_g = ctl.m * g
@@ -311,7 +313,7 @@ class ControlCore:
         sched = self.schedule
         if active:
             lim = self.thermal.limit
-            phase = sched.step(x_h, length, o.l_dot, dt)
+            phase = sched.step(x_h, length, est.l_dot, dt)
             k_v = sched.k_v
             # (4.6): cos(phi/2) = sin(psi)
             tau = self.two_l1 * math.cos(0.5 * o.phi) * (
@@ -320,13 +322,12 @@ class ControlCore:
             f_dt = o.f_dt
             i_ff = 0.0
             i_pid = 0.0
-            mode = self.mode
-            if mode == "sea_position":
+            if self.sea_mode:
                 # (4.22): drive the spring length to l_sea0 + F_des/k_sea with the screw nut
                 err = self.l_sea0 + f_des / self.k_sea - (x_bs - o.x_c2)
                 i_pid = self.sea_kp * err - self.sea_kd * o.v_bs
             else:
-                if mode == "vmc":
+                if self.ff_on:
                     i_ff = f_des * self.a_per_n  # (4.8)
                 if self.pid_on:
                     if phase == PUSH:

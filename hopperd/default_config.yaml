@@ -89,7 +89,7 @@ estimator:
   spike_rate: 4000.0  # [rad/s^2] gyro samples whose change from the last good one, per tick, exceeds this are impact spikes
   spike_max: 3  # [samples] a rate step that persists longer than this is real, not a spike
   spike_hold: 20  # [samples] ticks the accelerometer stays gated after a spike
-  accel_spike: 2.5  # [-] |a|/g above this is an impact spike (gates the accelerometer for spike_hold)
+  accel_spike: 4.0  # [-] |a|/g above this is an impact spike (gates the accelerometer for spike_hold)
   v_f_cutoff: 30.0  # [Hz] foot-velocity derivative filter cut-off
   contact_height: 0.002  # [m] foot counts as on the ground below this height
   knee_stop_margin: 0.003  # [m] leg counts as at the knee stop within this of L_max

@@ -431,3 +431,43 @@ def test_any_input_gives_a_bounded_finite_current_or_a_fault(cfg, rows, mode, pi
         assert abs(o.i_cmd) <= i_max
         if o.fault:
             assert o.i_cmd == 0.0 and o.fault_reason
+
+
+# --------------------------------------------------------------------------- the benchmark's recorded-like input
+def test_synthetic_hop_runs_clean_and_estimates_within_a_degree(cfg):
+    """The benchmark's input: no faults, the schedule switches every hop, ψ within 1° RMS away from impacts."""
+    from hopperd import bench_control as B
+
+    rest = 300
+    samples = B.synth_samples(cfg, 3000, DT, seed=3, rest=rest)
+    kin = [(0.0, 0.2, 3)] * rest + B.hop_kinematics(3000, DT)
+    core = core_for(cfg)
+    for s in samples[:rest]:
+        core.tick(s)
+    core.tare(samples[rest - 200:rest])
+    core.start()
+    errs, phases, near = [], [], 0
+    for k, s in enumerate(samples[rest:], start=rest):
+        o = core.tick(s)
+        assert o.fault == 0, o.fault_reason
+        assert abs(o.i_cmd) <= cfg.controller.i_max
+        phases.append(o.phase)
+        near = 40 if o.imu_spike else max(0, near - 1)
+        if not near:
+            errs.append(math.degrees(o.psi - math.acos(kin[k][1] / 0.5)))
+    rms = math.sqrt(sum(e * e for e in errs) / len(errs))
+    assert rms < 1.0, rms
+    switches = sum(1 for a, b in zip(phases, phases[1:]) if a != b)
+    assert switches >= 6  # about two switches per 0.71 s hop
+
+
+def test_bench_main_prints_one_json_line(capsys):
+    import json
+
+    from hopperd import bench_control as B
+
+    assert B.main(["--ticks", "300"]) == 0
+    last = capsys.readouterr().out.strip().splitlines()[-1]
+    figures = json.loads(last)
+    assert figures["bench"] == "control" and figures["ticks"] == 300
+    assert {"median_us", "p99_us", "max_us"} <= set(figures)
