@@ -10,6 +10,10 @@ Modes (controller.mode):
 - `pid_force` (4.2): no feed-forward; i_pid = PID on F_des - F_dt in PUSH, clamped to ±i_max
 - `sea_position` (4.3): carriage position loop on the spring length towards δ_des (4.22);
   its current is reported in `i_pid`, F_dt is the spring force (4.21).
+
+Fault codes are re-exported here from `control.safety`; the stand-alone pure functions live
+in `control.laws` (4.6-4.22, calculators, PID gain helpers), `control.calibration` (3.1,
+3.4, 3.7, 3.8, fits) and `control.estimator` (MPU-6050 decoding, the filter).
 """
 
 from __future__ import annotations
@@ -19,14 +23,22 @@ from typing import Iterable
 
 import msgspec
 
-from control import safety as S
 from control.calibration import MovingAverage, m_per_count
 from control.controller import FALL, PUSH, ForcePid, Schedule, ThermalBudget
 from control.estimator import LegEstimator, accel_scale, gyro_scale, lowpass_alpha
 from control.params import Calibration, Controller, DriveTrain, Estimator, Safety, TestBed
-from control.safety import FAULT_COMMAND, FAULT_ESTIMATE, FAULT_NAMES, FAULT_NONE, FAULT_STALL_LIMIT, SafetyMonitor
+from control.safety import (  # re-exported: the fault codes belong to the core's contract
+    FAULT_CABLE_FORCE, FAULT_COMMAND, FAULT_CURRENT, FAULT_ESTIMATE, FAULT_LINK, FAULT_NAMES, FAULT_NAN, FAULT_NONE,
+    FAULT_RANGE_PHI, FAULT_RANGE_X_BS, FAULT_RANGE_X_F, FAULT_RANGE_X_H, FAULT_SENSOR_RANGE, FAULT_SEQ_GAP,
+    FAULT_STALE, FAULT_STALL_LIMIT, FAULT_TIME, SafetyMonitor,
+)
 
-__all__ = ["ControlCore", "TickOutput", "validate_controller", "FALL", "PUSH"]
+__all__ = [
+    "ControlCore", "TickOutput", "validate_controller", "FALL", "PUSH", "FAULT_NAMES",
+    "FAULT_NONE", "FAULT_NAN", "FAULT_STALE", "FAULT_SEQ_GAP", "FAULT_TIME", "FAULT_LINK", "FAULT_SENSOR_RANGE",
+    "FAULT_RANGE_X_H", "FAULT_RANGE_X_F", "FAULT_RANGE_PHI", "FAULT_RANGE_X_BS", "FAULT_CABLE_FORCE",
+    "FAULT_CURRENT", "FAULT_ESTIMATE", "FAULT_STALL_LIMIT", "FAULT_COMMAND",
+]
 
 
 class TickOutput:

@@ -471,3 +471,11 @@ def test_bench_main_prints_one_json_line(capsys):
     figures = json.loads(last)
     assert figures["bench"] == "control" and figures["ticks"] == 300
     assert {"median_us", "p99_us", "max_us"} <= set(figures)
+
+
+def test_core_reexports_every_fault_code():
+    import control.core as core_mod
+
+    for code, _ in S.FAULT_NAMES.items():
+        name = next(k for k, v in vars(S).items() if k.startswith("FAULT_") and v == code)
+        assert getattr(core_mod, name) == code and name in core_mod.__all__
