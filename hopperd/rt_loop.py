@@ -78,6 +78,7 @@ class RtLoop:
         self._ov_i = 0
         lp = cfg.loop
         self._tare_ticks = max(1, int(round(lp.tare_time * cfg.loop.rate_hz)))
+        self._tare_buf = [Sample() for _ in range(self._tare_ticks)]  # preallocated: homing runs in the loop too
         self._get_sample = operator.attrgetter(*_SAMPLE_COLUMNS)
         self._get_out = operator.attrgetter(*_OUT_COLUMNS)
         self.params_seq = 0  # parameter sets applied (a replay applies them at the same ticks)
@@ -93,7 +94,6 @@ class RtLoop:
         elif mode == Mode.HOMING:
             self._home_phase = _HOME_TARE
             self._tare_n = 0
-            self.core.tare_begin()
         elif mode == Mode.STOPPING:
             self._i_stop = self.cmd.i_set
         self.mode = mode
@@ -199,10 +199,14 @@ class RtLoop:
         """Tare with the drive off, then take up the cable slack with a small current (→ READY)."""
         lp = self.cfg.loop
         if self._home_phase == _HOME_TARE:
-            self.core.tare_add(s)
+            self._tare_buf[self._tare_n].copy_from(s)
             self._tare_n += 1
             if self._tare_n >= self._tare_ticks:
-                self.core.tare_end()
+                try:
+                    self.core.tare(self._tare_buf, x_f=0.0, f_dt=0.0)
+                except ValueError as exc:
+                    self._fault(FAULT_HOMING, f"homing: tare failed: {exc}", t)
+                    return 0.0
                 self._home_phase = _HOME_SLACK
             return 0.0
         if out.f_dt >= lp.slack_force:
