@@ -75,3 +75,4 @@ class Capabilities:
     has_encoder: bool = False
     has_sea_pot: bool = False
     device_watchdog: bool = True  # the device disables the drive when commands stop
+    has_leg_sensors: bool = True  # pot, load cells and IMU come with the samples (not so for a drive-only bus)

@@ -54,12 +54,19 @@ class Serial(Params):
 
 
 class Canopen(Params):
-    interface: Annotated[str, Meta(min_length=1, description="python-can interface (socketcan, virtual, ...)")]
-    channel: Annotated[str, Meta(min_length=1, description="python-can channel (can0, ...)")]
+    interface: Annotated[str, Meta(min_length=1, description="python-can interface (socketcan, pcan, ...; loopback: the simulated drive's bus)")]
+    channel: Annotated[str, Meta(min_length=1, description="python-can channel (can0, ...; loopback: GROUP:PORT)")]
     bitrate: num("[bit/s] CAN bit rate", ge=10000, le=1000000, kind=int)
     node_id: num("[-] CANopen node id of the EPOS4 drive", ge=1, le=127, kind=int)
-    heartbeat_period: num("[s] host heartbeat period (drive's consumer time is twice this)", gt=0, le=10)
+    heartbeat_period: num("[s] host heartbeat period (also the drive's producer time 0x1017)", ge=0.001, le=10)
     rated_torque: num("[N m] drive's rated torque 0x6076 (target torque is per mille of it)", gt=0)
+    host_node_id: num("[-] node id the host's heartbeat is sent under (the drive's 0x1016 watches it)",
+                      ge=1, le=127, kind=int)
+    consumer_time: num("[s] drive quick-stops (0x6007 = 3) when the host heartbeat is older than this (0x1016)",
+                       ge=0.001, le=65.535)
+    link_timeout: num("[s] no TPDO from the drive for this long = link lost", gt=0, le=1)
+    sdo_timeout: num("[s] wait for each SDO answer while configuring the drive at open", gt=0, le=10)
+    increments_per_rev: num("[inc] encoder increments per motor turn (0x6064 scale)", ge=1, kind=int)
 
 
 class Replay(Params):
