@@ -18,8 +18,9 @@ edge), or quick-stops / disables voltage when it is not; sends the target torque
 tau = i_set k_M as per mille of the rated torque, then SYNC, and the host heartbeat when due.
 `read()` drains the bus without blocking: TPDO -> statusword, actual current, position; EMCY
 -> STATUS_DEVICE_FAULT with the error code; error frames, bus-off and failed sends ->
-STATUS_BUS_ERROR. Device faults and bus errors latch until the next enable edge; a drive that
-leaves operation enabled on its own (heartbeat loss, fault) also needs a new enable edge.
+STATUS_BUS_ERROR. Device faults and bus errors latch until the next enable edge, and while one
+is latched the drive is commanded off (quick stop / disable voltage) whatever `cmd.enable`
+says; a drive that leaves operation enabled on its own also needs a new enable edge.
 
 The drive carries no leg sensors: pot, load cells and IMU stay zero (`has_leg_sensors=False`).
 The actual current goes into `u_imon` as the voltage the ESCON monitor would show for it
@@ -255,8 +256,8 @@ class CanopenBackend(Backend):
             self._bus_error = False
             self.emcy_code = 0
         self._enable_prev = enable
-        if not enable:
-            self._armed = False
+        if not enable or self._device_fault or self._bus_error:
+            self._armed = False  # any latched fault: command the drive off until the next enable edge
             self._reached = False
         elif self._reached and state != co.OPERATION_ENABLED:
             self._armed = False  # the drive dropped out by itself: it takes a new enable edge
@@ -311,13 +312,14 @@ class CanopenBackend(Backend):
         status = 0
         if now - self._t_tpdo > self._link_timeout:
             status |= STATUS_LINK_LOST
-        if self._device_fault or state == co.FAULT or state == co.FAULT_REACTION_ACTIVE:
+        fault = self._device_fault or state == co.FAULT or state == co.FAULT_REACTION_ACTIVE
+        if fault:
             status |= STATUS_DEVICE_FAULT
         if self._bus_error:
             status |= STATUS_BUS_ERROR
         s.status = status
         s.code = self.emcy_code
-        s.ready = state != co.FAULT and state != co.FAULT_REACTION_ACTIVE and state != co.NOT_READY_TO_SWITCH_ON
+        s.ready = not fault and state != co.NOT_READY_TO_SWITCH_ON
         s.u_imon = self.torque_actual * self._amp_per_permille / self._imon_a_per_v + self._imon_u_offset
         s.enc_m = self.position
         return s

@@ -338,12 +338,20 @@ class Cia402Drive:
                 self.state = co.SWITCHED_ON
             elif s in (co.SWITCHED_ON, co.QUICK_STOP_ACTIVE):
                 self.state = co.OPERATION_ENABLED
+        if s == co.OPERATION_ENABLED and self.state != co.OPERATION_ENABLED:
+            self._output_off()
         self._sync_statusword()
+
+    def _output_off(self) -> None:
+        """The current loop runs on its own clock, not on SYNC: leaving operation enabled drops the torque at once."""
+        self.torque_actual = 0.0
+        self.applied_target = 0
+        self.od[(co.OD_TORQUE_ACTUAL, 0)][0] = 0
 
     def _enter_fault(self, code: int, emcy: bool = True) -> None:
         self.fault_code = code
         self.state = co.FAULT
-        self.torque_actual = 0.0
+        self._output_off()
         self._sync_statusword()
         if emcy:
             self._emcy(code)
