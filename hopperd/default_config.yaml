@@ -207,6 +207,7 @@ sim:
     k_stop: 1000000.0  # [N/m] foot upper stop, fold limit and screw travel stops stiffness
     d_stop: 300.0  # [N s/m] foot upper stop, fold limit and screw travel stops damping
     dampers: true  # contact dampers on (off: for energy-conservation checks)
+    foot_clamp: false  # foot clamped to the ground (held-down experiments; the foot carriage does not move)
   escon:
     tau_i: 0.0003  # [s] current-loop first-order lag time constant
     ripple_a: 0.0  # [A] injected current ripple amplitude (measured +-1 A, Fig. 5.4)
@@ -223,6 +224,15 @@ sim:
     spike_prob: 0.3  # [-] probability per impact tick of an IMU spike sample
     spike_g: 8.0  # [g] accelerometer spike magnitude
     spike_dps: 600.0  # [deg/s] gyro spike magnitude
+    spike_ticks_max: 3  # [samples] an impact spike lasts 1 to this many samples
+  sensors:
+    encoder_cpr: 2000  # [counts/rev] motor encoder counts per motor revolution (500 CPT quadrature = 2000)
+    pot_c2_u_zero: 0.5  # [V] series-elastic layout: second-carriage pot voltage at x_c2 = 0
+    pot_c2_m_per_v: 0.1  # [m/V] series-elastic layout: second-carriage pot slope
+  device:
+    link_timeout: 0.01  # [s] the link backend reports link lost when the device heartbeat is older than this
+    max_catch_up: 20  # [ticks] a late device steps at most this many ticks at once, then resynchronises
+    start_timeout: 120.0  # [s] how long start() waits for the device process to come up (numba cache load)
 
 recording:
   enabled: true  # record every run

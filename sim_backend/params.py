@@ -53,6 +53,7 @@ class Contacts(Params):
     k_stop: num("[N/m] foot upper stop, fold limit and screw travel stops stiffness", gt=0)
     d_stop: num("[N s/m] foot upper stop, fold limit and screw travel stops damping", ge=0)
     dampers: flag("contact dampers on (off: for energy-conservation checks)")
+    foot_clamp: flag("foot clamped to the ground (held-down experiments; the foot carriage does not move)")
 
 
 class Escon(Params):
@@ -73,6 +74,23 @@ class SensorNoise(Params):
     spike_prob: num("[-] probability per impact tick of an IMU spike sample", ge=0, le=1)
     spike_g: num("[g] accelerometer spike magnitude", ge=0)
     spike_dps: num("[deg/s] gyro spike magnitude", ge=0)
+    spike_ticks_max: num("[samples] an impact spike lasts 1 to this many samples", ge=1, le=100, kind=int)
+
+
+class SimSensors(Params):
+    """Sensors only the simulator defines (the machine's calibrations are in `calibration`)."""
+
+    encoder_cpr: num("[counts/rev] motor encoder counts per motor revolution (500 CPT quadrature = 2000)", gt=0, kind=int)
+    pot_c2_u_zero: num("[V] series-elastic layout: second-carriage pot voltage at x_c2 = 0", ge=-10, le=10)
+    pot_c2_m_per_v: num("[m/V] series-elastic layout: second-carriage pot slope", gt=0)
+
+
+class Device(Params):
+    """The wall-clock simulated device (its own process, shared memory)."""
+
+    link_timeout: num("[s] the link backend reports link lost when the device heartbeat is older than this", gt=0, le=10)
+    max_catch_up: num("[ticks] a late device steps at most this many ticks at once, then resynchronises", ge=1, le=1000, kind=int)
+    start_timeout: num("[s] how long start() waits for the device process to come up (numba cache load)", gt=0, le=600)
 
 
 class Sim(Params):
@@ -88,3 +106,5 @@ class Sim(Params):
     contacts: Contacts
     escon: Escon
     noise: SensorNoise
+    sensors: SimSensors
+    device: Device

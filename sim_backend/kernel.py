@@ -1,0 +1,119 @@
+"""One control tick of the simulated machine, compiled: n substeps under a zero-order-held command, then the sensors.
+
+`tick(b, p)` is the only call the Python side makes per millisecond (plus `record` when a
+trace is kept): the command is read from b.i_set, b.enable; afterwards b holds the new
+state, the true plant quantities and the raw sample of the tick.
+"""
+
+from __future__ import annotations
+
+import math
+
+from numba import njit
+
+from sim_backend.layout import DT_IDEAL
+from sim_backend.plant import energy, forces, leg_geometry, substep, thigh_angle
+from sim_backend.sensors import sense
+
+# Columns of a recorded trace row (see `record`); simulate.Trace names them.
+TRACE_COLUMNS = ("t", "x_h", "x_f", "v_h", "v_f", "phi", "x_bs", "f_cable", "f_grf", "i_cmd", "i_act")
+
+
+@njit(cache=True)
+def outputs(b, p, a_h):
+    """The true plant quantities at the end of a tick (forces re-evaluated at the final state)."""
+    _ah, _af, _abs, _ac2, tau, f_cable, f_grf, f_ks, f_hs, f_sea = forces(b, p)
+    ll, c, _c2 = leg_geometry(b.x_h, b.x_f, p)
+    psi = thigh_angle(ll, p)
+    b.tau = tau
+    b.f_cable = f_cable
+    b.f_grf = f_grf
+    b.f_ks = f_ks
+    b.f_hs = f_hs
+    b.f_sea = f_sea
+    b.psi = psi
+    b.phi = 2.0 * (0.5 * math.pi - psi)  # (3.2)
+    b.psi_dot = -(b.v_h - b.v_f) / (2.0 * c)
+    b.a_h = a_h
+    b.ready = 1.0 if (b.enable != 0.0 and p.fault == 0.0) else 0.0
+    if p.dt_mode == DT_IDEAL:
+        # no drive-train: report the cable end where the pulley's take-up puts it
+        s_p = p.r_p * (p.psi0 - psi)
+        b.x_bs = s_p
+        b.x_c2 = s_p
+        b.v_bs = 0.0
+        b.v_c2 = 0.0
+
+
+@njit(cache=True)
+def tick_rec(b, p):
+    """Advance one control tick: N_SUB substeps of h with the command held, then outputs and sensors.
+
+    Time is seq x dt exactly (no accumulated rounding); the hip acceleration the IMU sees is the
+    tick average (v_h(t) - v_h(t - dt)) / dt.
+    """
+    n = int(p.n_sub)
+    h = p.h
+    dt = p.dt_tick
+    t0 = b.t
+    v_h0 = b.v_h
+    for k in range(n):
+        substep(b, p, t0 + k * h)
+    b.seq += 1.0
+    b.t = b.seq * dt
+    outputs(b, p, (b.v_h - v_h0) / dt)
+    sense(b, p)
+
+
+@njit(cache=True)
+def record_rec(b, rec, k):
+    """Write trace row k (columns TRACE_COLUMNS) from the buffer."""
+    rec[k, 0] = b.t
+    rec[k, 1] = b.x_h
+    rec[k, 2] = b.x_f
+    rec[k, 3] = b.v_h
+    rec[k, 4] = b.v_f
+    rec[k, 5] = b.phi
+    rec[k, 6] = b.x_bs
+    rec[k, 7] = b.f_cable
+    rec[k, 8] = b.f_grf
+    rec[k, 9] = b.i_set
+    rec[k, 10] = b.i_act
+
+
+# ---------------------------------------------------------------- entry points (one-record arrays)
+@njit(cache=True)
+def tick(ba, pa):
+    """One control tick on the buffer / parameter arrays (see tick_rec)."""
+    tick_rec(ba[0], pa[0])
+
+
+@njit(cache=True)
+def tick_record(ba, pa, rec, k):
+    """tick() and record row k in one call (one dispatch per millisecond in `simulate`)."""
+    b = ba[0]
+    tick_rec(b, pa[0])
+    record_rec(b, rec, k)
+
+
+@njit(cache=True)
+def run_const(ba, pa, n_ticks, rec):
+    """n_ticks ticks under the current command, recording each (tests and benchmarks of the plant alone)."""
+    b = ba[0]
+    p = pa[0]
+    for k in range(n_ticks):
+        tick_rec(b, p)
+        record_rec(b, rec, k)
+
+
+@njit(cache=True)
+def settle(ba, pa):
+    """Outputs and sensors of the present state without advancing (after a reset)."""
+    outputs(ba[0], pa[0], 0.0)
+    sense(ba[0], pa[0])
+
+
+@njit(cache=True)
+def energy_of(ba, pa):
+    """plant.energy of the present state [J]."""
+    return energy(ba[0], pa[0])

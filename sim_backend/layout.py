@@ -1,0 +1,98 @@
+"""Layout of the two records the compiled plant works on: the buffer `b` (state, command, truth, sample) and the parameters `p`.
+
+Both are one-element numpy structured arrays of float64 fields. The kernel takes the arrays
+and works on their single record (`b[0].x_h`, `p[0].k_c`): records are passed by reference
+without reference counting, which keeps a substep at tens of nanoseconds (array arguments
+to branchy helpers cost atomic refcount operations on every call). The Python side reads and
+writes the same memory as a flat float64 view through the B_* / P_* field indices below.
+The order of SAMPLE_FIELDS / TRUE_FIELDS is also the shared-memory layout of `sim_backend.device`.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+B_NAMES = (
+    # plant state
+    "x_h", "x_f", "v_h", "v_f", "x_bs", "v_bs", "x_c2", "v_c2", "i_act", "t",
+    # generator state (a 64-bit splitmix state kept exactly as two 32-bit halves)
+    "rng_hi", "rng_lo", "spare_n", "has_spare",
+    # sensor state: impact spike samples left, last contact flags, sample counter
+    "spike_left", "prev_ground", "prev_knee", "seq",
+    # command (zero-order hold over the tick)
+    "i_set", "enable",
+    # true plant quantities at the end of the last tick
+    "tau", "f_cable", "f_grf", "phi", "psi", "psi_dot", "f_ks", "f_hs", "a_h", "f_sea", "ready",
+    # raw sample (what the DAQ delivers)
+    "u_pot", "u_lc_dt", "u_lc_grf", "u_imon", "acc_x", "acc_y", "acc_z", "gyr_x", "gyr_y", "gyr_z",
+    "u_pot_c2", "enc_m",
+)
+
+_STRIBECK = ("fs", "fc", "fv", "vs", "delta")
+P_NAMES = (
+    # leg (2.1): constant parts of the mass matrix, G(L) coefficients, weights
+    "l1", "m11", "m22", "m12", "g_a", "theta_cm", "w_h", "w_f", "g",
+    # stops and ground (2.2)
+    "l_max", "x_hs", "x_f_max", "l_min",
+    "ground_model", "h_g", "a_g", "b_g", "k_g", "d_g", "d_hs", "k_ks", "d_ks", "k_stop", "d_stop", "foot_clamp",
+    # friction (2.3): on/off, sign gain, Stribeck blocks, screw model
+    "fr_on", "tanh_gain",
+    *(f"{place}_{k}" for place in ("hip", "foot", "dt", "screw") for k in _STRIBECK),
+    "screw_model", "k_bsv", "brake_tanh", "brake_exp",
+    # drive-train and cable (2.4)
+    "dt_mode", "layout", "k_ideal", "r_p", "eta_c", "k_c", "psi0",
+    "k_force", "eta_f", "eta_b", "m_dt", "d_dt", "x_bs_max", "k_sea", "m_sea", "n_gear",
+    # ESCON (2.5)
+    "k_e", "r_m", "u_sup", "i_sup_max", "esc_alpha", "ripple_a", "ripple_w", "sag", "fault",
+    # numerics (2.6)
+    "h", "n_sub", "dt_tick",
+    # sensors (3)
+    "pot_u0", "pot_mpv", "pot_umin", "pot_umax", "pot_levels",
+    "lc_dt_k", "lc_preload", "lc_grf_k",
+    "imon_apv", "imon_u0", "imon_umin", "imon_umax", "imon_levels",
+    "acc_lsb", "gyr_lsb",
+    "n_pot", "n_lc", "n_imon", "n_acc", "n_gyr", "gyr_bias",
+    "spike_prob", "spike_g", "spike_dps", "spike_ticks", "spike_storm",
+    "enc_cpr", "potc2_u0", "potc2_mpv",
+)
+
+B_DTYPE = np.dtype([(n, np.float64) for n in B_NAMES])
+P_DTYPE = np.dtype([(n, np.float64) for n in P_NAMES])
+B_SIZE = len(B_NAMES)
+P_SIZE = len(P_NAMES)
+
+# Flat indices for the Python side: B_X_H, P_K_C, ...
+globals().update({f"B_{n.upper()}": i for i, n in enumerate(B_NAMES)})
+globals().update({f"P_{n.upper()}": i for i, n in enumerate(P_NAMES)})
+
+
+def new_buffer() -> np.ndarray:
+    """A zeroed one-record buffer array."""
+    return np.zeros(1, dtype=B_DTYPE)
+
+
+def new_params() -> np.ndarray:
+    """A zeroed one-record parameter array."""
+    return np.zeros(1, dtype=P_DTYPE)
+
+
+def flat(rec_array: np.ndarray) -> np.ndarray:
+    """The same memory as a flat float64 array (index it with B_* / P_*)."""
+    return rec_array.view(np.float64)
+
+
+# Integer codes of the model switches.
+GROUND_CUBIC, GROUND_LINEAR = 0.0, 1.0
+SCREW_STRIBECK, SCREW_BRAKE = 0.0, 1.0
+DT_FULL, DT_IDEAL = 0.0, 1.0
+LAYOUT_LOAD_CELL, LAYOUT_SEA = 0.0, 1.0
+
+# --------------------------------------------------------------------------- published records
+# hal.types.Sample fields the buffer carries under the same name (seq and t_dev come from seq and t).
+SAMPLE_FIELDS = ("u_pot", "u_lc_dt", "u_lc_grf", "u_imon", "acc_x", "acc_y", "acc_z",
+                 "gyr_x", "gyr_y", "gyr_z", "u_pot_c2", "enc_m")
+INT_SAMPLE_FIELDS = frozenset(("acc_x", "acc_y", "acc_z", "gyr_x", "gyr_y", "gyr_z", "enc_m"))
+
+# The "real machine" quantities exposed to tests and to the trace (buffer field names).
+TRUE_FIELDS = ("t", "x_h", "x_f", "v_h", "v_f", "phi", "x_bs", "v_bs", "x_c2", "f_cable", "f_grf",
+               "tau", "i_set", "i_act", "ready")

@@ -1,0 +1,161 @@
+"""The simulated machine as a Python object: state buffer + parameters, reset, one tick, raw sample, fault injection.
+
+`SimMachine` is what the backends and `simulate` drive. Per tick it costs one compiled call
+and a handful of attribute stores; nothing is allocated. The device-side command watchdog
+(`Watchdog`) lives here too so the lock-step backend and the wall-clock device share it.
+"""
+
+from __future__ import annotations
+
+import math
+
+import numba
+
+from hal.types import STATUS_DEVICE_FAULT, STATUS_OK, Sample
+from sim_backend import layout as L
+from sim_backend import kernel
+from sim_backend.pack import pack_params, rest_pose
+from sim_backend.sensors import seed_state
+
+# inject(name, value) names the kernel itself models (the device adds freeze, nan, link_drop).
+PLANT_FAULTS = ("ripple", "sag", "drive_fault", "spike_storm", "ground_height")
+
+
+def entry_point(dispatcher, *args):
+    """The compiled function behind a numba dispatcher for these argument types, without per-call
+    type dispatch (saves ~0.7 us a call). Compiles (or loads from the cache) on first use."""
+    if not hasattr(dispatcher, "overloads"):  # NUMBA_DISABLE_JIT: a plain Python function
+        return dispatcher
+    sig = tuple(numba.typeof(a) for a in args)
+    cres = dispatcher.overloads.get(sig)
+    return cres.entry_point if cres is not None else dispatcher.compile(sig)
+
+
+class SimMachine:
+    """The test bed in simulation: call `command(i_set, enable)` then `tick()`, read `sample`."""
+
+    __slots__ = ("cfg", "dt", "ba", "pa", "b", "p", "mv", "sample", "seed", "_tick")
+
+    def __init__(self, cfg, seed: int | None = None, dt: float | None = None):
+        self.cfg = cfg
+        self.dt = dt if dt is not None else 1.0 / cfg.loop.rate_hz
+        self.pa = pack_params(cfg.testbed, cfg.drivetrain, cfg.calibration, cfg.sim, self.dt)
+        self.ba = L.new_buffer()
+        self.b = L.flat(self.ba)  # flat float64 views of the two records (index with L.B_* / L.P_*)
+        self.p = L.flat(self.pa)
+        self.mv = memoryview(self.b)  # item access gives plain Python floats, cheaply
+        self.sample = Sample()
+        self.seed = cfg.sim.seed if seed is None else seed
+        self._tick = entry_point(kernel.tick, self.ba, self.pa)
+        self.reset()
+
+    # ------------------------------------------------------------------ set-up
+    def reset(self, seed: int | None = None, *, x_h: float | None = None, x_f: float | None = None,
+              v_h: float = 0.0, v_f: float = 0.0, x_bs: float = 0.0) -> None:
+        """Back to t = 0 at rest (the static equilibrium) or at the pose given; new seed if given.
+
+        The cable's rest angle psi0 is that of the pose at reset: the cable is just taut there.
+        """
+        if seed is not None:
+            self.seed = seed
+        b, p = self.b, self.p
+        b[:] = 0.0
+        x_h0, x_f0 = rest_pose(self.pa)
+        b[L.B_X_H] = x_h0 if x_h is None else x_h
+        b[L.B_X_F] = x_f0 if x_f is None else x_f
+        p[L.P_PSI0] = math.acos(max(-1.0, min(1.0, (x_h0 - x_f0) / (2.0 * p[L.P_L1]))))
+        b[L.B_V_H] = v_h
+        b[L.B_V_F] = v_f
+        b[L.B_X_BS] = b[L.B_X_C2] = x_bs
+        b[L.B_RNG_HI], b[L.B_RNG_LO] = seed_state(self.seed)
+        b[L.B_SEQ] = 0.0
+        kernel.settle(self.ba, self.pa)
+        self._fill()
+
+    # ------------------------------------------------------------------ per tick
+    def command(self, i_set: float, enable: bool) -> None:
+        mv = self.mv
+        mv[L.B_I_SET] = i_set
+        mv[L.B_ENABLE] = 1.0 if enable else 0.0
+
+    def tick(self) -> Sample:
+        """Advance one control tick under the held command; returns the (overwritten) sample."""
+        self._tick(self.ba, self.pa)
+        self._fill()
+        return self.sample
+
+    def _fill(self) -> None:
+        mv, s = self.mv, self.sample
+        s.seq = int(mv[L.B_SEQ])
+        s.t_dev = mv[L.B_T]
+        s.u_pot = mv[L.B_U_POT]
+        s.u_lc_dt = mv[L.B_U_LC_DT]
+        s.u_lc_grf = mv[L.B_U_LC_GRF]
+        s.u_imon = mv[L.B_U_IMON]
+        s.ready = mv[L.B_READY] != 0.0
+        s.acc_x = int(mv[L.B_ACC_X])
+        s.acc_y = int(mv[L.B_ACC_Y])
+        s.acc_z = int(mv[L.B_ACC_Z])
+        s.gyr_x = int(mv[L.B_GYR_X])
+        s.gyr_y = int(mv[L.B_GYR_Y])
+        s.gyr_z = int(mv[L.B_GYR_Z])
+        s.u_pot_c2 = mv[L.B_U_POT_C2]
+        s.enc_m = int(mv[L.B_ENC_M])
+        s.status = self._status()
+
+    def _status(self) -> int:
+        # Ready low while enabled = the drive reports a fault (hal STATUS_DEVICE_FAULT).
+        if self.p[L.P_FAULT] != 0.0 and self.mv[L.B_ENABLE] != 0.0:
+            return STATUS_DEVICE_FAULT
+        return STATUS_OK
+
+    # ------------------------------------------------------------------ faults and truth
+    def inject(self, name: str, value) -> None:
+        """Runtime fault injection into the plant: ripple [A], sag [fraction], drive_fault, spike_storm, ground_height [m]."""
+        p = self.p
+        if name == "ripple":
+            p[L.P_RIPPLE_A] = float(value)
+        elif name == "sag":
+            p[L.P_SAG] = float(value)
+        elif name == "drive_fault":
+            p[L.P_FAULT] = 1.0 if value else 0.0
+        elif name == "spike_storm":
+            p[L.P_SPIKE_STORM] = 1.0 if value else 0.0
+        elif name == "ground_height":
+            p[L.P_H_G] = float(value)
+        else:
+            raise ValueError(f"unknown plant fault {name!r}; known: {', '.join(PLANT_FAULTS)}")
+
+    def truth(self) -> dict:
+        """The real machine's state (not what the sensors say)."""
+        return {name: float(self.ba[0][name]) for name in L.TRUE_FIELDS}
+
+    def energy(self) -> float:
+        """Mechanical energy of the plant now [J] (plant.energy)."""
+        return float(kernel.energy_of(self.ba, self.pa))
+
+
+class Watchdog:
+    """Device-side command watchdog: Command.seq not advancing for `timeout` -> drive disabled.
+
+    It stays tripped (enable forced false) until a command with a new seq and enable=True
+    arrives. `update` returns the enable the drive actually sees.
+    """
+
+    __slots__ = ("timeout", "last_seq", "t_last", "tripped")
+
+    def __init__(self, timeout: float):
+        self.timeout = timeout
+        self.last_seq = None
+        self.t_last = 0.0
+        self.tripped = False
+
+    def update(self, seq: int, enable: bool, t: float) -> bool:
+        if seq != self.last_seq:
+            self.last_seq = seq
+            self.t_last = t
+            if self.tripped and enable:
+                self.tripped = False
+        elif t - self.t_last > self.timeout:
+            self.tripped = True
+        return enable and not self.tripped

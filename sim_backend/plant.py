@@ -1,0 +1,331 @@
+"""The equations of motion of the test bed (PHYSICS.md §2), compiled with numba; one definition for every path.
+
+Every function here is `@njit(cache=True)` over the buffer record `b` and the parameter
+record `p` (fields in `sim_backend.layout`). The same functions run un-jitted (`.py_func`, or the whole
+module under NUMBA_DISABLE_JIT=1) as the pure-Python reference path the tests compare with.
+Nothing here allocates: accelerations and forces come back as tuples of floats.
+"""
+
+from __future__ import annotations
+
+import math
+
+from numba import njit
+
+from sim_backend.layout import DT_FULL, DT_IDEAL, GROUND_CUBIC, LAYOUT_SEA, SCREW_STRIBECK
+
+# tanh(x) == +-1.0 exactly in float64 for |x| > 19.1, exp(-x) < 5e-18 for x > 40: skipping
+# them there changes no bit of the force and saves most of a substep's cost while moving.
+_TANH_SAT = 20.0
+_EXP_CUT = 40.0
+# Numerical guard only: keeps c = sqrt(l1^2 - L^2/4) real if a stop is driven through.
+_C2_FLOOR = 1e-8
+
+
+@njit(cache=True)
+def smooth_sign(x):
+    """tanh(x), exact to the last bit, cheap where it saturates."""
+    if x > _TANH_SAT:
+        return 1.0
+    if x < -_TANH_SAT:
+        return -1.0
+    return math.tanh(x)
+
+
+@njit(cache=True)
+def stribeck(v, f_s, f_c, f_v, v_s, delta, gain):
+    """Continuous Stribeck friction (3.30): (F_c + (F_s - F_c) exp(-|v/v_s|^delta)) tanh(gain v) + F_v v."""
+    r = abs(v) / v_s
+    if delta != 1.0:
+        r = r**delta
+    st = math.exp(-r) if r < _EXP_CUT else 0.0
+    return (f_c + (f_s - f_c) * st) * smooth_sign(gain * v) + f_v * v
+
+
+@njit(cache=True)
+def screw_friction(v, p):
+    """Ball-screw friction: Stribeck (3.19) or the backwards brake (3.21) F = tanh(30 v) k_bsv / exp(80 v)."""
+    if p.screw_model == SCREW_STRIBECK:
+        return stribeck(v, p.screw_fs, p.screw_fc, p.screw_fv, p.screw_vs, p.screw_delta, p.tanh_gain)
+    e = p.brake_exp * v
+    if e < -_EXP_CUT:  # numerical guard: the brake is ~1e17 x k_bsv there already
+        e = -_EXP_CUT
+    return smooth_sign(p.brake_tanh * v) * p.k_bsv * math.exp(-e)
+
+
+@njit(cache=True)
+def leg_geometry(x_h, x_f, p):
+    """Leg length L = x_h - x_f, knee offset c = sqrt(l1^2 - L^2/4) and its square (§1)."""
+    l1 = p.l1
+    ll = x_h - x_f
+    c2 = l1 * l1 - 0.25 * ll * ll
+    if c2 < _C2_FLOOR * l1 * l1:
+        c2 = _C2_FLOOR * l1 * l1
+    return ll, math.sqrt(c2), c2
+
+
+@njit(cache=True)
+def thigh_angle(ll, p):
+    """psi = acos(L / (2 l1)) from x_h = x_f + 2 l1 cos(psi) (3.3); phi = 2 (pi/2 - psi) (3.2)."""
+    q = ll / (2.0 * p.l1)
+    if q > 1.0:
+        q = 1.0
+    elif q < -1.0:
+        q = -1.0
+    return math.acos(q)
+
+
+@njit(cache=True)
+def g_of_l(ll, c2, p):
+    """G(L) = (m3 + m2/2) L^2/(16 c^2) + theta_cm/(2 c^2) and dG/dL (§2.1)."""
+    ga = p.g_a
+    th = p.theta_cm
+    gg = ga * ll * ll / (16.0 * c2) + th / (2.0 * c2)
+    gp = ga * (ll / (8.0 * c2) + ll * ll * ll / (32.0 * c2 * c2)) + th * ll / (4.0 * c2 * c2)
+    return gg, gp
+
+
+@njit(cache=True)
+def ground_force(x_f, v_f, p):
+    """Ground under the foot: cubic (3.27) max(0, a_g p^3 (1 - b_g v)) or linear (3.26) max(0, k_g p - d_g v)."""
+    pen = p.h_g - x_f
+    if pen <= 0.0:
+        return 0.0
+    if p.ground_model == GROUND_CUBIC:
+        f = p.a_g * pen * pen * pen * (1.0 - p.b_g * v_f)
+    else:
+        f = p.k_g * pen - p.d_g * v_f
+    return f if f > 0.0 else 0.0
+
+
+@njit(cache=True)
+def stop_forces(x_h, x_f, v_h, v_f, ll, ld, p):
+    """One-sided stops (§2.2): hip stop (3.26), knee stop, fold limit, foot upper stop; each pushes, never pulls."""
+    f_hs = 0.0
+    if x_h < p.x_hs:
+        f_hs = p.k_g * (p.x_hs - x_h) - p.d_hs * v_h
+        if f_hs < 0.0:
+            f_hs = 0.0
+    f_ks = 0.0
+    if ll > p.l_max:
+        f_ks = p.k_ks * (ll - p.l_max) + p.d_ks * (ld if ld > 0.0 else 0.0)
+    f_fold = 0.0
+    if ll < p.l_min:
+        f_fold = p.k_stop * (p.l_min - ll) - p.d_stop * ld
+        if f_fold < 0.0:
+            f_fold = 0.0
+    f_fs = 0.0
+    if x_f > p.x_f_max:
+        f_fs = p.k_stop * (x_f - p.x_f_max) + p.d_stop * v_f
+        if f_fs < 0.0:
+            f_fs = 0.0
+    return f_hs, f_ks, f_fold, f_fs
+
+
+@njit(cache=True)
+def travel_stop_force(x, v, p):
+    """Carriage travel stops at 0 and l_bs - carriage_length (§2.4), one-sided springs with damping."""
+    if x < 0.0:
+        f = -p.k_stop * x - p.d_stop * v
+        return f if f > 0.0 else 0.0
+    if x > p.x_bs_max:
+        f = p.k_stop * (x - p.x_bs_max) + p.d_stop * v
+        return -f if f > 0.0 else 0.0
+    return 0.0
+
+
+@njit(cache=True)
+def motor_force(i_act, v_bs, p):
+    """F_motor = i k_M i_T i_bs eta (§2.4): eta = eta_T eta_fwd (3.17) while the motor does positive work,
+    1/(eta_T eta_back) (3.20) while the load back-drives it.
+
+    The switch is blended by tanh(gain v sign(F)) with the friction's sign gain, so the force is
+    continuous through v = 0 (the screw friction is smoothed the same way).
+    """
+    f = i_act * p.k_force
+    s = v_bs if f >= 0.0 else -v_bs
+    w = 0.5 * (1.0 + smooth_sign(p.tanh_gain * s))
+    return f * (p.eta_b + (p.eta_f - p.eta_b) * w)
+
+
+@njit(cache=True)
+def cable_force(x_end, ll, p):
+    """One-sided cable (3.24): s_p = r_p (psi0 - psi), F_cable = k_c max(0, x_end - s_p)."""
+    s_p = p.r_p * (p.psi0 - thigh_angle(ll, p))
+    st = x_end - s_p
+    return p.k_c * st if st > 0.0 else 0.0
+
+
+@njit(cache=True)
+def forces(b, p):
+    """Accelerations of the leg (exact 2-DoF Lagrangian, §2.1) and of the drive-train carriages (§2.4).
+
+    M [a_h, a_f] = [Q_h - G'(L) L'^2 / 2, Q_f + G'(L) L'^2 / 2] with
+    Q_h = -(m1 + m2 + m3/2) g + tau/(2c) - F_ks + F_hs - F_fr,h   (+ fold limit)
+    Q_f = -(m4 + m2 + m3/2) g - tau/(2c) + F_ks + F_GRF - F_fs - F_fr,f   (- fold limit)
+    Returns (a_h, a_f, a_bs, a_c2, tau, f_cable, f_grf, f_ks, f_hs, f_sea).
+    """
+    x_h = b.x_h
+    x_f = b.x_f
+    v_h = b.v_h
+    v_f = b.v_f
+    i_act = b.i_act
+    ll, c, c2 = leg_geometry(x_h, x_f, p)
+    ld = v_h - v_f
+    gg, gp = g_of_l(ll, c2, p)
+
+    f_hs, f_ks, f_fold, f_fs = stop_forces(x_h, x_f, v_h, v_f, ll, ld, p)
+    clamp = p.foot_clamp != 0.0
+    f_grf = 0.0 if clamp else ground_force(x_f, v_f, p)
+    fr_h = 0.0
+    fr_f = 0.0
+    fr_on = p.fr_on != 0.0
+    gain = p.tanh_gain
+    if fr_on:
+        fr_h = stribeck(v_h, p.hip_fs, p.hip_fc, p.hip_fv, p.hip_vs, p.hip_delta, gain)
+        if not clamp:
+            fr_f = stribeck(v_f, p.foot_fs, p.foot_fc, p.foot_fv, p.foot_vs, p.foot_delta, gain)
+
+    a_bs = 0.0
+    a_c2 = 0.0
+    f_sea = 0.0
+    if p.dt_mode == DT_IDEAL:
+        # (4.7)-(4.8) inverted: the commanded current is a torque on the knee.
+        tau = p.k_ideal * i_act
+        f_cable = tau / (p.r_p * p.eta_c)
+    else:
+        x_bs = b.x_bs
+        v_bs = b.v_bs
+        sea = p.layout == LAYOUT_SEA
+        f_cable = cable_force(b.x_c2 if sea else x_bs, ll, p)
+        tau = p.eta_c * p.r_p * f_cable
+        f_m = motor_force(i_act, v_bs, p)
+        fr_c = 0.0
+        if fr_on:
+            fr_c = stribeck(v_bs, p.dt_fs, p.dt_fc, p.dt_fv, p.dt_vs, p.dt_delta, gain) + screw_friction(v_bs, p)
+        f_c1 = f_m - fr_c - p.d_dt * v_bs + travel_stop_force(x_bs, v_bs, p)
+        if sea:
+            v_c2 = b.v_c2
+            f_sea = p.k_sea * (x_bs - b.x_c2)
+            a_bs = (f_c1 - f_sea) / p.m_dt
+            fr_2 = stribeck(v_c2, p.dt_fs, p.dt_fc, p.dt_fv, p.dt_vs, p.dt_delta, gain) if fr_on else 0.0
+            a_c2 = (f_sea - f_cable - fr_2) / p.m_sea
+        else:
+            a_bs = (f_c1 - f_cable) / p.m_dt
+            a_c2 = a_bs
+
+    f_knee = tau / (2.0 * c)  # generalized force of the cable on L (the reaction goes into the frame)
+    centr = 0.5 * gp * ld * ld
+    q_h = -p.w_h + f_knee - f_ks + f_hs + f_fold - fr_h - centr
+    q_f = -p.w_f - f_knee + f_ks + f_grf - f_fs - f_fold - fr_f + centr
+    m11 = p.m11 + gg
+    m22 = p.m22 + gg
+    m12 = p.m12 - gg
+    if clamp:
+        a_h = q_h / m11
+        a_f = 0.0
+        f_grf = m12 * a_h - q_f  # the clamp's reaction, reported as the ground force
+    else:
+        det = m11 * m22 - m12 * m12
+        a_h = (m22 * q_h - m12 * q_f) / det
+        a_f = (m11 * q_f - m12 * q_h) / det
+    return a_h, a_f, a_bs, a_c2, tau, f_cable, f_grf, f_ks, f_hs, f_sea
+
+
+@njit(cache=True)
+def escon_current(b, p, t):
+    """ESCON 50/5 in current mode (§2.5): first-order lag on the set value, clamped by the supply current
+    limit and by the voltage the supply can give, |R_M i + k_E omega_M| <= U_supply.
+
+    Disabled or faulted: the output stage is off, zero current. Injected faults: ripple
+    (A sin(w t) on the actual current) and supply sag (actual = fraction x set value).
+    """
+    if b.enable == 0.0 or p.fault != 0.0:
+        return 0.0
+    lim = p.i_sup_max
+    i_t = b.i_set
+    if i_t > lim:
+        i_t = lim
+    elif i_t < -lim:
+        i_t = -lim
+    i_t *= p.sag
+    if p.ripple_a != 0.0:
+        i_t += p.ripple_a * math.sin(p.ripple_w * t)
+    i = b.i_act + (i_t - b.i_act) * p.esc_alpha
+    if p.dt_mode == DT_FULL:
+        emf = p.k_e * b.v_bs * p.n_gear
+        hi = (p.u_sup - emf) / p.r_m
+        lo = (-p.u_sup - emf) / p.r_m
+        if i > hi:
+            i = hi
+        elif i < lo:
+            i = lo
+    return i
+
+
+@njit(cache=True)
+def substep(b, p, t):
+    """One fixed step h: ESCON current, then semi-implicit (symplectic) Euler, v += a h; x += v h (§2.6)."""
+    h = p.h
+    b.i_act = escon_current(b, p, t)
+    a_h, a_f, a_bs, a_c2, _tau, _fc, _fg, _fk, _fh, _fs = forces(b, p)
+    b.v_h += a_h * h
+    b.x_h += b.v_h * h
+    if p.foot_clamp == 0.0:
+        b.v_f += a_f * h
+        b.x_f += b.v_f * h
+    if p.dt_mode == DT_FULL:
+        b.v_bs += a_bs * h
+        b.x_bs += b.v_bs * h
+        if p.layout == LAYOUT_SEA:
+            b.v_c2 += a_c2 * h
+            b.x_c2 += b.v_c2 * h
+        else:
+            b.v_c2 = b.v_bs
+            b.x_c2 = b.x_bs
+
+
+@njit(cache=True)
+def energy(b, p):
+    """Mechanical energy of the leg and drive-train [J]: kinetic, gravity (height 0 = x = 0) and every
+    spring's potential (stops, ground, cable, series spring). Independent of `forces`: the
+    energy-conservation test checks one against the other.
+    """
+    x_h = b.x_h
+    x_f = b.x_f
+    v_h = b.v_h
+    v_f = b.v_f
+    ll, c, c2 = leg_geometry(x_h, x_f, p)
+    gg, _gp = g_of_l(ll, c2, p)
+    ld = v_h - v_f
+    e = 0.5 * (p.m11 * v_h * v_h + 2.0 * p.m12 * v_h * v_f + p.m22 * v_f * v_f + gg * ld * ld)
+    e += p.w_h * x_h + p.w_f * x_f
+    if x_h < p.x_hs:
+        e += 0.5 * p.k_g * (p.x_hs - x_h) ** 2
+    if ll > p.l_max:
+        e += 0.5 * p.k_ks * (ll - p.l_max) ** 2
+    if ll < p.l_min:
+        e += 0.5 * p.k_stop * (p.l_min - ll) ** 2
+    if x_f > p.x_f_max:
+        e += 0.5 * p.k_stop * (x_f - p.x_f_max) ** 2
+    pen = p.h_g - x_f
+    if pen > 0.0 and p.foot_clamp == 0.0:
+        if p.ground_model == GROUND_CUBIC:
+            e += 0.25 * p.a_g * pen**4
+        else:
+            e += 0.5 * p.k_g * pen * pen
+    if p.dt_mode == DT_FULL:
+        x_bs = b.x_bs
+        e += 0.5 * p.m_dt * b.v_bs ** 2
+        sea = p.layout == LAYOUT_SEA
+        x_end = b.x_c2 if sea else x_bs
+        st = x_end - p.r_p * (p.psi0 - thigh_angle(ll, p))
+        if st > 0.0:
+            e += 0.5 * p.k_c * st * st
+        if sea:
+            e += 0.5 * p.m_sea * b.v_c2 ** 2 + 0.5 * p.k_sea * (x_bs - b.x_c2) ** 2
+        if x_bs < 0.0:
+            e += 0.5 * p.k_stop * x_bs * x_bs
+        elif x_bs > p.x_bs_max:
+            e += 0.5 * p.k_stop * (x_bs - p.x_bs_max) ** 2
+    return e
