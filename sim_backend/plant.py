@@ -24,7 +24,7 @@ _C2_FLOOR = 1e-8
 
 @njit(cache=True)
 def smooth_sign(x):
-    """tanh(x), exact to the last bit, cheap where it saturates."""
+    """tanh(x), exact to the last bit, skipping the libm call where it saturates."""
     if x > _TANH_SAT:
         return 1.0
     if x < -_TANH_SAT:
@@ -80,8 +80,9 @@ def g_of_l(ll, c2, p):
     """G(L) = (m3 + m2/2) L^2/(16 c^2) + theta_cm/(2 c^2) and dG/dL (§2.1)."""
     ga = p.g_a
     th = p.theta_cm
-    gg = ga * ll * ll / (16.0 * c2) + th / (2.0 * c2)
-    gp = ga * (ll / (8.0 * c2) + ll * ll * ll / (32.0 * c2 * c2)) + th * ll / (4.0 * c2 * c2)
+    r = 1.0 / c2
+    gg = (ga * ll * ll * 0.0625 + th * 0.5) * r
+    gp = (ga * (0.125 * ll + 0.03125 * ll * ll * ll * r) + 0.25 * th * ll * r) * r
     return gg, gp
 
 

@@ -1,0 +1,86 @@
+"""SimBackend: the simulated test bed as a lock-step `hal.Backend` (each write advances the plant one control tick).
+
+For tests and sweeps: deterministic, as fast as the plant computes. The device-side command
+watchdog runs on device time (the plant's clock), so a loop that keeps writing the same
+Command.seq is cut off after sim.watchdog_timeout exactly as the real drive would do it.
+Device-level faults (sensor freeze, NaN in a channel) can be injected here as on the
+wall-clock device, see `inject`.
+"""
+
+from __future__ import annotations
+
+import math
+
+from hal.backend import Backend
+from hal.types import Capabilities, Command, Sample
+from sim_backend import layout as L
+from sim_backend.machine import PLANT_FAULTS, SimMachine, Watchdog
+
+DEVICE_FAULTS = ("freeze", "nan")
+
+
+class SimBackend(Backend):
+    """Lock-step simulated hardware: `write(cmd)` steps one tick, `read()` returns the newest sample."""
+
+    def __init__(self, cfg, seed: int | None = None):
+        self.cfg = cfg
+        self.machine = SimMachine(cfg, seed)
+        self.watchdog = Watchdog(cfg.sim.watchdog_timeout)
+        self.capabilities = Capabilities(
+            name="sim", lockstep=True, has_current_monitor=True, has_encoder=True,
+            has_sea_pot=cfg.drivetrain.layout == "series_elastic", device_watchdog=True,
+        )
+        self._out = Sample()  # what read() hands out (frozen / NaN faults act on this copy)
+        self._freeze = False
+        self._nan = ""
+        self._open = False
+
+    def open(self) -> None:
+        self.machine.reset()
+        self.machine.command(0.0, False)
+        self.watchdog = Watchdog(self.cfg.sim.watchdog_timeout)
+        self._out.copy_from(self.machine.sample)
+        self._open = True
+
+    def read(self) -> Sample:
+        return self._out
+
+    def write(self, cmd: Command) -> None:
+        m = self.machine
+        enable = self.watchdog.update(cmd.seq, cmd.enable, m.mv[L.B_T])
+        m.command(cmd.i_set if enable else 0.0, enable)
+        s = m.tick()
+        if not self._freeze:
+            self._out.copy_from(s)
+            if self._nan:
+                setattr(self._out, self._nan, math.nan)
+
+    def close(self) -> None:
+        if self._open:
+            self.machine.command(0.0, False)
+            self._open = False
+
+    # ------------------------------------------------------------------ tests
+    @property
+    def watchdog_tripped(self) -> bool:
+        return self.watchdog.tripped
+
+    def truth(self) -> dict:
+        """The real machine's state (plus the watchdog), for tests."""
+        d = self.machine.truth()
+        d["watchdog_tripped"] = float(self.watchdog.tripped)
+        return d
+
+    def inject(self, name: str, value) -> None:
+        """Fault injection: plant faults (machine.PLANT_FAULTS) and device faults: freeze (bool),
+        nan (a Sample field name, '' to clear)."""
+        if name == "freeze":
+            self._freeze = bool(value)
+        elif name == "nan":
+            if value and value not in Sample.__slots__:
+                raise ValueError(f"nan: {value!r} is not a Sample field")
+            self._nan = value or ""
+        elif name in PLANT_FAULTS:
+            self.machine.inject(name, value)
+        else:
+            raise ValueError(f"unknown fault {name!r}; known: {', '.join(PLANT_FAULTS + DEVICE_FAULTS)}")

@@ -1,0 +1,318 @@
+"""The wall-clock simulated device: the plant and the drive in their own process, talking through shared memory like real hardware.
+
+`SimDevice` (the handle, owned by whoever starts the device: the supervisor or a test) spawns
+a process that steps the plant in real time (1 kHz, absolute deadlines), publishes the newest
+Sample and the true plant state into shared memory, and reads the newest Command from it. Its
+drive has the device-side watchdog: Command.seq not advancing for sim.watchdog_timeout ->
+drive disabled until commands resume with enable — so a killed control process can never
+leave current flowing. `SimLinkBackend` is the control process's `hal.Backend`: it attaches by
+name, `read()` copies the newest sample without blocking, `write()` posts the command.
+
+Shared-memory layout (one float64 array, every word written whole, so no word is torn):
+
+    [0]  MAGIC     [1] VERSION
+    SAMPLE block at OFF_SAMPLE: [lock, <Sample.__slots__ in order>]          (17 fields)
+    TRUE block   at OFF_TRUE:   [lock, <layout.TRUE_FIELDS>, drive_enabled, watchdog_tripped]
+    CMD block    at OFF_CMD:    [lock, seq, i_set, enable]
+    CTRL block   at OFF_CTRL:   heartbeat, state, stop, inject_seq, inject_code, inject_value,
+                                inject_ack, ticks, overruns, error
+
+Each data block is a seqlock with a single writer: the writer makes `lock` odd, writes the
+data, makes it even again; a reader copies the data between two reads of `lock` and keeps the
+copy only if both are equal and even (else it retries a few times, then keeps its previous
+copy — it never blocks). The device writes SAMPLE, TRUE and CTRL[heartbeat, state, ticks,
+overruns, inject_ack]; the link backend writes CMD; the handle writes CTRL[stop, inject_*].
+An injection is acknowledged (inject_ack = inject_seq) once the device has applied it.
+"""
+
+from __future__ import annotations
+
+import math
+import multiprocessing as mp
+import time
+from multiprocessing import resource_tracker, shared_memory
+
+import numpy as np
+
+from hal.backend import Backend
+from hal.types import STATUS_LINK_LOST, Capabilities, Command, Sample
+
+from sim_backend import layout as L
+
+MAGIC = 4.8505e9  # "HPPR"-ish marker so a wrong segment is recognised
+VERSION = 1.0
+SAMPLE_NAMES = Sample.__slots__
+TRUE_NAMES = L.TRUE_FIELDS + ("drive_enabled", "watchdog_tripped")
+OFF_SAMPLE = 2
+OFF_TRUE = OFF_SAMPLE + 1 + len(SAMPLE_NAMES)
+OFF_CMD = OFF_TRUE + 1 + len(TRUE_NAMES)
+OFF_CTRL = OFF_CMD + 4
+(C_HEARTBEAT, C_STATE, C_STOP, C_INJ_SEQ, C_INJ_CODE, C_INJ_VALUE, C_INJ_ACK, C_TICKS, C_OVERRUNS,
+ C_ERROR) = range(10)
+N_WORDS = OFF_CTRL + 10
+STATE_STARTING, STATE_RUNNING, STATE_STOPPED = 0.0, 1.0, 2.0
+
+# inject(name, value) names the device understands, by code.
+FAULT_NAMES = ("ripple", "sag", "drive_fault", "spike_storm", "ground_height", "freeze", "nan", "link_drop")
+_INT_FIELDS = frozenset(("seq", "acc_x", "acc_y", "acc_z", "gyr_x", "gyr_y", "gyr_z", "enc_m", "status", "code"))
+_READ_TRIES = 4
+
+
+def _attach(name: str) -> shared_memory.SharedMemory:
+    """Attach to an existing segment without letting this process's resource tracker unlink it at exit."""
+    register = resource_tracker.register
+    resource_tracker.register = lambda *args, **kw: None  # Python < 3.13 has no track=False
+    try:
+        return shared_memory.SharedMemory(name=name)
+    finally:
+        resource_tracker.register = register
+
+
+def _seq_read(words: np.ndarray, lock: int, n: int, dst: np.ndarray) -> bool:
+    """Copy words[lock+1 : lock+1+n] into dst if a consistent (untorn) snapshot was seen."""
+    for _ in range(_READ_TRIES):
+        s1 = words[lock]
+        if s1 % 2.0 == 0.0:
+            dst[:] = words[lock + 1 : lock + 1 + n]
+            if words[lock] == s1:
+                return True
+    return False
+
+
+# --------------------------------------------------------------------------- device process
+def _device_main(shm_name: str, cfg, seed) -> None:  # pragma: no cover - runs in the child
+    """The device: step the plant at loop.rate_hz on absolute deadlines, publish, watch the commands."""
+    from sim_backend.machine import SimMachine, Watchdog
+
+    shm = _attach(shm_name)
+    w = np.ndarray((N_WORDS,), dtype=np.float64, buffer=shm.buf)
+    ctrl = OFF_CTRL
+    try:
+        m = SimMachine(cfg, seed)
+        wd = Watchdog(cfg.sim.watchdog_timeout)
+        s = m.sample
+        period = m.dt
+        cmd_buf = np.zeros(3)
+        cmd_seq, cmd_i, cmd_en = 0, 0.0, False
+        freeze = link_drop = False
+        nan_field = ""
+        true_idx = [L.B_NAMES.index(n) for n in L.TRUE_FIELDS]
+        max_catch_up = cfg.sim.device.max_catch_up
+        inj_seen = w[ctrl + C_INJ_SEQ]
+        w[ctrl + C_STATE] = STATE_RUNNING
+        t_next = time.monotonic()
+        while w[ctrl + C_STOP] == 0.0:
+            # newest command (a torn or missing one keeps the previous: the watchdog sees no new seq)
+            if not link_drop and _seq_read(w, OFF_CMD, 3, cmd_buf):
+                cmd_seq, cmd_i, cmd_en = int(cmd_buf[0]), float(cmd_buf[1]), cmd_buf[2] != 0.0
+            enable = wd.update(cmd_seq, cmd_en, m.mv[L.B_T])
+            m.command(cmd_i if enable else 0.0, enable)
+            m.tick()
+            if not link_drop:
+                if not freeze:
+                    lk = OFF_SAMPLE
+                    w[lk] += 1.0
+                    for j, name in enumerate(SAMPLE_NAMES):
+                        w[lk + 1 + j] = getattr(s, name)
+                    if nan_field:
+                        w[lk + 1 + SAMPLE_NAMES.index(nan_field)] = math.nan
+                    w[lk] += 1.0
+                lk = OFF_TRUE
+                w[lk] += 1.0
+                for j, k in enumerate(true_idx):
+                    w[lk + 1 + j] = m.b[k]
+                w[lk + 1 + len(true_idx)] = 1.0 if enable else 0.0
+                w[lk + 2 + len(true_idx)] = 1.0 if wd.tripped else 0.0
+                w[lk] += 1.0
+                w[ctrl + C_HEARTBEAT] += 1.0
+            w[ctrl + C_TICKS] += 1.0
+            # runtime fault injection from the handle
+            if w[ctrl + C_INJ_SEQ] != inj_seen:
+                inj_seen = w[ctrl + C_INJ_SEQ]
+                name = FAULT_NAMES[int(w[ctrl + C_INJ_CODE])]
+                value = float(w[ctrl + C_INJ_VALUE])
+                if name == "freeze":
+                    freeze = value != 0.0
+                elif name == "link_drop":
+                    link_drop = value != 0.0
+                elif name == "nan":
+                    nan_field = SAMPLE_NAMES[int(value)] if value >= 0 else ""
+                else:
+                    m.inject(name, value)
+                w[ctrl + C_INJ_ACK] = inj_seen
+            # absolute deadlines; a late device catches up a few ticks, then resynchronises
+            t_next += period
+            delay = t_next - time.monotonic()
+            if delay > 0.0:
+                time.sleep(delay)
+            elif -delay > max_catch_up * period:
+                w[ctrl + C_OVERRUNS] += 1.0
+                t_next = time.monotonic()
+    except BaseException:
+        w[ctrl + C_ERROR] = 1.0
+        raise
+    finally:
+        w[ctrl + C_STATE] = STATE_STOPPED
+        del w
+        shm.close()
+
+
+class SimDevice:
+    """Handle of a wall-clock simulated device running in its own process."""
+
+    def __init__(self, cfg, seed: int | None = None):
+        self.cfg = cfg
+        self.seed = seed
+        self._shm: shared_memory.SharedMemory | None = None
+        self._w: np.ndarray | None = None
+        self._proc = None
+        self._true = np.zeros(len(TRUE_NAMES))
+
+    @property
+    def name(self) -> str:
+        """Shared-memory segment name the link backend attaches to."""
+        if self._shm is None:
+            raise RuntimeError("device not started")
+        return self._shm.name
+
+    @property
+    def pid(self) -> int | None:
+        return self._proc.pid if self._proc is not None else None
+
+    def start(self) -> None:
+        """Create the shared memory, spawn the device process, wait until it runs."""
+        self._shm = shared_memory.SharedMemory(create=True, size=N_WORDS * 8)
+        self._w = np.ndarray((N_WORDS,), dtype=np.float64, buffer=self._shm.buf)
+        self._w[:] = 0.0
+        self._w[0], self._w[1] = MAGIC, VERSION
+        ctx = mp.get_context("spawn")
+        self._proc = ctx.Process(target=_device_main, args=(self._shm.name, self.cfg, self.seed),
+                                 name="hopperd-simdevice", daemon=True)
+        self._proc.start()
+        deadline = time.monotonic() + self.cfg.sim.device.start_timeout
+        while self._w[OFF_CTRL + C_STATE] != STATE_RUNNING:
+            if not self._proc.is_alive() or time.monotonic() > deadline:
+                self.stop()
+                raise RuntimeError("simulated device did not start")
+            time.sleep(0.01)
+
+    def stop(self) -> None:
+        """Stop the device process and release the shared memory. Safe to call twice."""
+        if self._proc is not None:
+            if self._w is not None:
+                self._w[OFF_CTRL + C_STOP] = 1.0
+            self._proc.join(timeout=5.0)
+            if self._proc.is_alive():
+                self._proc.terminate()
+                self._proc.join(timeout=5.0)
+            self._proc = None
+        if self._shm is not None:
+            self._w = None
+            self._shm.close()
+            self._shm.unlink()
+            self._shm = None
+
+    def __enter__(self) -> "SimDevice":
+        self.start()
+        return self
+
+    def __exit__(self, *exc) -> None:
+        self.stop()
+
+    def inject(self, name: str, value=True, timeout: float = 2.0) -> None:
+        """Runtime fault injection, applied by the device before this returns:
+        ripple [A], sag [fraction], drive_fault, spike_storm, ground_height [m], freeze (sensor
+        values and seq stop changing), nan (a Sample field name; '' clears), link_drop (the device
+        stops publishing and stops hearing commands)."""
+        if name not in FAULT_NAMES:
+            raise ValueError(f"unknown fault {name!r}; known: {', '.join(FAULT_NAMES)}")
+        if name == "nan":
+            if value and value not in SAMPLE_NAMES:
+                raise ValueError(f"nan: {value!r} is not a Sample field")
+            value = SAMPLE_NAMES.index(value) if value else -1
+        w, c = self._w, OFF_CTRL
+        w[c + C_INJ_CODE] = FAULT_NAMES.index(name)
+        w[c + C_INJ_VALUE] = float(value)
+        seq = w[c + C_INJ_SEQ] + 1.0
+        w[c + C_INJ_SEQ] = seq
+        deadline = time.monotonic() + timeout
+        while w[c + C_INJ_ACK] != seq:
+            if time.monotonic() > deadline or not self._proc.is_alive():
+                raise RuntimeError(f"device did not apply {name}")
+            time.sleep(0.001)
+
+    def truth(self) -> dict:
+        """The real machine's state as the device last published it (x_h, x_f, i_act, f_cable, ...,
+        drive_enabled, watchdog_tripped)."""
+        _seq_read(self._w, OFF_TRUE, len(TRUE_NAMES), self._true)
+        return dict(zip(TRUE_NAMES, self._true.tolist()))
+
+    def stats(self) -> dict:
+        c = OFF_CTRL
+        w = self._w
+        return {"ticks": int(w[c + C_TICKS]), "overruns": int(w[c + C_OVERRUNS]),
+                "heartbeat": int(w[c + C_HEARTBEAT]), "error": bool(w[c + C_ERROR])}
+
+
+class SimLinkBackend(Backend):
+    """The control process's side of a SimDevice: non-blocking read of the newest sample, write posts the command."""
+
+    def __init__(self, name: str, cfg):
+        self.capabilities = Capabilities(
+            name="sim-link", lockstep=False, has_current_monitor=True, has_encoder=True,
+            has_sea_pot=cfg.drivetrain.layout == "series_elastic", device_watchdog=True,
+        )
+        self._name = name
+        self._link_timeout = cfg.sim.device.link_timeout
+        self._shm = None
+        self._w = None
+        self._buf = np.zeros(len(SAMPLE_NAMES))
+        self._mv = memoryview(self._buf)
+        self._sample = Sample()
+        self._hb = -1.0
+        self._t_hb = 0.0
+
+    def open(self) -> None:
+        if self._shm is None:
+            self._shm = _attach(self._name)
+            self._w = np.ndarray((N_WORDS,), dtype=np.float64, buffer=self._shm.buf)
+            if self._w[0] != MAGIC or self._w[1] != VERSION:
+                self.close()
+                raise RuntimeError(f"{self._name}: not a simulated-device segment")
+            self._t_hb = time.monotonic()
+
+    def read(self) -> Sample:
+        w, s, mv = self._w, self._sample, self._mv
+        if _seq_read(w, OFF_SAMPLE, len(SAMPLE_NAMES), self._buf):
+            for j, name in enumerate(SAMPLE_NAMES):
+                v = mv[j]
+                if name in _INT_FIELDS and v == v:
+                    v = int(v)
+                elif name == "ready":
+                    v = v != 0.0
+                setattr(s, name, v)
+        hb = w[OFF_CTRL + C_HEARTBEAT]
+        now = time.monotonic()
+        if hb != self._hb:
+            self._hb = hb
+            self._t_hb = now
+        if now - self._t_hb > self._link_timeout:
+            s.status |= STATUS_LINK_LOST
+        return s
+
+    def write(self, cmd: Command) -> None:
+        w, k = self._w, OFF_CMD
+        w[k] += 1.0
+        w[k + 1] = cmd.seq
+        w[k + 2] = cmd.i_set
+        w[k + 3] = 1.0 if cmd.enable else 0.0
+        w[k] += 1.0
+
+    def close(self) -> None:
+        if self._shm is not None:
+            off = Command()
+            off.seq = int(self._w[OFF_CMD + 1]) + 1
+            self.write(off)  # disable on the way out
+            self._w = None
+            self._shm.close()
+            self._shm = None
