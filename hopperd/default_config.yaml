@@ -160,7 +160,7 @@ hal:
 
 sim:
   drivetrain: "full"  # full: motor, screw, cable; ideal_torque: the commanded torque acts on the knee
-  substep: 2e-05  # [s] fixed integration step (10-20 us is stable)
+  substep: 1e-05  # [s] fixed integration step (10-20 us is stable)
   seed: 0  # [-] random seed for noise and spikes
   clock: "lockstep"  # plant advances per write, or with real time
   watchdog_timeout: 0.005  # [s] simulated device disables the drive after this long without a command

@@ -67,18 +67,18 @@ globals().update({f"P_{n.upper()}": i for i, n in enumerate(P_NAMES)})
 
 
 def new_buffer() -> np.ndarray:
-    """A zeroed one-record buffer array."""
-    return np.zeros(1, dtype=B_DTYPE)
+    """A zeroed one-record buffer array (a recarray, so the un-jitted reference path has attribute access too)."""
+    return np.zeros(1, dtype=B_DTYPE).view(np.recarray)
 
 
 def new_params() -> np.ndarray:
-    """A zeroed one-record parameter array."""
-    return np.zeros(1, dtype=P_DTYPE)
+    """A zeroed one-record parameter array (a recarray, see new_buffer)."""
+    return np.zeros(1, dtype=P_DTYPE).view(np.recarray)
 
 
 def flat(rec_array: np.ndarray) -> np.ndarray:
     """The same memory as a flat float64 array (index it with B_* / P_*)."""
-    return rec_array.view(np.float64)
+    return rec_array.view(dtype=np.float64, type=np.ndarray)
 
 
 # Integer codes of the model switches.

@@ -12,7 +12,10 @@ import math
 
 from numba import njit
 
+from sim_backend.jitcache import invalidate_stale_cache
 from sim_backend.layout import DT_FULL, DT_IDEAL, GROUND_CUBIC, LAYOUT_SEA, SCREW_STRIBECK
+
+invalidate_stale_cache()
 
 # tanh(x) == +-1.0 exactly in float64 for |x| > 19.1, exp(-x) < 5e-18 for x > 40: skipping
 # them there changes no bit of the force and saves most of a substep's cost while moving.
@@ -289,13 +292,20 @@ def substep(b, p, t):
 @njit(cache=True)
 def energy(b, p):
     """Mechanical energy of the leg and drive-train [J]: kinetic, gravity (height 0 = x = 0) and every
-    spring's potential (stops, ground, cable, series spring). Independent of `forces`: the
-    energy-conservation test checks one against the other.
+    spring's potential (stops, ground, cable, series spring). The potentials are written out
+    independently of `forces`: the energy-conservation test checks one against the other.
+
+    Semi-implicit Euler is the leapfrog scheme with the velocities half a step ahead of the
+    positions; the energy is evaluated with velocities synchronised to the positions,
+    v(t) = v_stored + (h/2) a(x, v), else it shows an O(h) oscillation inside stiff contacts
+    that is not an energy error of the trajectory.
     """
+    a_h, a_f, a_bs, a_c2, _t, _fc, _fg, _fk, _fh, _fs = forces(b, p)
+    hh = 0.5 * p.h
     x_h = b.x_h
     x_f = b.x_f
-    v_h = b.v_h
-    v_f = b.v_f
+    v_h = b.v_h + hh * a_h
+    v_f = b.v_f + hh * a_f
     ll, c, c2 = leg_geometry(x_h, x_f, p)
     gg, _gp = g_of_l(ll, c2, p)
     ld = v_h - v_f
@@ -317,14 +327,14 @@ def energy(b, p):
             e += 0.5 * p.k_g * pen * pen
     if p.dt_mode == DT_FULL:
         x_bs = b.x_bs
-        e += 0.5 * p.m_dt * b.v_bs ** 2
+        e += 0.5 * p.m_dt * (b.v_bs + hh * a_bs) ** 2
         sea = p.layout == LAYOUT_SEA
         x_end = b.x_c2 if sea else x_bs
         st = x_end - p.r_p * (p.psi0 - thigh_angle(ll, p))
         if st > 0.0:
             e += 0.5 * p.k_c * st * st
         if sea:
-            e += 0.5 * p.m_sea * b.v_c2 ** 2 + 0.5 * p.k_sea * (x_bs - b.x_c2) ** 2
+            e += 0.5 * p.m_sea * (b.v_c2 + hh * a_c2) ** 2 + 0.5 * p.k_sea * (x_bs - b.x_c2) ** 2
         if x_bs < 0.0:
             e += 0.5 * p.k_stop * x_bs * x_bs
         elif x_bs > p.x_bs_max:

@@ -1,0 +1,32 @@
+"""Guard against stale numba caches: numba keys a cached function on its own file only, not on the files it calls into.
+
+The kernel is spread over plant.py, sensors.py and kernel.py, and `kernel.tick` inlines the
+other two; after an edit of plant.py numba would happily load the old compiled tick. So at
+import the kernel hashes all its sources and drops the package's cached machine code when
+the hash changed. Errors (read-only install) are ignored: numba then uses its own user cache.
+"""
+
+from __future__ import annotations
+
+import hashlib
+from pathlib import Path
+
+_HERE = Path(__file__).resolve().parent
+KERNEL_SOURCES = ("layout.py", "plant.py", "sensors.py", "kernel.py")
+
+
+def invalidate_stale_cache() -> bool:
+    """Delete this package's numba cache files if the kernel sources changed; True if it did."""
+    try:
+        digest = hashlib.sha1(b"".join((_HERE / f).read_bytes() for f in KERNEL_SOURCES)).hexdigest()
+        cache = _HERE / "__pycache__"
+        stamp = cache / "numba_kernel_sources.sha1"
+        if stamp.exists() and stamp.read_text() == digest:
+            return False
+        cache.mkdir(exist_ok=True)
+        for f in list(cache.glob("*.nbi")) + list(cache.glob("*.nbc")):
+            f.unlink(missing_ok=True)
+        stamp.write_text(digest)
+        return True
+    except OSError:
+        return False

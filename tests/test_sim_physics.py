@@ -1,0 +1,245 @@
+"""Plant physics (PHYSICS.md §2): energy conservation, template frequency, free fall, static equilibrium, hand values."""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pytest
+
+from hopperd import config as C
+from sim_backend import layout as L
+from sim_backend import plant
+from sim_backend.machine import SimMachine
+from sim_backend.pack import ideal_torque_gain
+
+
+def _cfg(**sim):
+    return C.load(overrides={"sim": sim} if sim else None)
+
+
+def _run(m: SimMachine, n: int, each=None):
+    for _ in range(n):
+        m.tick()
+        if each is not None:
+            each(m)
+
+
+# --------------------------------------------------------------------------- "Done when" physics
+def test_energy_is_conserved_without_friction_and_dampers():
+    """Free motion and bouncing on the stops' springs for 10 s: drift < 0.1 % of the energy."""
+    cfg = _cfg(drivetrain="ideal_torque", friction={"enabled": False}, contacts={"dampers": False})
+    m = SimMachine(cfg)
+    tb = cfg.testbed
+    # stretched leg dropped from x_h = 0.5 with some folding velocity: it lands, folds, hits the
+    # hip stop, the fold limit, the knee stop, bounces on all of them
+    m.reset(x_h=0.5, x_f=0.5 - 0.95 * tb.l_max, v_h=-0.5, v_f=0.3)
+    e0 = m.energy()
+    energies = np.empty(10_000)
+    contacts = {"ground": 0, "hip stop": 0, "knee stop": 0}
+    b = m.b
+
+    def each(mm):
+        energies[each.k] = mm.energy()
+        each.k += 1
+        contacts["ground"] += b[L.B_F_GRF] > 0
+        contacts["hip stop"] += b[L.B_F_HS] > 0
+        contacts["knee stop"] += b[L.B_F_KS] > 0
+
+    each.k = 0
+    _run(m, 10_000, each)
+    drift = np.max(np.abs(energies - e0)) / abs(e0)
+    assert all(v > 0 for v in contacts.values()), f"the run must touch every stop: {contacts}"
+    assert drift < 1e-3, f"energy drift {100 * drift:.4f} % of E0 = {e0:.4f} J (limit 0.1 %), contact ticks {contacts}"
+
+
+def test_ideal_torque_leg_oscillates_at_template_frequency():
+    """Torque law (2.47)/(4.6) on the ideal torque source, foot held down: omega = sqrt(k_v/m) within 2 %."""
+    cfg = C.load(overrides={"sim": {"drivetrain": "ideal_torque", "friction": {"enabled": False},
+                                    "contacts": {"foot_clamp": True}}})
+    tb, ctl = cfg.testbed, cfg.controller
+    m_t, l0, g, l1 = ctl.m, ctl.l0, tb.g, tb.l1
+    l_eq = 0.25  # the template's equilibrium, l0 - m g / k_v, low in the stroke (see the docstring below)
+    k_v = m_t * g / (l0 - l_eq)
+    m_red = tb.m1 + 0.75 * tb.m2 + 0.25 * tb.m3
+    w_h = (tb.m1 + tb.m2 + tb.m3 / 2) * g
+    k_tau = ideal_torque_gain(cfg.drivetrain)
+    m = SimMachine(cfg)
+    m.reset(x_h=l_eq + 0.01)
+
+    xs = np.empty(10_000)
+    for k in range(10_000):
+        x_h, x_f, phi = m.b[L.B_X_H], m.b[L.B_X_F], m.b[L.B_PHI]
+        # the test's reference torque law (2.47) = (4.6), on the true state
+        tau = 2 * math.cos(phi / 2) * l1 * ((k_v * (l0 - x_h + x_f) - m_t * g) / m_t * m_red + w_h)
+        m.command(tau / k_tau, True)
+        m.tick()
+        xs[k] = m.b[L.B_X_H]
+    y = xs - xs.mean()
+    up = np.flatnonzero((y[:-1] < 0) & (y[1:] >= 0))
+    # sub-tick crossing times by linear interpolation
+    t_cross = (up + (-y[up]) / (y[up + 1] - y[up])) * m.dt
+    omega = 2 * math.pi / np.mean(np.diff(t_cross))
+    omega0 = math.sqrt(k_v / m_t)
+    # The exact plant has the hip mass M11 = m1 + m3/4 + 5 m2/8 + G(L) where the law assumes m_red;
+    # linearised at L_eq the frequency is omega0 sqrt(m_red / M11(L_eq)).
+    _ll, _c, c2 = plant.leg_geometry.py_func(l_eq, 0.0, m.pa[0])
+    gg, _ = plant.g_of_l.py_func(l_eq, c2, m.pa[0])
+    omega_exact = omega0 * math.sqrt(m_red / (m.p[L.P_M11] + gg))
+    err = omega / omega0 - 1
+    assert len(up) >= 8
+    assert abs(err) < 0.02, f"omega {omega:.4f} rad/s vs omega0 {omega0:.4f}: {100 * err:+.2f} % (limit 2 %)"
+    assert abs(omega / omega_exact - 1) < 0.005, (
+        f"omega {omega:.4f} vs the exact-plant linearisation {omega_exact:.4f} rad/s")
+
+
+def _stribeck_ref(v, s, gain):
+    """(3.30), written out independently of the kernel."""
+    return (s.f_c + (s.f_s - s.f_c) * math.exp(-abs(v / s.v_s) ** s.delta)) * math.tanh(gain * v) + s.f_v * v
+
+
+def test_free_fall_of_stretched_leg_matches_one_dof_integration():
+    """Stretched leg from x_h = 0.5 m with bearing friction vs RK4 of m_tot x'' = -m_tot g - F_fr,h - F_fr,f.
+
+    The foot carriage's friction is larger per unit mass than the hip's, so a free knee would
+    fold in the fall; a constant knee torque holds the leg stretched against the knee stop (as
+    the taut cable does on the rig), and the leg falls as one body.
+    """
+    cfg = _cfg(drivetrain="ideal_torque")
+    tb, fr = cfg.testbed, cfg.sim.friction
+    m = SimMachine(cfg)
+    m.reset(x_h=0.5, x_f=0.5 - tb.l_max)
+    c_stop = math.sqrt(tb.l1**2 - tb.l_max**2 / 4)
+    m.command(20.0 * 2 * c_stop / ideal_torque_gain(cfg.drivetrain), True)  # tau/(2c) = 20 N into the stop
+    m_tot = tb.m1 + tb.m3 + tb.m4 + 2 * tb.m2
+
+    def acc(v):
+        return -tb.g - (_stribeck_ref(v, fr.hip, fr.tanh_gain) + _stribeck_ref(v, fr.foot, fr.tanh_gain)) / m_tot
+
+    x, v, h = 0.5, 0.0, 1e-5
+    ref = []
+    n_per_tick = round(m.dt / h)
+    sim = []
+    while m.b[L.B_X_F] > 0.005:  # until just before the foot lands
+        m.tick()
+        for _ in range(n_per_tick):
+            k1v, k1x = acc(v), v
+            k2v, k2x = acc(v + 0.5 * h * k1v), v + 0.5 * h * k1v
+            k3v, k3x = acc(v + 0.5 * h * k2v), v + 0.5 * h * k2v
+            k4v, k4x = acc(v + h * k3v), v + h * k3v
+            x += h / 6 * (k1x + 2 * k2x + 2 * k3x + k4x)
+            v += h / 6 * (k1v + 2 * k2v + 2 * k3v + k4v)
+        ref.append(x)
+        sim.append(m.b[L.B_X_H])
+    err = np.max(np.abs(np.array(sim) - np.array(ref)))
+    assert len(sim) > 100, "the fall must last a while"
+    assert m.b[L.B_F_KS] > 0, "the leg must stay on its knee stop"
+    assert err < 1e-3, f"max |x_h - x_ref| = {1e3 * err:.3f} mm over {len(sim)} ms (limit 1 mm)"
+
+
+@pytest.mark.parametrize("friction", [True, False])
+def test_static_equilibrium_on_the_hip_stop_does_not_drift(friction):
+    """Full machine at rest (drive enabled, zero current): no velocity drift over 2 s."""
+    m = SimMachine(_cfg(friction={"enabled": friction}))
+    x0 = (m.b[L.B_X_H], m.b[L.B_X_F], m.b[L.B_X_BS])
+    m.command(0.0, True)
+    vmax = 0.0
+    for _ in range(2000):
+        m.tick()
+        vmax = max(vmax, abs(m.b[L.B_V_H]), abs(m.b[L.B_V_F]), abs(m.b[L.B_V_BS]))
+    dx = max(abs(m.b[L.B_X_H] - x0[0]), abs(m.b[L.B_X_F] - x0[1]), abs(m.b[L.B_X_BS] - x0[2]))
+    assert vmax < 1e-9 and dx < 1e-9, f"max |v| = {vmax:.3e} m/s, position drift {dx:.3e} m"
+
+
+# --------------------------------------------------------------------------- hand values
+def test_rest_pose_carries_the_generalized_weights():
+    """At rest the ground carries (m4 + m2 + m3/2) g = 5.709 N, the hip stop (m1 + m2 + m3/2) g = 13.98 N."""
+    m = SimMachine(_cfg())
+    assert m.b[L.B_F_GRF] == pytest.approx((0.297 + 0.135 + 0.15) * 9.81, rel=1e-9)
+    assert m.b[L.B_F_HS] == pytest.approx((1.102 + 0.135 + 0.15) * 9.81, rel=1e-6)
+    # cubic ground (3.27): p = (F / a_g)^(1/3) = 2.837 mm
+    assert -m.b[L.B_X_F] == pytest.approx((5.70942 / 0.25e9) ** (1 / 3), rel=1e-5)
+
+
+def test_drivetrain_derived_constants():
+    m = SimMachine(_cfg())
+    p = m.p
+    assert p[L.P_M_DT] == pytest.approx(115.0, rel=0.01)  # (theta_M + theta_T + theta_bs/i_T^2)(i_T i_bs)^2
+    assert p[L.P_ETA_F] == pytest.approx(0.81 * math.tan(0.31) / math.tan(0.37), rel=1e-12)  # (3.17)
+    assert p[L.P_ETA_B] == pytest.approx(1 / (0.81 * math.tan(0.25) / math.tan(0.31)), rel=1e-12)  # (3.20)
+    assert p[L.P_K_IDEAL] == pytest.approx(314.159265 * 91 / 6 * 0.72 * 0.81 * 0.0136 * 0.034 * 0.9, rel=1e-6)
+
+
+def test_g_of_l_hand_value():
+    """G(0.3) with c = 0.2: (0.3 + 0.0675) 0.09 / (16 0.04) + theta_cm / 0.08."""
+    m = SimMachine(_cfg())
+    ll, c, c2 = plant.leg_geometry(0.3, 0.0, m.pa[0])
+    assert c == pytest.approx(0.2)
+    gg, gp = plant.g_of_l(ll, c2, m.pa[0])
+    theta = 0.135 * (0.25**2 + 0.005**2) / 12
+    assert gg == pytest.approx(0.3675 * 0.09 / 0.64 + theta / 0.08, rel=1e-9)
+    # G'(L) against a central difference of G
+    e = 1e-6
+    g1, _ = plant.g_of_l(0.3 + e, 0.0625 - (0.3 + e) ** 2 / 4, m.pa[0])
+    g0, _ = plant.g_of_l(0.3 - e, 0.0625 - (0.3 - e) ** 2 / 4, m.pa[0])
+    assert gp == pytest.approx((g1 - g0) / (2 * e), rel=1e-6)
+
+
+def test_stribeck_and_brake_hand_values():
+    s = plant.stribeck
+    assert s(0.0, 5, 4, 5, 0.001, 1, 800) == 0.0
+    # v = v_s: (4 + 1 e^-1) tanh(0.8) + 5 v_s
+    assert s(0.001, 5, 4, 5, 0.001, 1, 800) == pytest.approx((4 + math.exp(-1)) * math.tanh(0.8) + 0.005)
+    assert s(0.5, 5, 4, 5, 0.001, 1, 800) == pytest.approx(4 + 2.5)  # Coulomb + viscous when sliding
+    assert s(-0.5, 5, 4, 5, 0.001, 1, 800) == pytest.approx(-6.5)
+    cfg = _cfg(friction={"screw_model": "brake"})
+    m = SimMachine(cfg)
+    # (3.21): tanh(30 v) k_bsv / exp(80 v)
+    assert plant.screw_friction(-0.05, m.pa[0]) == pytest.approx(math.tanh(-1.5) * 10 / math.exp(-4))
+    assert plant.screw_friction(0.05, m.pa[0]) == pytest.approx(math.tanh(1.5) * 10 / math.exp(4))
+
+
+def test_contacts_are_one_sided():
+    m = SimMachine(_cfg())
+    p = m.pa[0]
+    assert plant.ground_force(0.01, 0.0, p) == 0.0  # foot in the air
+    assert plant.ground_force(-0.001, 10.0, p) == 0.0  # leaving fast: damping would pull, it must not
+    assert plant.ground_force(-0.001, 0.0, p) == pytest.approx(0.25e9 * 1e-9)
+    f_hs, f_ks, f_fold, f_fs = plant.stop_forces(0.1999, 0.0, 5.0, 0.0, 0.1999, 5.0, p)
+    assert f_hs == 0.0  # hip leaving its stop fast
+    f_hs, f_ks, f_fold, f_fs = plant.stop_forces(0.5, 0.06, 0.0, 0.0, 0.44, 0.0, p)
+    assert f_ks == pytest.approx(2e5 * (0.44 - 2 * 0.25 * math.sin(math.pi / 3)))
+    assert plant.cable_force(-0.001, 0.3, p) == 0.0  # a slack cable does not push
+
+
+def test_motor_force_efficiency_depends_on_power_direction():
+    m = SimMachine(_cfg())
+    p = m.pa[0]
+    k = m.p[L.P_K_FORCE]
+    assert plant.motor_force(5.0, 0.1, p) == pytest.approx(5 * k * m.p[L.P_ETA_F])  # motor does work
+    assert plant.motor_force(5.0, -0.1, p) == pytest.approx(5 * k * m.p[L.P_ETA_B])  # back-driven
+    assert plant.motor_force(-5.0, -0.1, p) == pytest.approx(-5 * k * m.p[L.P_ETA_F])
+
+
+def test_series_elastic_layout_spring_carries_the_cable_force():
+    """Series-elastic layout (thesis 4.3): at steady state the spring deflection is F_cable / k_sea."""
+    cfg = C.load(overrides={"drivetrain": {"layout": "series_elastic"}})
+    m = SimMachine(cfg)
+    m.command(4.0, True)
+    _run(m, 3000)
+    f_sea = m.b[L.B_F_SEA]
+    assert m.b[L.B_F_CABLE] > 50
+    assert f_sea == pytest.approx(m.b[L.B_F_CABLE], rel=0.02), f"F_sea {f_sea:.1f} N, F_cable {m.b[L.B_F_CABLE]:.1f} N"
+    defl = m.b[L.B_X_BS] - m.b[L.B_X_C2]
+    assert defl == pytest.approx(f_sea / cfg.drivetrain.k_sea, rel=1e-9)
+    # the second carriage's pot shows x_c2
+    u_expect = cfg.sim.sensors.pot_c2_u_zero + m.b[L.B_X_C2] / cfg.sim.sensors.pot_c2_m_per_v
+    assert m.sample.u_pot_c2 == pytest.approx(u_expect, abs=0.01)
+
+
+def test_ground_height_step_moves_the_rest_of_the_foot():
+    m = SimMachine(_cfg(drivetrain="ideal_torque"))
+    m.command(0.0, True)
+    m.inject("ground_height", 0.02)
+    _run(m, 2000)
+    assert m.b[L.B_X_F] == pytest.approx(0.02 - 0.002837, abs=1e-4)
