@@ -34,8 +34,14 @@ class Client:
 
     def call(self, cmd: str, **args) -> dict:
         """Send one request; return the response, raise DaemonError on a structured error."""
-        self.send_raw(json.dumps({"cmd": cmd, **args}).encode() + b"\n")
-        resp = self.read()
+        try:
+            self.send_raw(json.dumps({"cmd": cmd, **args}).encode() + b"\n")
+        except (BrokenPipeError, ConnectionResetError):
+            pass  # the daemon may have answered (e.g. "forbidden") and closed before reading: read that answer
+        try:
+            resp = self.read()
+        except ConnectionResetError:
+            raise DaemonError("disconnected", "the daemon reset the connection") from None
         if not resp.get("ok"):
             err = resp.get("error", {})
             raise DaemonError(err.get("code", "?"), err.get("message", "?"))

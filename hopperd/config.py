@@ -42,6 +42,8 @@ class Loop(Params):
     slack_force: num("[N] homing: cable force that means the slack is taken up", gt=0, le=500)
     homing_timeout: num("[s] homing faults if the slack is not taken up within this", gt=0, le=600)
     stop_ramp: num("[A/s] stopping: rate at which the current ramps to zero", gt=0)
+    lower_current: num("[A] stopping: current that back-drives the screw to let the leg down", ge=-5, le=0)
+    rest_height: num("[m] stopping: the hip counts as down within this of its stop", gt=0, le=0.1)
     rest_speed: num("[m/s] stopping ends when the hip moves slower than this on its stop", gt=0, le=1)
     stop_timeout: num("[s] stopping ends at the latest after this", gt=0, le=600)
 

@@ -155,6 +155,8 @@ loop:
   slack_force: 5.0  # [N] homing: cable force that means the slack is taken up
   homing_timeout: 3.0  # [s] homing faults if the slack is not taken up within this
   stop_ramp: 20.0  # [A/s] stopping: rate at which the current ramps to zero
+  lower_current: -1.5  # [A] stopping: current that back-drives the screw to let the leg down
+  rest_height: 0.005  # [m] stopping: the hip counts as down within this of its stop
   rest_speed: 0.01  # [m/s] stopping ends when the hip moves slower than this on its stop
   stop_timeout: 5.0  # [s] stopping ends at the latest after this
 

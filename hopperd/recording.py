@@ -28,7 +28,10 @@ def _recorder_main(ring_name: str, rec: dict, metadata: dict, inbox, outbox, slo
     except OSError:
         pass
     ring = TickRing(ring_name, ROW_COLUMNS)
-    Recorder(ring, ROW_COLUMNS, ROW_KINDS, rec, metadata, inbox, outbox, slow_s=slow_s).run()
+    try:
+        Recorder(ring, ROW_COLUMNS, ROW_KINDS, rec, metadata, inbox, outbox, slow_s=slow_s).run()
+    finally:
+        ring.close()
 
 
 class RecorderHandle:

@@ -183,7 +183,10 @@ class RtLoop:
         self.box.d[F.HEARTBEAT_T] = t
 
     def _stopping(self, out: TickOutput, t: float) -> float:
-        """Ramp the current to zero, then wait for the leg to come to rest on the hip stop (→ READY)."""
+        """Ramp the current to zero, then back-drive the screw gently until the hip rests on its stop (→ READY).
+
+        The screw's static friction holds the leg up at zero current, so "leg down" needs a small
+        negative current; it ends when the hip is on its stop and still, or after stop_timeout."""
         lp = self.cfg.loop
         dt_mode = t - self._mode_t
         i0 = self._i_stop
@@ -191,9 +194,11 @@ class RtLoop:
         if dt_mode < ramp:
             return i0 * (1.0 - dt_mode / ramp)
         v_h = out.v_f + out.l_dot
-        if (abs(v_h) < lp.rest_speed and out.x_h < self.cfg.testbed.x_hs + 0.01) or dt_mode > ramp + lp.stop_timeout:
+        down = out.x_h < self.cfg.testbed.x_hs + lp.rest_height and abs(v_h) < lp.rest_speed
+        if down or dt_mode > ramp + lp.stop_timeout:
             self._enter(Mode.READY, t)
-        return 0.0
+            return 0.0
+        return lp.lower_current
 
     def _homing(self, s, out: TickOutput, t: float) -> float:
         """Tare with the drive off, then take up the cable slack with a small current (→ READY)."""
@@ -283,7 +288,7 @@ def make_backend(cfg: Config, spec: dict) -> Backend:
     if kind == "sim_link":
         from sim_backend.device import SimLinkBackend
 
-        return SimLinkBackend(spec["name"])
+        return SimLinkBackend(spec["name"], cfg)
     if kind == "sim":
         from sim_backend.backend import SimBackend
 
@@ -314,3 +319,5 @@ def process_main(cfg_dict: dict, backend_spec: dict, box_name: str, ring_name: s
     finally:
         loop.safe_off()
         backend.close()
+        ring.close()
+        box.close()

@@ -105,6 +105,20 @@ class Supervisor:
 
             self.device = SimDevice(self.cfg)
             self.device.start()
+            self._device_realtime(self.device.pid)
+
+    def _device_realtime(self, pid: int) -> None:
+        """Real devices keep hard time; give the emulated one SCHED_FIFO just below the loop, off its CPU."""
+        lp = self.cfg.loop
+        try:
+            cpus = os.sched_getaffinity(0) - ({lp.cpu} if lp.cpu >= 0 else set())
+            if cpus:
+                os.sched_setaffinity(pid, cpus)
+            if lp.rt_priority > 1:
+                os.sched_setscheduler(pid, os.SCHED_FIFO, os.sched_param(lp.rt_priority - 10))
+            self.log(f"hopperd: simulated device pid {pid}: SCHED_FIFO {lp.rt_priority - 10} on cpus {sorted(cpus)}")
+        except OSError as exc:
+            self.log(f"hopperd: simulated device pid {pid}: real-time scheduling refused ({exc.strerror})")
 
     def start_rt(self) -> None:
         self.box.q[I.EXIT_REQ] = 0
@@ -161,9 +175,8 @@ class Supervisor:
         self.mode = Mode(self.box.q[I.MODE])
 
     def _rt_lost(self, why: str) -> None:
-        """Layer 3: the loop is gone or frozen. Disable the drive through the device's own path, FAULT."""
-        if self.device is not None:
-            self.device.disable()
+        """Layer 3: the loop is gone or frozen → FAULT and report. No backend here has a second path to the
+        drive, so cutting the current is the device watchdog's job (layer 4), which needs no help from us."""
         self.mode = Mode.FAULT
         self.fault_code = FAULT_RT_LOST
         self.fault_reason = why
@@ -243,8 +256,6 @@ class Supervisor:
         self.box.request_estop()
         self.last_estop = {"request": int(self.box.q[I.ESTOP_REQ]), "request_tick": int(self.box.q[I.TICK]),
                            "t": time.monotonic()}
-        if self.device is not None and self.fault_code == FAULT_RT_LOST:
-            self.device.disable()
         self.event("operator", f"estop ({source})")
 
     async def reset(self) -> str:
@@ -312,7 +323,7 @@ class Supervisor:
         return dict(self.last_estop, applied=bool(applied),
                     applied_tick=int(self.box.q[I.ESTOP_TICK]) if applied else None)
 
-    def inject(self, req: dict) -> dict:
+    async def inject(self, req: dict) -> dict:
         """Fault injection into the simulated test bed (refused on real hardware)."""
         if self.device is None:
             raise ApiError("unavailable", "fault injection needs the simulated test bed (hal.backend: sim)")
@@ -320,8 +331,8 @@ class Supervisor:
         if not isinstance(name, str):
             raise ApiError("bad_request", 'inject needs "name" (a string) and "value"')
         try:
-            self.device.inject(name, value)
-        except (KeyError, ValueError, TypeError) as exc:
+            await asyncio.to_thread(self.device.inject, name, value)
+        except (KeyError, ValueError, TypeError, RuntimeError) as exc:
             raise ApiError("bad_request", f"inject {name}: {exc}") from None
         self.event("inject", f"{name} = {value!r}")
         return {"injected": name}
@@ -363,7 +374,7 @@ class Supervisor:
         if cmd == "record":
             return await self.record(req)
         if cmd == "inject":
-            return self.inject(req)
+            return await self.inject(req)
         raise ApiError("unknown_command", f"unknown cmd {cmd!r}")
 
     async def record(self, req: dict) -> dict:
@@ -490,8 +501,9 @@ class Supervisor:
         if self._stopping:
             return
         self._stopping = True
-        self.box.request_estop()
-        await asyncio.sleep(0.01)
+        if self.mode not in LATCHED:
+            self.box.request_estop()  # motor off first, whatever the loop was doing
+            await asyncio.sleep(0.01)
         self.box.q[I.EXIT_REQ] = 1
         if self._server is not None:
             self._server.close()

@@ -12,8 +12,8 @@ from hopperd.client import Client, DaemonError
 
 
 class Daemon:
-    def __init__(self, tmp_path, *sets: str, extra_args: tuple[str, ...] = ()):
-        self.socket = str(tmp_path / "hopperd.sock")
+    def __init__(self, tmp_path, *sets: str, extra_args: tuple[str, ...] = (), socket_dir=None):
+        self.socket = str((socket_dir or tmp_path) / "hopperd.sock")
         self.log_path = tmp_path / "daemon.log"
         args = [sys.executable, "-m", "hopperd", "run", "--sim", "--socket", self.socket, *extra_args]
         for s in sets:

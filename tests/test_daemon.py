@@ -82,14 +82,15 @@ def test_sigkill_rt_loop_faults_within_50ms_and_drive_watchdog_cuts_current(daem
     assert "killed by signal 9" in s["fault_reason"], s["fault_reason"]
     ev = [e for e in d.call("events")["events"] if e["kind"] == "fault"][-1]
     assert ev["t"] - t_kill < 0.050, f"FAULT {1e3 * (ev['t'] - t_kill):.1f} ms after SIGKILL"
-    dev = d.wait_for(lambda: (x := d.status()["device"])["watchdog_trips"] >= 1 and x, 2, "device watchdog")
-    assert not dev["enabled"] and abs(dev["i_act"]) < 0.05, dev
+    dev = d.wait_for(lambda: (x := d.status()["device"])["watchdog_tripped"] and x, 2, "device watchdog")
+    assert not dev["drive_enabled"], dev
+    dev = d.wait_for(lambda: abs((x := d.status()["device"])["i_act"]) < 0.05 and x, 2, "current to decay")
     # reset restarts the loop
     d.call("reset")
     assert d.wait_mode("IDLE", 30)["rt_alive"]
 
 
-@pytest.mark.parametrize("fault, reason", [("freeze", "stale"), ("nan", "NaN")])
+@pytest.mark.parametrize("fault, reason", [("freeze", "stale"), ("nan", "non-finite sample: u_pot = nan")])
 def test_injected_sensor_fault_faults_with_reason(daemon, fault, reason):
     d = daemon
     d.home()
@@ -121,7 +122,7 @@ def _hostile_payloads(n: int, rng: random.Random, max_line: int) -> list[bytes]:
         elif kind == 2 and k % 40 == 2:
             out.append(b"x" * (max_line + 100) + b"\n")  # oversized line
         else:
-            out.append(json.dumps({"cmd": rng.choice(["start", "zap", "set", "record", "home"]),
+            out.append(json.dumps({"cmd": rng.choice(["zap", "set", "record", "inject", "config "]),
                                    "params": {rng.choice(["controller.i_max", "controller.x0"]): rng.choice(
                                        [-1e9, "a", None, [1], 1e300])}}).encode() + b"\n")
     return out
@@ -156,9 +157,23 @@ def test_thousand_hostile_requests_leave_the_loop_undisturbed(daemon):
     assert after["tick"] > before["tick"]
 
 
-def test_disallowed_peer_is_refused(daemon, tmp_path):
-    d = daemon
-    os.chmod(tmp_path, 0o777)  # let the other uid reach the socket file at all
+@pytest.fixture
+def public_daemon(tmp_path):
+    """A daemon whose socket directory other users can reach (pytest's own tmp root is private)."""
+    import pathlib
+    import shutil
+    import tempfile
+
+    sock_dir = pathlib.Path(tempfile.mkdtemp(prefix="hopperd-peer-"))
+    os.chmod(sock_dir, 0o755)
+    d = Daemon(tmp_path, "recording.enabled=false", socket_dir=sock_dir)
+    yield d
+    d.close()
+    shutil.rmtree(sock_dir, ignore_errors=True)
+
+
+def test_disallowed_peer_is_refused(public_daemon):
+    d = public_daemon
     assert oct(os.stat(d.socket).st_mode & 0o777) == "0o660"
     r, w = os.pipe()
     pid = os.fork()
@@ -172,6 +187,8 @@ def test_disallowed_peer_is_refused(daemon, tmp_path):
                 msg = b"connected-and-allowed"
             except DaemonError as exc:
                 msg = exc.code.encode() + b":" + exc.message.encode()
+            except Exception as exc:  # noqa: BLE001 - report, the parent asserts
+                msg = repr(exc).encode()
             os.write(w, msg)
         finally:
             os._exit(0)
@@ -193,6 +210,8 @@ def test_disallowed_peer_is_refused(daemon, tmp_path):
                 msg = b"allowed"
             except DaemonError as exc:
                 msg = exc.code.encode() + b":" + exc.message.encode()
+            except Exception as exc:  # noqa: BLE001 - report, the parent asserts
+                msg = repr(exc).encode()
             os.write(w, msg)
         finally:
             os._exit(0)
