@@ -1,0 +1,84 @@
+"""`hopperd bench sim`: the full simulated machine plus a controller in lock-step; real-time factor, warm-up, cost per substep.
+
+Uses control.core.ControlCore when it is importable, else the simulator's stand-in controller
+(sim_backend.standin; it says so). Prints medians and percentiles of the per-tick cost over
+repeated runs and ends with one JSON line:
+{"bench": "sim", "realtime_factor": ..., "warmup_s": ..., "substep_us": ...}.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import statistics
+import time
+
+import numpy as np
+
+
+def _controller(cfg, dt):
+    try:
+        from control.core import ControlCore
+    except ImportError:
+        from sim_backend.standin import StandInController
+
+        ctl = StandInController(cfg, dt)
+        return ctl, "stand-in (sim_backend.standin; control.core not importable)"
+    core = ControlCore(cfg.testbed, cfg.drivetrain, cfg.calibration, cfg.estimator, cfg.controller, cfg.safety, dt)
+    core.start()
+    return (lambda s: core.tick(s).i_cmd), "control.core.ControlCore"
+
+
+def main(argv: list[str]) -> int:
+    ap = argparse.ArgumentParser(prog="hopperd bench sim", description=__doc__.splitlines()[0])
+    ap.add_argument("--duration", type=float, default=10.0, help="simulated seconds per run (default 10)")
+    ap.add_argument("--runs", type=int, default=3, help="timed runs after the warm-up (default 3)")
+    ap.add_argument("--set", action="append", default=[], metavar="KEY=VALUE", help="config override, e.g. sim.substep=2e-5")
+    args = ap.parse_args(argv)
+
+    t0 = time.perf_counter()
+    from hopperd import config as C
+    from sim_backend.machine import SimMachine
+    from sim_backend.simulate import simulate
+
+    cfg = C.load()
+    if args.set:
+        cfg = C.replace(cfg, dict(C.parse_assignment(a) for a in args.set))
+    dt = 1.0 / cfg.loop.rate_hz
+    ctl, ctl_name = _controller(cfg, dt)
+    simulate(cfg, ctl, 0.01)  # numba compile or cache load of every kernel entry point
+    warmup_s = time.perf_counter() - t0
+
+    n_ticks = int(round(args.duration / dt))
+    tick_us, plant_us = [], []
+    for r in range(args.runs):
+        ctl, _ = _controller(cfg, dt)
+        t = time.perf_counter()
+        tr = simulate(cfg, ctl, args.duration, seed=r)
+        tick_us.append((time.perf_counter() - t) / n_ticks * 1e6)
+        # the same command sequence without the controller: the plant + sensors + glue alone
+        cmds = iter(tr.i_cmd[1:].tolist())
+        m = SimMachine(cfg, seed=r)
+        t = time.perf_counter()
+        simulate(cfg, lambda s: next(cmds), args.duration, machine=m)
+        plant_us.append((time.perf_counter() - t) / n_ticks * 1e6)
+    n_sub = round(dt / cfg.sim.substep)
+    med_tick = statistics.median(tick_us)
+    med_plant = statistics.median(plant_us)
+    rtf = dt * 1e6 / med_tick
+    substep_us = med_plant / n_sub
+    on = tr.f_grf > 0
+    take_offs = int(np.count_nonzero(on[:-1] & ~on[1:]))
+
+    print(f"sim bench: drivetrain={cfg.sim.drivetrain} substep={cfg.sim.substep * 1e6:g} us ({n_sub}/tick), "
+          f"{args.runs} x {args.duration:g} s, controller: {ctl_name}")
+    print(f"  warm-up (import, numba compile or cache load): {warmup_s:.2f} s")
+    print(f"  per tick, plant + controller: median {med_tick:.2f} us  (min {min(tick_us):.2f}, max {max(tick_us):.2f})")
+    print(f"  per tick, plant + sensors + glue alone: median {med_plant:.2f} us; per substep {substep_us * 1e3:.0f} ns")
+    print(f"  controller share: {med_tick - med_plant:.2f} us/tick; last run: {take_offs} take-offs, "
+          f"max foot clearance {tr.x_f.max() * 1e3:.1f} mm")
+    print(f"  realtime factor: {rtf:.1f}x  (plant alone {dt * 1e6 / med_plant:.1f}x)")
+    print(json.dumps({"bench": "sim", "realtime_factor": round(rtf, 2), "warmup_s": round(warmup_s, 3),
+                      "substep_us": round(substep_us, 4), "tick_us": round(med_tick, 3),
+                      "plant_tick_us": round(med_plant, 3), "controller": ctl_name.split(" ")[0]}))
+    return 0

@@ -1,0 +1,151 @@
+"""SimBackend (lock-step) and SimDevice + SimLinkBackend (wall-clock, own process): the hal.Backend contract, watchdog, faults."""
+
+from __future__ import annotations
+
+import math
+import time
+
+import pytest
+
+from hal.types import STATUS_LINK_LOST, Command
+from hopperd import config as C
+from sim_backend.backend import SimBackend
+from sim_backend.device import SimDevice, SimLinkBackend
+
+
+@pytest.fixture()
+def cfg():
+    return C.load()
+
+
+def test_lockstep_write_advances_one_tick(cfg):
+    be = SimBackend(cfg)
+    with be:
+        s = be.read()
+        assert s.seq == 0 and be.capabilities.lockstep
+        cmd = Command()
+        cmd.enable, cmd.i_set = True, 3.0
+        for k in range(1, 11):
+            cmd.seq = k
+            be.write(cmd)
+            assert be.read() is s and s.seq == k  # the backend's own object, overwritten
+        assert be.truth()["i_act"] == pytest.approx(3.0, rel=1e-3)
+    be.close()  # safe twice
+
+
+def test_lockstep_watchdog_cuts_the_drive_when_seq_stalls(cfg):
+    be = SimBackend(cfg)
+    be.open()
+    cmd = Command()
+    cmd.enable, cmd.i_set, cmd.seq = True, 5.0, 1
+    be.write(cmd)
+    ticks = 0
+    while not be.watchdog_tripped and ticks < 100:
+        be.write(cmd)  # same seq: a hung loop resending its last command
+        ticks += 1
+    assert be.watchdog_tripped
+    assert ticks == pytest.approx(cfg.sim.watchdog_timeout * cfg.loop.rate_hz, abs=1)
+    be.write(cmd)
+    assert be.truth()["i_act"] == 0.0 and not be.read().ready
+    cmd.seq += 1  # commands resume with enable
+    be.write(cmd)
+    assert not be.watchdog_tripped and be.truth()["i_act"] > 0
+
+
+def test_lockstep_freeze_and_nan(cfg):
+    be = SimBackend(cfg)
+    be.open()
+    cmd = Command()
+    cmd.enable = True
+    cmd.seq = 1
+    be.write(cmd)
+    be.inject("freeze", True)
+    seq = be.read().seq
+    for k in range(5):
+        cmd.seq += 1
+        be.write(cmd)
+    assert be.read().seq == seq
+    be.inject("freeze", False)
+    be.inject("nan", "u_pot")
+    cmd.seq += 1
+    be.write(cmd)
+    assert math.isnan(be.read().u_pot) and be.read().seq > seq
+    with pytest.raises(ValueError):
+        be.inject("nan", "no_such_field")
+
+
+@pytest.fixture(scope="module")
+def device():
+    dev = SimDevice(C.load())
+    dev.start()
+    yield dev
+    dev.stop()
+
+
+def _drive(link, cmd, n, i_set=4.0):
+    """Write n commands about 1 ms apart (a stand-in for the control loop)."""
+    cmd.enable, cmd.i_set = True, i_set
+    for _ in range(n):
+        cmd.seq += 1
+        link.write(cmd)
+        link.read()
+        time.sleep(0.001)
+
+
+def test_device_streams_samples_and_obeys_commands(device):
+    cfg = device.cfg
+    link = SimLinkBackend(device.name, cfg)
+    with link:
+        assert not link.capabilities.lockstep
+        cmd = Command()
+        s0 = link.read().seq
+        _drive(link, cmd, 100)
+        s = link.read()
+        assert s.seq > s0 + 50 and s.ready
+        tr = device.truth()
+        assert tr["drive_enabled"] == 1.0 and tr["i_act"] == pytest.approx(4.0, rel=0.01)
+        # the control process stops (killed): the device's watchdog cuts the current
+        deadline = time.monotonic() + 2.0
+        while device.truth()["watchdog_tripped"] == 0.0 and time.monotonic() < deadline:
+            time.sleep(0.002)
+        tr = device.truth()
+        assert tr["watchdog_tripped"] == 1.0 and tr["i_act"] == 0.0 and tr["drive_enabled"] == 0.0
+        # commands resume with enable: the drive comes back
+        _drive(link, cmd, 30)
+        assert device.truth()["drive_enabled"] == 1.0
+        assert device.stats()["error"] is False
+
+
+def test_device_fault_injection(device):
+    cfg = device.cfg
+    link = SimLinkBackend(device.name, cfg)
+    link.open()
+    cmd = Command()
+    _drive(link, cmd, 30)
+    device.inject("sag", 0.5)
+    _drive(link, cmd, 20)
+    assert device.truth()["i_act"] == pytest.approx(2.0, rel=0.02)
+    device.inject("sag", 1.0)
+    device.inject("drive_fault", True)
+    _drive(link, cmd, 10)
+    assert not link.read().ready and device.truth()["i_act"] == 0.0
+    device.inject("drive_fault", False)
+    device.inject("nan", "u_lc_dt")
+    _drive(link, cmd, 5)
+    assert math.isnan(link.read().u_lc_dt)
+    device.inject("nan", "")
+    device.inject("freeze", True)
+    _drive(link, cmd, 3)
+    frozen = link.read().seq
+    _drive(link, cmd, 20)
+    assert link.read().seq == frozen and not (link.read().status & STATUS_LINK_LOST)
+    device.inject("freeze", False)
+    device.inject("link_drop", True)
+    _drive(link, cmd, 40)
+    assert link.read().status & STATUS_LINK_LOST
+    device.inject("link_drop", False)
+    _drive(link, cmd, 20)
+    assert not (link.read().status & STATUS_LINK_LOST)
+    with pytest.raises(ValueError):
+        device.inject("no_such_fault", 1)
+    link.close()
