@@ -43,14 +43,23 @@ class Serial(Params):
     port: Annotated[str, Meta(min_length=1, description="serial device (or pyserial URL) of the DAQ bridge")]
     baudrate: num("[baud] serial line rate", ge=9600, kind=int)
     watchdog_timeout: num("[s] bridge disables the drive after this long without a valid command", gt=0, le=1)
-    loss_budget: num("[-] fraction of bad/lost frames within a second that raises FAULT", gt=0, le=1)
+    loss_budget: num("[-] fraction of lost sample frames within loss_window that raises FAULT", gt=0, le=1)
+    loss_window: num("[s] sliding window over which lost sample frames are counted", gt=0, le=60)
     link_timeout: num("[s] no valid frame for this long = link lost", gt=0, le=1)
+    handshake_timeout: num("[s] open() gives up when the bridge has not answered HELLO within this", gt=0, le=10)
     setpoint: Annotated[Literal["analog", "pwm"], Meta(description="how the bridge drives the ESCON set value")]
+    setpoint_i_max: num("[A] current at the set-value end points (ESCON Studio scaling)", gt=0, le=50)
     analog_v_at_minus_imax: num("[V] set-value voltage for -i_max (ESCON Studio scaling)", ge=-10, le=10)
     analog_v_at_plus_imax: num("[V] set-value voltage for +i_max", ge=-10, le=10)
     pwm_duty_at_minus_imax: num("[-] PWM duty for -i_max (ESCON: 0.1)", ge=0, le=1)
     pwm_duty_at_plus_imax: num("[-] PWM duty for +i_max (ESCON: 0.9)", ge=0, le=1)
     pwm_hz: num("[Hz] PWM set-value frequency (ESCON: 10 Hz - 5 kHz)", ge=10, le=5000)
+    analog_v_min: num("[V] ESCON analog set-value input range, low end", ge=-10, le=0)
+    analog_v_max: num("[V] ESCON analog set-value input range, high end", ge=0, le=10)
+    analog_bits: num("[bit] ESCON analog set-value input resolution", ge=8, le=16, kind=int)
+    ready_timeout: num("[s] enabled drive without Ready (or without the bridge's enable) this long = drive fault", gt=0, le=1)
+    monitor_tolerance: num("[A] largest |monitor current - set value| that is not a mismatch (ripple +-1 A, Fig. 5.4)", gt=0, le=50)
+    monitor_persistence: num("[s] a monitor mismatch lasting this long = drive fault", gt=0, le=1)
 
 
 class Canopen(Params):

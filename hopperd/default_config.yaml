@@ -140,14 +140,23 @@ hal:
     port: "/dev/ttyACM0"  # serial device (or pyserial URL) of the DAQ bridge
     baudrate: 2000000  # [baud] serial line rate
     watchdog_timeout: 0.005  # [s] bridge disables the drive after this long without a valid command
-    loss_budget: 0.05  # [-] fraction of bad/lost frames within a second that raises FAULT
+    loss_budget: 0.05  # [-] fraction of lost sample frames within loss_window that raises FAULT
+    loss_window: 1.0  # [s] sliding window over which lost sample frames are counted
     link_timeout: 0.01  # [s] no valid frame for this long = link lost
+    handshake_timeout: 0.5  # [s] open() gives up when the bridge has not answered HELLO within this
     setpoint: "analog"  # how the bridge drives the ESCON set value
+    setpoint_i_max: 10.5  # [A] current at the set-value end points (ESCON Studio scaling)
     analog_v_at_minus_imax: -10.0  # [V] set-value voltage for -i_max (ESCON Studio scaling)
     analog_v_at_plus_imax: 10.0  # [V] set-value voltage for +i_max
     pwm_duty_at_minus_imax: 0.1  # [-] PWM duty for -i_max (ESCON: 0.1)
     pwm_duty_at_plus_imax: 0.9  # [-] PWM duty for +i_max (ESCON: 0.9)
     pwm_hz: 5000.0  # [Hz] PWM set-value frequency (ESCON: 10 Hz - 5 kHz)
+    analog_v_min: -10.0  # [V] ESCON analog set-value input range, low end
+    analog_v_max: 10.0  # [V] ESCON analog set-value input range, high end
+    analog_bits: 12  # [bit] ESCON analog set-value input resolution
+    ready_timeout: 0.02  # [s] enabled drive without Ready (or without the bridge's enable) this long = drive fault
+    monitor_tolerance: 1.5  # [A] largest |monitor current - set value| that is not a mismatch (ripple +-1 A, Fig. 5.4)
+    monitor_persistence: 0.02  # [s] a monitor mismatch lasting this long = drive fault
   canopen:
     interface: "socketcan"  # python-can interface (socketcan, virtual, ...)
     channel: "can0"  # python-can channel (can0, ...)
