@@ -65,17 +65,20 @@ def pwm_map(i_max: float, duty_at_minus_imax: float, duty_at_plus_imax: float) -
 
 
 def quantize(v: float, v_min: float, v_max: float, bits: int) -> float:
-    """`v` as an ADC of `bits` over [v_min, v_max] reads it: clamped, rounded to the nearest of 2^bits codes.
+    """`v` as an offset-binary ADC of `bits` over [v_min, v_max) reads it: code = round((v - v_min)/lsb), clamped.
 
-    The ESCON analog set-value input is 12 bit over -10...+10 V: one step = 20 V / 4095.
+    lsb = (v_max - v_min) / 2^bits, codes 0 ... 2^bits - 1, so the mid-range (0 V) is a code
+    and the top code is v_max - lsb. The ESCON analog set-value input is 12 bit over
+    -10...+10 V: lsb = 20 V / 4096 = 4.88 mV.
     """
-    if v > v_max:
-        v = v_max
-    elif v < v_min:
-        v = v_min
-    steps = (1 << bits) - 1
-    lsb = (v_max - v_min) / steps
-    return v_min + round((v - v_min) / lsb) * lsb
+    n = 1 << bits
+    lsb = (v_max - v_min) / n
+    code = round((v - v_min) / lsb) if v == v else n // 2
+    if code < 0:
+        code = 0
+    elif code > n - 1:
+        code = n - 1
+    return v_min + code * lsb
 
 
 def monitor_current(u_imon: float, a_per_v: float, u_offset: float) -> float:
