@@ -172,6 +172,7 @@ class DaqBridgeEmulator:
         self.rx_bad_values = 0
         self.tx_overflow = 0
         self.tx_partial = 0
+        self.last_tx = 0  # bytes written in the last period
         self.resyncs = 0
         self.expected = {"corrupt": 0, "missing": 0}  # what the host must count for the injected faults
         self.injected = collections.Counter()
@@ -192,8 +193,9 @@ class DaqBridgeEmulator:
         m = (escon.analog_map(s.setpoint_i_max, s.analog_v_at_minus_imax, s.analog_v_at_plus_imax) if analog
              else escon.pwm_map(s.setpoint_i_max, s.pwm_duty_at_minus_imax, s.pwm_duty_at_plus_imax))
         kw.setdefault("seed", cfg.sim.seed)
+        kw.setdefault("escon_map", m)
         return cls(model if model is not None else FirstOrderDrive.from_config(cfg), rate_hz=cfg.loop.rate_hz,
-                   escon_map=m, escon_analog=analog, analog_v_min=s.analog_v_min, analog_v_max=s.analog_v_max,
+                   escon_analog=analog, analog_v_min=s.analog_v_min, analog_v_max=s.analog_v_max,
                    analog_bits=s.analog_bits, **kw)
 
     # ------------------------------------------------------------------ lifecycle
@@ -214,11 +216,17 @@ class DaqBridgeEmulator:
         self._thread.start()
         return self
 
-    def stop(self) -> None:
+    def pause(self) -> None:
+        """Stop the thread (the device stops sampling) but keep the pty; then read what the host sent."""
         self._stop.set()
         if self._thread is not None:
             self._thread.join(timeout=5)
             self._thread = None
+        self._receive()
+
+    def stop(self) -> None:
+        """Stop the thread and close the pty. Safe to call twice."""
+        self.pause()
         for fd in (self.master, self._slave):
             if fd >= 0:
                 try:
@@ -460,6 +468,7 @@ class DaqBridgeEmulator:
             exp["missing"] += 1
 
     def _flush(self) -> None:
+        self.last_tx = 0
         if not self._tx:
             return
         data = b"".join(self._tx)
@@ -467,7 +476,8 @@ class DaqBridgeEmulator:
         if self.master < 0:
             return
         try:
-            if os.write(self.master, data) < len(data):
+            self.last_tx = os.write(self.master, data)
+            if self.last_tx < len(data):
                 self.tx_partial += 1  # the rest is lost: the host sees one cut frame
         except BlockingIOError:
             self.tx_overflow += 1  # the host is not reading: the frames are lost, as on a full USB FIFO
