@@ -24,8 +24,8 @@ exceptions in the loop:
 Enable/ready handshake: the set value stays 0 until the bridge reports the drive enabled
 and Ready, then follows the command. The command sequence number is the backend's own
 counter, +1 per `write()`: the bridge watchdog sees the loop alive exactly when it advances.
-Buffers are allocated once in `open()`; per tick only the ints and the one unpack tuple
-Python itself makes.
+Buffers are allocated once, at construction; per tick only the transient ints, floats and
+the one unpack tuple per frame that Python itself makes (nothing is retained).
 """
 
 from __future__ import annotations

@@ -41,7 +41,7 @@ import tty
 
 from hal import escon
 from hal import serial_protocol as P
-from hal.types import Sample
+from hal.types import Command, Sample
 
 _U32 = 0xFFFFFFFF
 _I32_MAX = 0x7FFFFFFF
@@ -107,8 +107,6 @@ class LockstepBackendModel:
     """
 
     def __init__(self, backend):
-        from hal.types import Command
-
         self.backend = backend
         self.cmd = Command()
 

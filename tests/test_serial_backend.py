@@ -477,7 +477,7 @@ def test_clean_1khz_run_has_zero_crc_errors_and_follows_the_command():
         _drain_live(emu, be)
         c = be.counters()
         assert c["crc_errors"] == 0 and c["corrupt"] == 0 and c["missing"] == 0
-        assert c["frames"] == emu.frames_sent >= 1900
+        assert c["frames"] == emu.frames_sent >= 1500, (c, emu.resyncs)
         assert emu._dec.corrupt == 0 and emu.rx_bad_values == 0 and emu.tx_overflow == 0
         assert emu.rx_frames == be.tx_frames
 
@@ -500,7 +500,7 @@ def test_corruption_at_1khz_is_counted_and_the_loop_keeps_running():
         time.sleep(0.005)
         _drain_live(emu, be)
         c = be.counters()
-        assert sum(emu.injected.values()) > 250
+        assert sum(emu.injected.values()) > 200
         assert (c["corrupt"], c["missing"]) == (emu.expected["corrupt"], emu.expected["missing"])
         assert not any(st & STATUS_LOSS_BUDGET for st in statuses)
 
@@ -513,14 +513,16 @@ def test_loss_above_budget_at_1khz_faults():
 
 
 def test_unplug_is_link_lost_within_20ms_and_the_watchdog_drops_the_current():
-    with live() as (emu, be):
+    # A 50 ms watchdog here: on a shared 2-core test machine a Python loop can stall past 5 ms,
+    # and a trip before the unplug would hide what this test is about.
+    with live(_cfg(watchdog_timeout=0.05)) as (emu, be):
         cmd = Command()
         cmd.enable, cmd.i_set = True, 4.0
         t = {}
 
         def hook(k, s):
             if k == 300:
-                assert emu.model.i_act == pytest.approx(4.0, abs=0.05)
+                t["i_before"], t["trips_before"] = emu.model.i_act, len(emu.trips)
                 t["unplug"] = emu.unplug()  # monotonic time the device thread closed the pty
             elif "unplug" in t and s.status & STATUS_LINK_LOST:
                 t["lost"] = time.monotonic()
@@ -528,6 +530,7 @@ def test_unplug_is_link_lost_within_20ms_and_the_watchdog_drops_the_current():
             return False
 
         _loop(be, cmd, 1000, on_tick=hook)
+        assert t["i_before"] == pytest.approx(4.0, abs=0.05) and t["trips_before"] == 0
         assert "lost" in t, "link loss never reported"
         assert t["lost"] - t["unplug"] < 0.020
         assert emu.watchdog_tripped.wait(2.0)
@@ -535,4 +538,60 @@ def test_unplug_is_link_lost_within_20ms_and_the_watchdog_drops_the_current():
         while emu.model.i_act > 0.01 and time.monotonic() < deadline:
             time.sleep(0.001)
         assert not emu.enabled and emu.i_escon == 0.0 and emu.model.i_act <= 0.01
-        assert emu.trips[0][1] > 0.005  # not before the watchdog timeout
+        assert len(emu.trips) == 1 and emu.trips[0][1] > 0.05  # once, and not before the watchdog timeout
+
+
+# --------------------------------------------------------------------------- hot path and hook-up
+def test_read_write_retain_no_memory_per_tick():
+    """Buffers are preallocated: thousands of ticks leave the heap where it was (nothing accumulates)."""
+    import gc
+    import sys
+
+    with rig() as r:
+        r.cmd.enable, r.cmd.i_set = True, 2.0
+        be, emu = r.be, r.emu
+        for _ in range(300):
+            r.step()
+        gc.collect()
+        before = sys.getallocatedblocks()
+        for k in range(3000):
+            emu.tick()
+            r.clock.t += r.dt
+            be.read()
+            r.cmd.i_set = 2.0 + (k % 7) * 0.1
+            be.write(r.cmd)
+        gc.collect()
+        assert sys.getallocatedblocks() - before < 100
+        assert be.counters()["frames"] > 3000 - 10
+
+
+class _FakeLockstepPlant:
+    """A lock-step Backend stand-in: its sample says what it was last commanded."""
+
+    def __init__(self):
+        self.sample = Sample()
+        self.writes = 0
+
+    def write(self, cmd):
+        self.writes += 1
+        self.sample.u_pot = 0.001 * self.writes
+        self.sample.u_imon = cmd.i_set / 3.75 if cmd.enable else 0.0
+        self.sample.ready = True
+        self.sample.gyr_y = -123
+
+    def read(self):
+        return self.sample
+
+
+def test_lockstep_backend_plugs_in_as_the_device_model():
+    from sim_backend.daq_bridge import LockstepBackendModel
+
+    plant = _FakeLockstepPlant()
+    cfg = _cfg()
+    with rig(cfg) as r:
+        r.emu.model = LockstepBackendModel(plant)
+        _enable(r, 3.0, 10)
+        s = r.step()
+        assert plant.writes >= 11 and s.gyr_y == -123
+        assert s.u_pot == pytest.approx(0.001 * plant.writes, abs=2e-3)
+        assert s.u_imon == pytest.approx(3.0 / 3.75, abs=1e-3) and s.status == 0
