@@ -15,7 +15,11 @@ u_pot_c2, enc_m). `FirstOrderDrive` is a trivial stand-in (current lag, constant
 Hooking up the plant simulator is one line, with any lock-step `hal.Backend` (the
 simulator's `SimBackend` in lock-step clock mode)::
 
-    emu = DaqBridgeEmulator.from_config(cfg, model=LockstepBackendModel(SimBackend(...)))
+    emu = DaqBridgeEmulator.from_config(cfg, model=LockstepBackendModel(SimBackend(...))).start()
+    backend = SerialBackend.from_config(cfg, port=emu.port)   # the daemon's hal.backend = "serial"
+
+The plant then advances one control tick per bridge period on the emulator's wall clock,
+and the daemon talks to it through the pty exactly as to the real bridge.
 
 Timing: `start()` runs it in a thread at `rate_hz` on wall-clock time (absolute deadlines,
 catch-up after a short stall, resync after a long one without skipping sequence numbers);
