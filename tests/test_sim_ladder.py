@@ -36,7 +36,10 @@ def _hops(tr, ground=0.0):
 
 
 def test_ideal_torque_with_friction_hops_steadily():
-    cfg, tr = _run({"sim": {"drivetrain": "ideal_torque"}, "controller": {"delta_w": 3.0}})
+    # The ideal torque source has no drive-train: no losses to compensate (i_M+- = 0) and no
+    # current-bound torque limit (the thesis' ideal source is unlimited; 50 A ~ 57 N m here).
+    cfg, tr = _run({"sim": {"drivetrain": "ideal_torque"},
+                    "controller": {"delta_w": 3.0, "i_m_plus": 0.0, "i_m_minus": 0.0, "i_max": 50.0}})
     take_offs, apex, clear = _hops(tr)
     late = apex[3:]
     spread = (late.max() - late.min()) / late.mean() if len(late) else float("inf")
