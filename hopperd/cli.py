@@ -61,7 +61,8 @@ def _cmd_run(args) -> int:
         extra["sim"] = {"clock": "wallclock"}
     if args.socket:
         extra["api"] = {"socket_path": args.socket}
-    return asyncio.run(run_daemon(_load_with_sets(args, extra), single_process=args.single_process))
+    return asyncio.run(run_daemon(_load_with_sets(args, extra), single_process=args.single_process,
+                                  recorder_slow_s=args.recorder_slow))
 
 
 def _cmd_sim(args) -> int:
@@ -167,6 +168,7 @@ def build_parser() -> argparse.ArgumentParser:
     pr.add_argument("--socket", help="control socket path (default: api.socket_path)")
     pr.add_argument("--single-process", action="store_true", help="RT loop in a thread instead of its own process")
     pr.add_argument("--set", action="append", metavar="KEY=VALUE", help="override a config key")
+    pr.add_argument("--recorder-slow", type=float, default=0.0, help=argparse.SUPPRESS)  # tests: a lagging recorder
     pr.set_defaults(func=_cmd_run)
 
     ps = sub.add_parser("sim", help="the whole daemon on the simulated test bed: home, hop, stop")

@@ -25,8 +25,8 @@ async def _until_signal(stop: asyncio.Event) -> None:
         loop.add_signal_handler(sig, stop.set)
 
 
-async def run_daemon(cfg: cfgmod.Config, single_process: bool = False) -> int:
-    sup = Supervisor(cfg, single_process=single_process)
+async def run_daemon(cfg: cfgmod.Config, single_process: bool = False, recorder_slow_s: float = 0.0) -> int:
+    sup = Supervisor(cfg, single_process=single_process, recorder_slow_s=recorder_slow_s)
     stop = asyncio.Event()
     await _until_signal(stop)
     try:

@@ -90,7 +90,7 @@ class RecorderHandle:
 
     def status(self) -> dict:
         self.poll()
-        return dict(self._status, alive=self.alive())
+        return dict(self._status, alive=self.alive(), pid=self.proc.pid)
 
     def close(self, timeout: float = 10.0) -> None:
         self.send("close", {})

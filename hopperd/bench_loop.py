@@ -1,0 +1,150 @@
+"""`hopperd bench loop`: the whole daemon hopping on the wall-clock simulated test bed; loop timing figures.
+
+The plant steps in its own device process (not counted as the loop's compute), a telemetry
+subscriber is attached over the socket and the recorder writes MCAP, as at the rig. Every
+tick's row is read from the ring, so the figures cover all ticks, not a sample of them.
+"""
+
+from __future__ import annotations
+
+import argparse
+import asyncio
+import json
+import multiprocessing as mp
+import os
+import tempfile
+import time
+
+import numpy as np
+
+from hopperd import config as cfgmod
+from hopperd.lifecycle import Mode
+from hopperd.mailbox import I
+from hopperd.ring import TickRing
+from hopperd.rt_loop import ROW_COLUMNS
+from hopperd.rt_setup import granted_dict
+from hopperd.supervisor import Supervisor
+
+
+def _hog(cpu: int, stop) -> None:
+    """Busy loop pinned to `cpu` (the other core's load, for the worst-case figure)."""
+    try:
+        os.sched_setaffinity(0, {cpu})
+    except OSError:
+        pass
+    x = 0
+    while not stop.is_set():
+        for _ in range(100000):
+            x += 1
+
+
+async def _subscriber(path: str, counter: list[int]) -> None:
+    reader, writer = await asyncio.open_unix_connection(path)
+    writer.write(b'{"cmd": "subscribe"}\n')
+    await writer.drain()
+    try:
+        while True:
+            line = await reader.readline()
+            if not line:
+                return
+            counter[0] += 1
+    except asyncio.CancelledError:
+        writer.close()
+        raise
+
+
+async def _bench(seconds: float, overrides: dict, record_dir: str) -> dict:
+    cfg = cfgmod.load(overrides=cfgmod.merge({
+        "hal": {"backend": "sim"}, "sim": {"clock": "wallclock"},
+        "api": {"socket_path": os.path.join(record_dir, "bench.sock")},
+        "recording": {"enabled": True, "directory": record_dir},
+    }, overrides))
+    sup = Supervisor(cfg, log=lambda line: None)
+    await sup.start()
+    reader = TickRing(sup.ring.name, ROW_COLUMNS)
+    telemetry = [0]
+    sub = asyncio.create_task(_subscriber(cfg.api.socket_path, telemetry))
+    try:
+        await sup.dispatch({"cmd": "home"})
+        while sup.mode != Mode.READY:
+            if sup.mode in (Mode.FAULT, Mode.ESTOP):
+                raise RuntimeError(f"homing failed: {sup.fault_reason}")
+            await asyncio.sleep(0.01)
+        await sup.dispatch({"cmd": "start"})
+        reader.read_new()  # measure from the start of hopping
+        chunks, lost = [], 0
+        t_end = time.monotonic() + seconds
+        while time.monotonic() < t_end:
+            await asyncio.sleep(0.1)
+            rows, _, n_lost = reader.read_new()
+            chunks.append(rows)
+            lost += n_lost
+        await sup.dispatch({"cmd": "stop"})
+        rows = np.concatenate(chunks)
+        mode_end = sup.mode.name
+        granted = int(sup.box.q[I.GRANTED])
+        rec = sup.recorder.status() if sup.recorder else {}
+    finally:
+        sub.cancel()
+        reader.close()
+        await sup.shutdown()
+    c = {n: i for i, n in enumerate(ROW_COLUMNS)}
+    wake, comp = rows[:, c["wake_us"]], rows[:, c["compute_us"]]
+    running = rows[:, c["mode"]] == Mode.RUNNING
+    missed = int(rows[-1, c["missed"]] - rows[0, c["missed"]])
+    overruns = int(rows[-1, c["overruns"]] - rows[0, c["overruns"]])
+    seq = rows[:, c["seq"]]
+
+    def pct(a, q):
+        return round(float(np.percentile(a, q)), 2)
+
+    return {
+        "bench": "loop", "ticks": int(len(rows)), "missed_ticks": missed, "overruns": overruns,
+        "rows_lost_by_bench_reader": int(lost + (seq[-1] - seq[0] + 1 - len(rows))),
+        "wake_p50_us": pct(wake, 50), "wake_p99_us": pct(wake, 99), "wake_p999_us": pct(wake, 99.9),
+        "wake_max_us": round(float(wake.max()), 2),
+        "compute_p50_us": pct(comp, 50), "compute_p99_us": pct(comp, 99), "compute_max_us": round(float(comp.max()), 2),
+        "running_fraction": round(float(running.mean()), 4), "end_mode": mode_end,
+        "telemetry_messages": telemetry[0], "recorder_rows": rec.get("rows_written", 0),
+        "recorder_rows_lost": rec.get("rows_lost", 0),
+        "realtime": granted_dict(granted),
+    }
+
+
+def main(argv: list[str]) -> int:
+    ap = argparse.ArgumentParser(prog="hopperd bench loop", description=__doc__)
+    ap.add_argument("--seconds", type=float, default=60.0, help="seconds of hopping to measure (default 60)")
+    ap.add_argument("--hog", action="store_true", help="run a CPU hog pinned to the core the loop is not on")
+    ap.add_argument("--set", action="append", default=[], metavar="KEY=VALUE", help="config override")
+    args = ap.parse_args(argv)
+    over: dict = {}
+    for text in args.set:
+        key, value = cfgmod.parse_assignment(text)
+        node = over
+        for part in key.split(".")[:-1]:
+            node = node.setdefault(part, {})
+        node[key.split(".")[-1]] = value
+    stop = mp.get_context("spawn").Event()
+    hog = None
+    if args.hog:
+        loop_cpu = cfgmod.load(overrides=over or None).loop.cpu
+        other = sorted(os.sched_getaffinity(0) - {loop_cpu})
+        hog = mp.get_context("spawn").Process(target=_hog, args=(other[0] if other else 0, stop), daemon=True)
+        hog.start()
+    try:
+        with tempfile.TemporaryDirectory(prefix="hopperd-bench-") as d:
+            fig = asyncio.run(_bench(args.seconds, over, d))
+    finally:
+        if hog is not None:
+            stop.set()
+            hog.join(5)
+    fig["hog"] = bool(args.hog)
+    print(f"loop bench: {fig['ticks']} ticks hopping ({args.seconds:g} s){' with a CPU hog on the other core' if args.hog else ''}")
+    print(f"  missed ticks {fig['missed_ticks']}, overruns {fig['overruns']}")
+    print(f"  wake-up latency: p50 {fig['wake_p50_us']} us, p99 {fig['wake_p99_us']} us, "
+          f"p99.9 {fig['wake_p999_us']} us, max {fig['wake_max_us']} us")
+    print(f"  compute: p50 {fig['compute_p50_us']} us, p99 {fig['compute_p99_us']} us, max {fig['compute_max_us']} us")
+    print(f"  telemetry messages {fig['telemetry_messages']}, recorder rows {fig['recorder_rows']} "
+          f"(lost {fig['recorder_rows_lost']}); real-time: {fig['realtime']}")
+    print(json.dumps(fig))
+    return 0
