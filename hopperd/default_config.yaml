@@ -150,6 +150,7 @@ loop:
   overrun_budget: 10  # [ticks] overruns within overrun_window that raise FAULT
   overrun_window: 1.0  # [s] window over which overruns are counted
   heartbeat_timeout: 0.02  # [s] supervisor faults when the RT heartbeat is older than this
+  ring_rows: 16384  # [rows] shared-memory tick ring size (the recorder may lag this many ticks)
   tare_time: 0.5  # [s] homing: drive off, sensors averaged for the tare
   slack_current: 0.5  # [A] homing: current that takes up the cable slack
   slack_force: 5.0  # [N] homing: cable force that means the slack is taken up

@@ -7,6 +7,7 @@ and can start a new one.
 from __future__ import annotations
 
 import multiprocessing as mp
+import os
 import time
 
 import msgspec
@@ -17,19 +18,29 @@ from hopperd.ring import TickRing
 from hopperd.rt_loop import ROW_COLUMNS, ROW_KINDS
 
 
-def _recorder_main(ring_name: str, rec: dict, metadata: dict, inbox, outbox, slow_s: float) -> None:
-    """Entry of the recorder process."""
+def _recorder_main(ring_name: str, rec: dict, metadata: dict, inbox, outbox, slow_s: float, parent_pid: int) -> None:
+    """Entry of the recorder process; SIGTERM (also sent when the supervisor dies) finishes the file cleanly."""
     import os
+    import signal
 
+    from hopperd.rt_setup import die_with_parent
     from logs.recorder import Recorder
+
+    die_with_parent(signal.SIGTERM, parent_pid)
 
     try:
         os.nice(5)  # below the loop and the supervisor
     except OSError:
         pass
     ring = TickRing(ring_name, ROW_COLUMNS)
+    recorder = Recorder(ring, ROW_COLUMNS, ROW_KINDS, rec, metadata, inbox, outbox, slow_s=slow_s)
+
+    def _finish(signum, frame):
+        recorder.running = False
+
+    signal.signal(signal.SIGTERM, _finish)
     try:
-        Recorder(ring, ROW_COLUMNS, ROW_KINDS, rec, metadata, inbox, outbox, slow_s=slow_s).run()
+        recorder.run()
     finally:
         ring.close()
 
@@ -44,7 +55,7 @@ class RecorderHandle:
         rec = cfgmod.to_dict(cfg)["recording"]
         metadata = {"version": __version__, "host": socket.gethostname(), "config_yaml": cfgmod.dump_yaml(cfg),
                     "started": time.strftime("%Y-%m-%dT%H:%M:%S%z")}
-        self.proc = ctx.Process(target=_recorder_main, args=(ring_name, rec, metadata, their_in, their_out, slow_s),
+        self.proc = ctx.Process(target=_recorder_main, args=(ring_name, rec, metadata, their_in, their_out, slow_s, os.getpid()),
                                 name="hopperd-recorder", daemon=True)
         self.proc.start()
         self._status = {"active": False, "path": "", "rows_written": 0, "rows_lost": 0, "files": []}

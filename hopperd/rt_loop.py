@@ -296,12 +296,16 @@ def make_backend(cfg: Config, spec: dict) -> Backend:
     raise ValueError(f"hal.backend {kind!r} is not available in this build")
 
 
-def process_main(cfg_dict: dict, backend_spec: dict, box_name: str, ring_name: str) -> None:
+def process_main(cfg_dict: dict, backend_spec: dict, box_name: str, ring_name: str, parent_pid: int | None = None) -> None:
     """Entry of the RT process: real-time set-up (reported), backend, loop; motor off on every way out."""
+    import signal
     import sys
 
     from hopperd import config as cfgmod
-    from hopperd.rt_setup import setup_realtime
+    from hopperd.rt_setup import die_with_parent, setup_realtime
+
+    if parent_pid is not None:
+        die_with_parent(signal.SIGKILL, parent_pid)
 
     cfg = cfgmod.from_dict(cfg_dict, "rt")
     box = Mailbox(box_name)

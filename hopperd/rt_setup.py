@@ -89,5 +89,16 @@ def setup_realtime(priority: int, cpu: int, lock_memory: bool) -> tuple[int, lis
     return granted, report
 
 
+def die_with_parent(sig: int, parent_pid: int) -> None:
+    """Have the kernel send `sig` to this process when its parent (the supervisor) dies.
+
+    A loop whose supervisor was SIGKILLed must not run on unsupervised; once it is gone the
+    device watchdog cuts the current."""
+    _PR_SET_PDEATHSIG = 1
+    _libc.prctl(_PR_SET_PDEATHSIG, sig, 0, 0, 0)
+    if os.getppid() != parent_pid:  # the parent died before prctl took effect
+        os.kill(os.getpid(), sig)
+
+
 def granted_dict(mask: int) -> dict[str, bool]:
     return {name: bool(mask & bit) for bit, name in GRANT_NAMES.items()}

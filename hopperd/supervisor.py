@@ -46,11 +46,11 @@ class ApiError(Exception):
         self.code, self.message = code, message
 
 
-def _spawn_rt(cfg_dict: dict, backend_spec: dict, box_name: str, ring_name: str) -> None:
-    """Entry point of the RT loop process."""
+def _spawn_rt(cfg_dict: dict, backend_spec: dict, box_name: str, ring_name: str, parent_pid: int | None) -> None:
+    """Entry point of the RT loop process (or thread, with parent_pid None)."""
     from hopperd.rt_loop import process_main
 
-    process_main(cfg_dict, backend_spec, box_name, ring_name)
+    process_main(cfg_dict, backend_spec, box_name, ring_name, parent_pid)
 
 
 class Supervisor:
@@ -60,7 +60,7 @@ class Supervisor:
         self.single_process = single_process
         self.log = log or (lambda line: print(line, file=sys.stderr, flush=True))
         self.box = Mailbox(create=True)
-        self.ring = TickRing(None, ROW_COLUMNS, capacity=16384, create=True)
+        self.ring = TickRing(None, ROW_COLUMNS, capacity=cfg.loop.ring_rows, create=True)
         self.events: collections.deque = collections.deque(maxlen=500)
         self.subscribers: set[asyncio.Queue] = set()
         self.event_hooks: list[Callable[[dict], None]] = []  # the recorder attaches here
@@ -129,12 +129,12 @@ class Supervisor:
             import threading
 
             self.rt_thread = threading.Thread(
-                target=_spawn_rt, args=(cfg_dict, spec, self.box.name, self.ring.name), daemon=True
+                target=_spawn_rt, args=(cfg_dict, spec, self.box.name, self.ring.name, None), daemon=True
             )
             self.rt_thread.start()
         else:
             ctx = mp.get_context("spawn")
-            self.rt_proc = ctx.Process(target=_spawn_rt, args=(cfg_dict, spec, self.box.name, self.ring.name),
+            self.rt_proc = ctx.Process(target=_spawn_rt, args=(cfg_dict, spec, self.box.name, self.ring.name, os.getpid()),
                                        name="hopperd-rt", daemon=True)
             self.rt_proc.start()
 

@@ -93,6 +93,7 @@ class Recorder:
         self.file: McapFile | None = None
         self.files: list[str] = []
         self.manual = False
+        self.last_active = False  # mode of the last row seen was HOMING/RUNNING/STOPPING
         self.idle_since: float | None = None
         self.rows_written = 0
         self.rows_lost = 0
@@ -117,12 +118,14 @@ class Recorder:
         if self.params is not None:
             self._write_params(self.params)
         self._send("opened", {"path": str(path)})
+        self._send("status", self.status())
 
     def _close(self) -> None:
         if self.file is not None:
             self.file.close()
             self._send("closed", {"path": str(self.file.path), "messages": self.file.messages})
             self.file = None
+            self._send("status", self.status())
 
     def _split_due(self) -> bool:
         f = self.file
@@ -195,8 +198,14 @@ class Recorder:
             return
         modes = rows[:, self.i_mode]
         now = time.monotonic()
-        active = bool(np.isin(modes, list(ACTIVE_MODES)).any())
-        if self.file is None and (active or self.manual):
+        is_active = np.isin(modes, list(ACTIVE_MODES))
+        active = bool(is_active.any())
+        # A run begins where an active mode follows an inactive one; only that opens a file by itself,
+        # so an operator's `record stop` in the middle of a run is respected.
+        prev = np.concatenate(([self.last_active], is_active[:-1]))
+        begins = bool((is_active & ~prev).any())
+        self.last_active = bool(is_active[-1])
+        if self.file is None and ((begins and self.rec.get("enabled", True)) or self.manual):
             self._open()
         if self.file is not None:
             t0 = self.t0_mono

@@ -1,0 +1,140 @@
+"""Recording from the real daemon: complete and schema-valid MCAP, loss accounting, crash tolerance, repair."""
+
+from __future__ import annotations
+
+import json
+import os
+import signal
+import time
+
+import numpy as np
+import pytest
+from mcap.reader import make_reader
+
+from logs.reader import Recording, repair
+from tests.daemon_fixture import Daemon
+
+_PY_TYPES = {"number": (int, float), "integer": (int,), "boolean": (bool,), "string": (str,)}
+
+
+def validate_flat(schema: dict, msg: dict) -> None:
+    """The recording's schemas are flat objects of numbers/integers/booleans/strings: check each message."""
+    assert set(msg) == set(schema["properties"]), set(msg) ^ set(schema["properties"])
+    for key, prop in schema["properties"].items():
+        v = msg[key]
+        want = prop["type"]
+        if want == "object":
+            assert isinstance(v, dict), key
+            continue
+        ok = isinstance(v, _PY_TYPES[want]) and (want == "boolean" or not isinstance(v, bool))
+        assert ok, f"{key}: {v!r} is not {want}"
+
+
+def _recording_daemon(tmp_path, *sets, **kw):
+    rec_dir = tmp_path / "rec"
+    return Daemon(tmp_path, "recording.enabled=true", f"recording.directory={rec_dir}", *sets, **kw), rec_dir
+
+
+def _loop_t(d):
+    return d.status()["telemetry"]["t"]
+
+
+def _files(rec_dir):
+    return sorted(rec_dir.glob("*.mcap"))
+
+
+def _wait_closed(d, rec_dir):
+    d.wait_for(lambda: not d.status()["recording"]["active"] and _files(rec_dir), 20, "recording closed")
+
+
+def test_sixty_seconds_at_1khz_consecutive_and_schema_valid(tmp_path):
+    d, rec_dir = _recording_daemon(tmp_path)
+    try:
+        d.call("record", action="start", note="60 s acceptance run")
+        d.home()
+        d.call("start")
+        t0 = _loop_t(d)
+        d.wait_for(lambda: _loop_t(d) >= t0 + 60.5, 120, "60 s of hopping", poll=0.5)
+        d.call("stop")
+        d.wait_mode("READY")
+        d.call("record", action="stop")
+        _wait_closed(d, rec_dir)
+        overruns = d.status()["overruns"]
+    finally:
+        d.close()
+    (path,) = _files(rec_dir)
+    with open(path, "rb") as f:
+        reader = make_reader(f)
+        summary = reader.get_summary()
+        assert summary is not None and summary.statistics.message_count > 60000
+        schemas = {sid: json.loads(s.data) for sid, s in summary.schemas.items()}
+        seqs, topics = [], set()
+        for schema, channel, message in reader.iter_messages():
+            msg = json.loads(message.data)
+            topics.add(channel.topic)
+            validate_flat(schemas[channel.schema_id], msg)
+            if channel.topic == "/state":
+                seqs.append(msg["seq"])
+        meta = {m.name: dict(m.metadata) for m in reader.iter_metadata()}
+    assert {"/state", "/events", "/params", "/loop_stats"} <= topics
+    seqs = np.array(seqs)
+    assert len(seqs) >= 60000 and np.all(np.diff(seqs) == 1), (len(seqs), np.unique(np.diff(seqs)))
+    assert meta["hopperd"]["note"] == "60 s acceptance run" and "controller:" in meta["hopperd"]["config_yaml"]
+    assert overruns == 0
+
+
+def test_slow_recorder_loses_rows_but_never_the_loop_and_says_which(tmp_path):
+    d, rec_dir = _recording_daemon(tmp_path, "loop.ring_rows=1024", extra_args=("--recorder-slow", "1.5"))
+    try:
+        d.call("record", action="start")
+        d.home()
+        d.call("start")
+        t0 = _loop_t(d)
+        d.wait_for(lambda: _loop_t(d) >= t0 + 6, 60, "6 s of hopping", poll=0.2)
+        d.call("stop")
+        d.wait_mode("READY")
+        d.call("record", action="stop")
+        _wait_closed(d, rec_dir)
+        status = d.status()
+    finally:
+        d.close()
+    assert status["overruns"] == 0 and status["missed"] == 0
+    rec = Recording(_files(rec_dir)[0])
+    seqs = rec.state(columns=["seq"])["seq"].astype(int)
+    gaps = [(int(a) + 1, int(b) - 1) for a, b in zip(seqs[:-1], seqs[1:]) if b != a + 1]
+    lost_events = [(e["first_lost_seq"], e["last_lost_seq"]) for e in rec.events() if e["kind"] == "rows_lost"]
+    assert gaps, "the slowed recorder lost nothing: the test did not stress it"
+    assert gaps == lost_events, (gaps[:5], lost_events[:5])
+
+
+@pytest.mark.parametrize("victim", ["recorder", "daemon"])
+def test_sigkill_loses_at_most_a_second_and_repair_indexes(tmp_path, victim):
+    d, rec_dir = _recording_daemon(tmp_path)
+    try:
+        d.call("record", action="start")
+        d.home()
+        d.call("start")
+        t0 = _loop_t(d)
+        d.wait_for(lambda: _loop_t(d) >= t0 + 4.3, 60, "4 s of hopping", poll=0.1)
+        pid = d.status()["recording"]["pid"] if victim == "recorder" else d.proc.pid
+        t_kill = time.time()
+        os.kill(pid, signal.SIGKILL)
+        if victim == "recorder":
+            d.wait_for(lambda: not d.status()["recording"]["alive"], 5, "recorder death noticed")
+            assert d.status()["mode"] == "RUNNING"  # the loop does not care
+        else:
+            d.proc.wait(10)
+    finally:
+        d.close()
+    (path,) = _files(rec_dir)
+    rec = Recording(path)
+    t_state = np.array([lt for _, lt, _ in rec.messages("/state")]) * 1e-9
+    assert len(t_state) > 1000
+    assert t_kill - t_state[-1] <= 1.0, f"last row {t_kill - t_state[-1]:.2f} s before the kill"
+    fixed = tmp_path / "fixed.mcap"
+    r = repair(path, fixed)
+    assert r["messages"] >= len(t_state)
+    with open(fixed, "rb") as f:
+        summary = make_reader(f).get_summary()
+    assert summary is not None and summary.statistics.message_count == r["messages"]
+    assert summary.statistics.channel_message_counts  # per-channel counts: a properly indexed file
