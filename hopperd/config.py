@@ -106,6 +106,7 @@ class Recording(Params):
     compression: Annotated[Literal["zstd", "lz4", "none"], Meta(description="MCAP chunk compression")]
     split_size: num("[byte] start a new file after this many bytes", ge=1 << 20, kind=int)
     split_duration: num("[s] start a new file after this long", gt=0)
+    pretrigger: num("[s] a new file starts with this much of what came before it", ge=0, le=10)
     note: Annotated[str, Meta(description="operator note written into the recording metadata")]
 
 

@@ -282,6 +282,7 @@ recording:
   compression: "zstd"  # MCAP chunk compression
   split_size: 1073741824  # [byte] start a new file after this many bytes
   split_duration: 3600.0  # [s] start a new file after this long
+  pretrigger: 2.0  # [s] a new file starts with this much of what came before it
   note: ""  # operator note written into the recording metadata
 
 api:

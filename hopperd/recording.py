@@ -52,7 +52,7 @@ class RecorderHandle:
         ctx = mp.get_context("spawn")
         self._to, their_in = ctx.Pipe()
         their_out, self._from = ctx.Pipe()
-        rec = cfgmod.to_dict(cfg)["recording"]
+        rec = dict(cfgmod.to_dict(cfg)["recording"], rate_hz=cfg.loop.rate_hz)
         metadata = {"version": __version__, "host": socket.gethostname(), "config_yaml": cfgmod.dump_yaml(cfg),
                     "started": time.strftime("%Y-%m-%dT%H:%M:%S%z")}
         self.proc = ctx.Process(target=_recorder_main, args=(ring_name, rec, metadata, their_in, their_out, slow_s, os.getpid()),

@@ -15,7 +15,8 @@ import numpy as np
 
 from hopperd import config as cfgmod
 from hopperd.lifecycle import Mode
-from hopperd.mailbox import I, Mailbox, Verb
+from control.params import Controller
+from hopperd.mailbox import Mailbox, Verb
 from hopperd.ring import TickRing
 from hopperd.rt_loop import ROW_COLUMNS, RtLoop
 from logs.reader import Recording
@@ -38,12 +39,14 @@ class ReplayResult:
     i_set_recorded: np.ndarray
     i_set_replayed: np.ndarray
     t: np.ndarray
+    note: str = ""
 
     def report(self) -> str:
+        extra = f" ({self.note})" if self.note else ""
         if not self.differing:
-            return f"replayed {self.rows} ticks: commands identical to the recording"
+            return f"replayed {self.rows} ticks: commands identical to the recording{extra}"
         return (f"replayed {self.rows} ticks: {self.differing} commands differ; first at row {self.first_diff_row} "
-                f"(t = {self.t[self.first_diff_row]:.3f} s), largest difference {self.max_abs_diff:.4g} A")
+                f"(t = {self.t[self.first_diff_row]:.3f} s), largest difference {self.max_abs_diff:.4g} A{extra}")
 
 
 def config_of(rec: Recording) -> cfgmod.Config:
@@ -56,13 +59,30 @@ def config_of(rec: Recording) -> cfgmod.Config:
     return cfgmod.from_dict(yaml.load(meta["config_yaml"], Loader=cfgmod._Loader), str(rec.path))
 
 
+def _controller(params: dict, changes: dict) -> Controller:
+    """A recorded controller parameter set with the replay's `controller.*` changes on top."""
+    over: dict = {}
+    for key, value in changes.items():
+        node = over
+        parts = key.split(".")[1:]
+        for part in parts[:-1]:
+            node = node.setdefault(part, {})
+        node[parts[-1]] = value
+    return msgspec.convert(cfgmod.merge(params, over), Controller)
+
+
 def replay(path, changes: dict | None = None, t_start: float | None = None, duration: float | None = None) -> ReplayResult:
+    """Replay `path` (optionally a time window of it) with `changes` ({"controller.k": v}) applied."""
+    changes = changes or {}
+    for key in changes:
+        if not key.startswith("controller."):
+            raise ValueError(f"{key}: only controller.* parameters can be changed in a replay")
     rec = Recording(path)
     state = rec.state()
+    if not state:
+        raise ValueError(f"{path}: no /state messages")
     cfg = config_of(rec)
     params = [d["controller"] for _, _, d in rec.messages("/params")]
-    if changes:
-        cfg = cfgmod.replace(cfg, changes)
     if t_start is not None or duration is not None:
         lo = t_start if t_start is not None else -np.inf
         hi = lo + duration if duration is not None else np.inf
@@ -72,37 +92,43 @@ def replay(path, changes: dict | None = None, t_start: float | None = None, dura
     box = Mailbox(create=True)
     ring = TickRing(None, ROW_COLUMNS, capacity=64, create=True)
     try:
+        ctl = _controller(params[0], changes) if params else cfgmod.replace(cfg, changes).controller
+        cfg = msgspec.structs.replace(cfg, controller=ctl)
         loop = RtLoop(cfg, backend, box, ring)
         modes = state["mode"].astype(int)
         pseq = state["params_seq"].astype(int)
         estop = state["estop"].astype(int)
-        loop.mode = Mode(modes[0]) if modes[0] != Mode.RUNNING else Mode.READY
-        if modes[0] == Mode.RUNNING:
-            loop._enter(Mode.RUNNING, 0.0)
-        period = loop.period_ns
-        prev_mode, prev_pseq, prev_estop = Mode(modes[0]), pseq[0], estop[0]
+        first = Mode(modes[0])
+        note = ""
+        if first in (Mode.HOMING, Mode.RUNNING, Mode.STOPPING):
+            loop._enter(first, float(state["t"][0]))
+        else:
+            loop.mode = first
+        if first != Mode.IDLE and first != Mode.HOMING:
+            note = (f"the recording starts in {first.name}, after homing: the tare and the estimator's state are "
+                    "not in the file, so small differences are expected")
+        prev_mode, prev_estop, p0 = Mode(modes[0]), estop[0], pseq[0]
+        applied = p0
         for k in range(backend.n):
             m = Mode(modes[k])
+            # re-issue what took effect in this tick, in the order the loop handles it
             if estop[k] != prev_estop:
                 box.request_estop()
-            elif pseq[k] != prev_pseq and not changes and pseq[k] - 1 < len(params) + 1:
-                idx = min(int(pseq[k]), len(params) - 1)  # /params[0] is the set at start
-                box.post(Verb.SET_PARAMS, msgspec.json.encode(params[idx]))
+            if pseq[k] != applied and pseq[k] - p0 < len(params):
+                box.post(Verb.SET_PARAMS, msgspec.json.encode(_controller(params[pseq[k] - p0], changes)))
+                applied = pseq[k]
             elif m != prev_mode and (prev_mode, m) in _CAUSE and loop.mode == prev_mode:
                 box.post(_CAUSE[(prev_mode, m)])
-            prev_mode, prev_pseq, prev_estop = m, pseq[k], estop[k]
+            prev_mode, prev_estop = m, estop[k]
             t_ns = int(round(state["t"][k] * 1e9))
             loop.tick(t_ns, t_ns - int(round(state["wake_us"][k] * 1e3)))
-            if box.q[I.CMD_ACK] != box.q[I.CMD_SEQ]:
-                pass
-            _ = period
-        recorded = state["i_set"]
-        replayed = backend.i_set
+        recorded, replayed = state["i_set"], backend.i_set
+        same = (recorded == replayed) | (np.isnan(recorded) & np.isnan(replayed))
+        bad = np.nonzero(~same)[0]
         diff = np.abs(recorded - replayed)
-        bad = np.nonzero(~((recorded == replayed) | (np.isnan(recorded) & np.isnan(replayed))))[0]
         return ReplayResult(rows=backend.n, differing=len(bad), first_diff_row=int(bad[0]) if len(bad) else None,
-                            max_abs_diff=float(np.nanmax(diff)) if len(diff) else 0.0,
-                            i_set_recorded=recorded, i_set_replayed=replayed, t=state["t"])
+                            max_abs_diff=float(np.nanmax(diff)) if len(bad) else 0.0,
+                            i_set_recorded=recorded, i_set_replayed=replayed, t=state["t"], note=note)
     finally:
         ring.close()
         box.close()

@@ -189,6 +189,7 @@ class Supervisor:
         while True:
             await asyncio.sleep(0.002)
             if self.fault_code == FAULT_RT_LOST:
+                self._report_rt_exit()
                 continue
             now = time.monotonic()
             tick = self.box.q[I.TICK]
@@ -205,6 +206,17 @@ class Supervisor:
                 self._rt_lost(why)
                 continue
             self._sync_mode()
+
+    def _report_rt_exit(self) -> None:
+        """After a lost heartbeat: once the process is really gone, say how it ended (once)."""
+        p = self.rt_proc
+        if p is None or p.is_alive() or getattr(self, "_rt_exit_reported", None) is p:
+            return
+        self._rt_exit_reported = p
+        how = f"killed by signal {-p.exitcode}" if p.exitcode is not None and p.exitcode < 0 else f"exit code {p.exitcode}"
+        if "process" not in self.fault_reason:
+            self.fault_reason += f"; RT loop process {how}"
+            self.event("rt_exit", f"RT loop process {how}")
 
     def _sync_mode(self) -> None:
         mode = Mode(self.box.q[I.MODE])

@@ -94,6 +94,11 @@ class Recorder:
         self.files: list[str] = []
         self.manual = False
         self.last_active = False  # mode of the last row seen was HOMING/RUNNING/STOPPING
+        self.pre: list[np.ndarray] = []  # pre-trigger rows while no file is open
+        self.pre_rows = int(rec.get("pretrigger", 2.0) * rec.get("rate_hz", 1000.0))
+        self.pending_events: list[dict] = []
+        # rows the loop wrote before this process came up are still in the ring: they are pre-trigger too
+        ring.cursor = max(0, ring.written - min(self.pre_rows, ring.capacity - 1))
         self.idle_since: float | None = None
         self.rows_written = 0
         self.rows_lost = 0
@@ -117,6 +122,15 @@ class Recorder:
         self.files.append(str(path))
         if self.params is not None:
             self._write_params(self.params)
+        pre, self.pre = self.pre, []
+        if pre:
+            block = np.concatenate(pre)[-self.pre_rows:]
+            first_seq = block[0, self.i_seq]
+            for ev in self.pending_events:
+                if ev["last_lost_seq"] >= first_seq:
+                    self._write_event(ev)
+            self._write_rows(block)
+        self.pending_events = []
         self._send("opened", {"path": str(path)})
         self._send("status", self.status())
 
@@ -144,6 +158,8 @@ class Recorder:
 
     def _write_event(self, ev: dict) -> None:
         if self.file is None:
+            if ev.get("kind") == "rows_lost":  # may concern rows still in the pre-trigger buffer
+                self.pending_events = (self.pending_events + [ev])[-100:]
             return
         msg = {k: ev.get(k, 0 if EVENT_FIELDS[k] != "string" else "") for k in EVENT_FIELDS}
         msg["t"] = float(msg["t"])
@@ -207,13 +223,11 @@ class Recorder:
         self.last_active = bool(is_active[-1])
         if self.file is None and ((begins and self.rec.get("enabled", True)) or self.manual):
             self._open()
+        if self.file is None:
+            self._keep_pretrigger(rows)
+            return
+        self._write_rows(rows)
         if self.file is not None:
-            t0 = self.t0_mono
-            for row in rows.tolist():
-                self.file.add(STATE, self._wall_ns(t0 + row[self.i_t]), self.enc.encode(row))
-            self.rows_written += len(rows)
-            self.stats_rows.append(rows[:, [self.i_t, self.i_wake, self.i_comp, self.i_ovr, self.i_miss]])
-            self._maybe_stats()
             if not (active or self.manual) and modes[-1] not in ACTIVE_MODES:
                 self.idle_since = self.idle_since or now
                 if now - self.idle_since >= LINGER_S:
@@ -221,6 +235,21 @@ class Recorder:
                     self.idle_since = None
             else:
                 self.idle_since = None
+
+    def _write_rows(self, rows: np.ndarray) -> None:
+        t0 = self.t0_mono
+        for row in rows.tolist():
+            self.file.add(STATE, self._wall_ns(t0 + row[self.i_t]), self.enc.encode(row))
+        self.rows_written += len(rows)
+        self.stats_rows.append(rows[:, [self.i_t, self.i_wake, self.i_comp, self.i_ovr, self.i_miss]])
+        self._maybe_stats()
+
+    def _keep_pretrigger(self, rows: np.ndarray) -> None:
+        """Between recordings keep the last `pretrigger` seconds, so a file starts before what opened it."""
+        self.pre.append(rows)
+        n = sum(len(r) for r in self.pre)
+        while self.pre and n - len(self.pre[0]) >= self.pre_rows:
+            n -= len(self.pre.pop(0))
 
     def _maybe_stats(self, force: bool = False) -> None:
         block = np.concatenate(self.stats_rows) if self.stats_rows else None

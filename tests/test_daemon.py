@@ -78,10 +78,11 @@ def test_sigkill_rt_loop_faults_within_50ms_and_drive_watchdog_cuts_current(daem
     pid = d.status()["rt_pid"]
     t_kill = time.monotonic()
     os.kill(pid, signal.SIGKILL)
-    s = d.wait_mode("FAULT", 5)
-    assert "killed by signal 9" in s["fault_reason"], s["fault_reason"]
+    d.wait_mode("FAULT", 5)
     ev = [e for e in d.call("events")["events"] if e["kind"] == "fault"][-1]
     assert ev["t"] - t_kill < 0.050, f"FAULT {1e3 * (ev['t'] - t_kill):.1f} ms after SIGKILL"
+    # seen as "died" or, when the kernel is still tearing the process down, as a lost heartbeat first
+    d.wait_for(lambda: "killed by signal 9" in d.status()["fault_reason"], 5, "the kill reported")
     dev = d.wait_for(lambda: (x := d.status()["device"])["watchdog_tripped"] and x, 2, "device watchdog")
     assert not dev["drive_enabled"], dev
     dev = d.wait_for(lambda: abs((x := d.status()["device"])["i_act"]) < 0.05 and x, 2, "current to decay")

@@ -1,0 +1,36 @@
+"""Write a simulator trace (or any dict of equal-length arrays) as a hopperd-style MCAP recording.
+
+Students who simulate offline get the same files as the rig produces, so Foxglove, `hopperd
+analyze` and the reader work on both.
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import numpy as np
+
+from logs.recorder import McapFile
+from logs.schema import STATE, StateEncoder
+
+
+def write_trace(trace, path: str | Path, cfg=None, t_wall0: float = 0.0) -> Path:
+    """`trace`: a sim_backend Trace (its `arrays()`) or a dict of arrays with a `t` column [s]."""
+    arrays = trace.arrays() if hasattr(trace, "arrays") else dict(trace)
+    names = [n for n, v in arrays.items() if v is not None and np.ndim(v) == 1]
+    n = len(arrays["t"])
+    columns = ("seq",) + tuple(names)
+    kinds = ("int",) + tuple("int" if np.issubdtype(np.asarray(arrays[c]).dtype, np.integer) else "float" for c in names)
+    rec = {"chunk_size": 1 << 20, "compression": "zstd"}
+    meta = {"source": "simulated trace"}
+    if cfg is not None:
+        from hopperd import config as cfgmod  # noqa: PLC0415 - only for the metadata text
+
+        meta["config_yaml"] = cfgmod.dump_yaml(cfg)
+    f = McapFile(Path(path), rec, columns, kinds, meta)
+    enc = StateEncoder(columns, kinds)
+    block = np.column_stack([np.arange(n)] + [np.asarray(arrays[c], float) for c in names])
+    for row in block.tolist():
+        f.add(STATE, int((t_wall0 + row[1 + names.index("t")]) * 1e9), enc.encode(row))
+    f.close()
+    return Path(path)

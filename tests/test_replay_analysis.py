@@ -1,0 +1,77 @@
+"""Replay reproduces a recorded run bit for bit (and shows a changed gain); analysis agrees with the simulator."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from hopperd import config as C
+from hopperd.replay import replay
+from logs import analysis
+from logs.reader import Recording
+from tests.daemon_fixture import Daemon
+
+
+@pytest.fixture(scope="module")
+def recorded_run(tmp_path_factory):
+    tmp = tmp_path_factory.mktemp("replay")
+    rec_dir = tmp / "rec"
+    d = Daemon(tmp, "recording.enabled=true", f"recording.directory={rec_dir}")
+    try:
+        d.call("record", action="start")
+        d.home()
+        d.call("start")
+        t0 = d.status()["telemetry"]["t"]
+        d.wait_for(lambda: d.status()["telemetry"]["t"] >= t0 + 2.0, 30, "2 s of hopping", poll=0.05)
+        d.call("set", params={"controller.delta_w": 4.0})
+        d.wait_for(lambda: d.status()["telemetry"]["t"] >= t0 + 4.0, 30, "4 s of hopping", poll=0.05)
+        d.call("estop")
+        d.wait_mode("ESTOP")
+        d.call("reset")
+        d.wait_mode("IDLE")
+        d.call("record", action="stop")
+        d.wait_for(lambda: not d.status()["recording"]["active"], 20, "file closed")
+    finally:
+        d.close()
+    (path,) = sorted(rec_dir.glob("*.mcap"))
+    return path
+
+
+def test_replay_unchanged_controller_is_bit_identical(recorded_run):
+    r = replay(recorded_run)
+    assert r.rows > 4000
+    assert r.differing == 0, r.report()
+    assert np.count_nonzero(r.i_set_recorded) > 1000  # the run really drove the motor
+
+
+def test_replay_with_a_changed_gain_shows_where_it_departs(recorded_run):
+    r = replay(recorded_run, {"controller.i_m_plus": 0.5})
+    assert r.differing > 100, r.report()
+    state = Recording(recorded_run).state(columns=["mode", "t"])
+    first_running = int(np.argmax(state["mode"] == 3))
+    assert r.first_diff_row >= first_running  # nothing differs before the controller runs
+    assert "differ" in r.report()
+
+
+def test_analysis_of_a_recorded_simulator_trace_matches_the_trace(tmp_path):
+    """Analysis through MCAP (the recording path) reports the hops the simulator's own trace has."""
+    from control.core import ControlCore
+    from logs.export import write_trace
+    from sim_backend.simulate import simulate
+
+    cfg = C.load(overrides={"sim": {"drivetrain": "ideal_torque"},
+                            "controller": {"delta_w": 3.0, "i_m_plus": 0.0, "i_m_minus": 0.0, "i_max": 50.0}})
+    core = ControlCore(cfg.testbed, cfg.drivetrain, cfg.calibration, cfg.estimator, cfg.controller, cfg.safety, 1e-3)
+    core.start()
+    tr = simulate(cfg, lambda s: core.tick(s).i_cmd, 6.0)
+    path = tmp_path / "trace.mcap"
+    write_trace(tr, path, cfg)
+    state = Recording(path).state()
+    hs = analysis.hops(state, contact_height=0.0)
+    # the simulator's own account: take-offs where the ground force ends, apex of x_h in each flight
+    on = tr.f_grf > 0
+    offs = np.flatnonzero(on[:-1] & ~on[1:]) + 1
+    tds = np.flatnonzero(~on[:-1] & on[1:]) + 1
+    apex = [tr.x_h[a:tds[tds > a][0] + 1].max() for a in offs if (tds > a).any()]
+    assert len(hs) == len(apex) >= 8, (len(hs), len(apex))
+    assert np.max(np.abs(np.array([h.apex_x_h for h in hs]) - np.array(apex))) < 1e-3
