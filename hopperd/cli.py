@@ -149,6 +149,12 @@ def _cmd_replay(args) -> int:
     return 0 if (r.differing == 0 or changes) else 1
 
 
+def _cmd_tui(args) -> int:
+    from hopperd.tui.app import main as tui_main
+
+    return tui_main(args)
+
+
 def build_parser() -> argparse.ArgumentParser:
     p = argparse.ArgumentParser(prog="hopperd", description="MARCO Hopper II control daemon and tools")
     sub = p.add_subparsers(dest="command", required=True, metavar="COMMAND")
@@ -190,6 +196,13 @@ def build_parser() -> argparse.ArgumentParser:
         if name == "set":
             pcl.add_argument("assignments", nargs="+", metavar="KEY=VALUE")
         pcl.set_defaults(func=_cmd_client)
+
+    pt = sub.add_parser("tui", help="the operator console (connects to the daemon's socket)")
+    pt.add_argument("--socket", help="control socket path (default: api.socket_path of --config)")
+    pt.add_argument("--config", help="YAML configuration file (for the socket path)")
+    pt.add_argument("--snapshot", metavar="SVG", help="write an SVG screenshot of the main screen and exit")
+    pt.add_argument("--size", default="80x24", help="terminal size for --snapshot, COLSxROWS (default 80x24)")
+    pt.set_defaults(func=_cmd_tui)
 
     prec = sub.add_parser("recording", help="recording maintenance")
     rsub = prec.add_subparsers(dest="recording_command", required=True, metavar="ACTION")
