@@ -56,7 +56,9 @@ def _cmd_run(args) -> int:
     from hopperd.daemon import run_daemon
 
     extra: dict = {}
-    if args.sim:
+    if args.sim and args.bridge:
+        extra["hal"] = {"backend": "serial", "serial": {"port": "sim"}}
+    elif args.sim:
         extra["hal"] = {"backend": "sim"}
         extra["sim"] = {"clock": "wallclock"}
     if args.socket:
@@ -171,6 +173,8 @@ def build_parser() -> argparse.ArgumentParser:
     pr = sub.add_parser("run", help="run the daemon in the foreground")
     pr.add_argument("--config", help="YAML configuration file")
     pr.add_argument("--sim", action="store_true", help="use the simulated test bed (wall-clock)")
+    pr.add_argument("--bridge", action="store_true",
+                    help="with --sim: reach the simulated test bed through the emulated DAQ bridge (serial path)")
     pr.add_argument("--socket", help="control socket path (default: api.socket_path)")
     pr.add_argument("--single-process", action="store_true", help="RT loop in a thread instead of its own process")
     pr.add_argument("--set", action="append", metavar="KEY=VALUE", help="override a config key")

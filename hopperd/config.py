@@ -50,7 +50,7 @@ class Loop(Params):
 
 
 class Serial(Params):
-    port: Annotated[str, Meta(min_length=1, description="serial device (or pyserial URL) of the DAQ bridge")]
+    port: Annotated[str, Meta(min_length=1, description="serial device (or pyserial URL) of the DAQ bridge; \"sim\" = the emulated bridge on the simulated test bed")]
     baudrate: num("[baud] serial line rate", ge=9600, kind=int)
     watchdog_timeout: num("[s] bridge disables the drive after this long without a valid command", gt=0, le=1)
     loss_budget: num("[-] fraction of lost sample frames within loss_window that raises FAULT", gt=0, le=1)

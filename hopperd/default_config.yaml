@@ -164,7 +164,7 @@ loop:
 hal:
   backend: "sim"  # hardware backend
   serial:
-    port: "/dev/ttyACM0"  # serial device (or pyserial URL) of the DAQ bridge
+    port: "/dev/ttyACM0"  # serial device (or pyserial URL) of the DAQ bridge; "sim" = the emulated bridge on the simulated test bed
     baudrate: 2000000  # [baud] serial line rate
     watchdog_timeout: 0.005  # [s] bridge disables the drive after this long without a valid command
     loss_budget: 0.05  # [-] fraction of lost sample frames within loss_window that raises FAULT

@@ -40,7 +40,8 @@ class I(enum.IntEnum):
     MISSED = 17
     GRANTED = 18  # bit mask of real-time features granted (rt_setup.GRANT_*)
     ESTOP_TICK = 19  # tick at which the last e-stop was applied
-    RUN_ID = 20
+    STATS_LEN = 20  # backend link statistics (JSON), refreshed once a second by the loop
+    STATS_SEQ = 21
 
 
 class F(enum.IntEnum):
@@ -66,7 +67,9 @@ _RES_OFF = _CMD_OFF + CMD_MAX
 RES_MAX = 4096
 _REASON_OFF = _RES_OFF + RES_MAX
 REASON_MAX = 1024
-SIZE = _REASON_OFF + REASON_MAX
+_STATS_OFF = _REASON_OFF + REASON_MAX
+STATS_MAX = 4096
+SIZE = _STATS_OFF + STATS_MAX
 
 
 class Mailbox:
@@ -134,6 +137,14 @@ class Mailbox:
     def set_fault_reason(self, reason: str) -> None:
         self.q[I.FAULT_LEN] = self._put(_REASON_OFF, REASON_MAX, reason.encode()[:REASON_MAX])
         self.q[I.FAULT_SEQ] = self.q[I.FAULT_SEQ] + 1
+
+    def set_stats(self, data: bytes) -> None:
+        n = self._put(_STATS_OFF, STATS_MAX, data[:STATS_MAX])
+        self.q[I.STATS_LEN] = n
+        self.q[I.STATS_SEQ] = self.q[I.STATS_SEQ] + 1
+
+    def stats(self) -> bytes:
+        return self._get(_STATS_OFF, self.q[I.STATS_LEN])
 
     def close(self) -> None:
         self.q.release()

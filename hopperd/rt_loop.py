@@ -82,6 +82,7 @@ class RtLoop:
         self._get_sample = operator.attrgetter(*_SAMPLE_COLUMNS)
         self._get_out = operator.attrgetter(*_OUT_COLUMNS)
         self.params_seq = 0  # parameter sets applied (a replay applies them at the same ticks)
+        self._stats_every = int(cfg.loop.rate_hz) if hasattr(backend, "counters") else 0
 
     # ----------------------------------------------------------------- mode changes (between ticks)
     def _enter(self, mode: Mode, t: float) -> None:
@@ -180,7 +181,13 @@ class RtLoop:
         )
         self.n += 1
         box_q[I.TICK] = self.n
+        if self._stats_every and self.n % self._stats_every == 0:
+            self._publish_stats()  # once a second, off the normal path's budget
         self.box.d[F.HEARTBEAT_T] = t
+
+    def _publish_stats(self) -> None:
+        """The backend's link counters (CRC errors, lost frames, ...) for the supervisor's status."""
+        self.box.set_stats(msgspec.json.encode(self.backend.counters()))
 
     def _stopping(self, out: TickOutput, t: float) -> float:
         """Ramp the current to zero, then back-drive the screw gently until the hip rests on its stop (→ READY).
@@ -293,7 +300,15 @@ def make_backend(cfg: Config, spec: dict) -> Backend:
         from sim_backend.backend import SimBackend
 
         return SimBackend(cfg)
-    raise ValueError(f"hal.backend {kind!r} is not available in this build")
+    if kind == "serial":
+        from hal.serial_backend import SerialBackend
+
+        return SerialBackend.from_config(cfg, port=spec["port"])
+    if kind == "canopen":
+        from hal.canopen_backend import CanopenBackend
+
+        return CanopenBackend.from_config(cfg)
+    raise ValueError(f"hal.backend {kind!r} cannot run the loop (replay runs through `hopperd replay`)")
 
 
 def process_main(cfg_dict: dict, backend_spec: dict, box_name: str, ring_name: str, parent_pid: int | None = None) -> None:

@@ -93,17 +93,28 @@ class Supervisor:
             _offer(q, {"event": ev})
 
     # ----------------------------------------------------------------- processes
+    def _emulated_bridge(self) -> bool:
+        return self.cfg.hal.backend == "serial" and self.cfg.hal.serial.port == "sim"
+
     def _backend_spec(self) -> dict:
         if self.cfg.hal.backend == "sim":
             return {"kind": "sim_link", "name": self.device.name}
+        if self.cfg.hal.backend == "serial":
+            return {"kind": "serial", "port": self.device.port if self._emulated_bridge() else self.cfg.hal.serial.port}
         return {"kind": self.cfg.hal.backend}
 
     def start_device(self) -> None:
-        """The simulated test bed runs in its own process, like the real hardware."""
+        """The simulated test bed runs in its own process, like the real hardware: behind shared memory
+        (hal.backend: sim) or behind the emulated DAQ bridge on a pty (hal.backend: serial, port: sim)."""
         if self.cfg.hal.backend == "sim":
             from sim_backend.device import SimDevice
 
             self.device = SimDevice(self.cfg)
+        elif self._emulated_bridge():
+            from sim_backend.bridge_device import BridgeDevice
+
+            self.device = BridgeDevice(self.cfg)
+        if self.device is not None:
             self.device.start()
             self._device_realtime(self.device.pid)
 
@@ -322,6 +333,7 @@ class Supervisor:
             "rt_pid": int(self.box.q[I.PID]),
             "estop": self._estop_status(),
             "device": self.device.truth() if self.device is not None else None,
+            "link": json.loads(self.box.stats()) if self.box.q[I.STATS_LEN] else None,
             "rt_alive": self.rt_alive(),
             "backend": self.cfg.hal.backend,
             "recording": self.recorder.status() if self.recorder is not None else {"active": False, "alive": False},
@@ -338,7 +350,8 @@ class Supervisor:
     async def inject(self, req: dict) -> dict:
         """Fault injection into the simulated test bed (refused on real hardware)."""
         if self.device is None:
-            raise ApiError("unavailable", "fault injection needs the simulated test bed (hal.backend: sim)")
+            raise ApiError("unavailable", "fault injection needs the simulated test bed (hal.backend: sim, or serial "
+                                          "with port: sim)")
         name, value = req.get("name"), req.get("value")
         if not isinstance(name, str):
             raise ApiError("bad_request", 'inject needs "name" (a string) and "value"')

@@ -1,0 +1,122 @@
+"""The simulated test bed behind an emulated DAQ bridge, in its own process: plant + bridge firmware on a pty.
+
+The daemon's serial backend opens the pty exactly as it opens the real bridge's /dev/ttyACM0,
+so the whole serial path (framing, CRC, handshake, watchdog) runs as at the rig. The handle
+(`BridgeDevice`, owned by the supervisor or a test) talks to the process over a pipe:
+fault injection into the plant (as SimDevice.inject) or onto the wire (bitflip, truncate,
+concat, garbage, silence, loss, unplug), and the true plant state for tests.
+"""
+
+from __future__ import annotations
+
+import multiprocessing as mp
+import os
+import signal
+import threading
+
+WIRE_FAULTS = ("bitflip", "truncate", "concat", "garbage", "silence", "hold")
+
+
+def _device_main(cfg, conn, parent_pid: int) -> None:  # pragma: no cover - runs in the child
+    import ctypes
+
+    from sim_backend.backend import SimBackend
+    from sim_backend.daq_bridge import DaqBridgeEmulator, LockstepBackendModel
+
+    libc = ctypes.CDLL(None)
+    libc.prctl(1, signal.SIGTERM, 0, 0, 0)  # PR_SET_PDEATHSIG: end with the supervisor
+    if os.getppid() != parent_pid:
+        return
+    plant = SimBackend(cfg)
+    plant.open()
+    emu = DaqBridgeEmulator.from_config(cfg, model=LockstepBackendModel(plant))
+    port = emu.open()
+    emu.start()
+    conn.send(("port", port))
+    try:
+        while True:
+            try:
+                kind, name, value = conn.recv()
+            except (EOFError, OSError):
+                return
+            try:
+                if kind == "stop":
+                    conn.send(("ok", None))
+                    return
+                if kind == "truth":
+                    t = plant.truth()
+                    t["drive_enabled"] = float(emu.enabled)
+                    t["watchdog_tripped"] = float(bool(emu.trips))
+                    t["bridge_frames_sent"] = float(emu.frames_sent)
+                    conn.send(("ok", t))
+                elif kind == "inject":
+                    if name == "unplug":
+                        emu.unplug()
+                    elif name == "loss":
+                        emu.set_loss(float(value))
+                    elif name in WIRE_FAULTS:
+                        emu.inject(name, int(value))
+                    else:
+                        plant.inject(name, value)
+                    conn.send(("ok", None))
+                else:
+                    conn.send(("error", f"unknown request {kind!r}"))
+            except Exception as exc:  # noqa: BLE001 - the handle raises it on its side
+                conn.send(("error", f"{type(exc).__name__}: {exc}"))
+    finally:
+        emu.stop()
+        plant.close()
+
+
+class BridgeDevice:
+    """Handle of the bridge device process; `port` is the pty the serial backend opens."""
+
+    def __init__(self, cfg):
+        self.cfg = cfg
+        self.port = ""
+        self._proc = None
+        self._conn = None
+        self._lock = threading.Lock()  # status (event loop) and inject (worker thread) share the pipe
+
+    @property
+    def pid(self) -> int | None:
+        return self._proc.pid if self._proc is not None else None
+
+    def start(self, timeout: float = 120.0) -> None:
+        ctx = mp.get_context("spawn")
+        self._conn, child = ctx.Pipe()
+        self._proc = ctx.Process(target=_device_main, args=(self.cfg, child, os.getpid()),
+                                 name="hopperd-bridge", daemon=True)
+        self._proc.start()
+        if not self._conn.poll(timeout):
+            self.stop()
+            raise RuntimeError("emulated DAQ bridge did not start")
+        kind, self.port = self._conn.recv()
+
+    def _ask(self, kind: str, name: str = "", value=None, timeout: float = 2.0):
+        with self._lock:
+            self._conn.send((kind, name, value))
+            if not self._conn.poll(timeout):
+                raise RuntimeError(f"emulated DAQ bridge did not answer {kind}")
+            status, payload = self._conn.recv()
+        if status != "ok":
+            raise ValueError(payload)
+        return payload
+
+    def inject(self, name: str, value=True) -> None:
+        self._ask("inject", name, value)
+
+    def truth(self) -> dict:
+        return self._ask("truth")
+
+    def stop(self) -> None:
+        if self._proc is not None:
+            try:
+                self._ask("stop", timeout=5.0)
+            except (RuntimeError, ValueError, OSError, EOFError):
+                pass
+            self._proc.join(5.0)
+            if self._proc.is_alive():
+                self._proc.kill()
+                self._proc.join(2.0)
+            self._proc = None

@@ -1,0 +1,55 @@
+"""The daemon on the serial path: RT loop → SerialBackend → pty → emulated DAQ bridge → plant, at 1 kHz."""
+
+from __future__ import annotations
+
+import time
+
+import pytest
+
+from tests.daemon_fixture import Daemon
+
+# The bridge's 5 ms command watchdog is the rig's value; on this shared VM whole processes stall
+# for several ms now and then, so the tests give it 50 ms (the watchdog logic is the same).
+BRIDGE = ("hal.serial.watchdog_timeout=0.05", "hal.serial.link_timeout=0.05", "recording.enabled=false")
+
+
+@pytest.fixture
+def bridge_daemon(tmp_path):
+    d = Daemon(tmp_path, *BRIDGE, extra_args=("--bridge",))
+    yield d
+    d.close()
+
+
+def test_daemon_hops_through_the_emulated_bridge_with_a_clean_link(bridge_daemon):
+    d = bridge_daemon
+    assert d.status()["backend"] == "serial"
+    d.home()
+    d.call("start")
+    t0 = d.status()["telemetry"]["t"]
+    phases, x_f_max = set(), 0.0
+    while (s := d.status())["telemetry"]["t"] < t0 + 6.0:
+        assert s["mode"] == "RUNNING", (s["mode"], s["fault_reason"])
+        phases.add(s["telemetry"]["phase"])
+        x_f_max = max(x_f_max, s["device"]["x_f"])
+        time.sleep(0.02)
+    d.call("stop")
+    d.wait_mode("READY", 15)
+    link = d.wait_for(lambda: d.status()["link"], 5, "link statistics")
+    assert phases == {0, 1}, phases
+    assert x_f_max > 0.003, f"the foot never left the ground: max x_f {x_f_max:.4f} m"
+    assert link["frames"] > 6000, link
+    assert link["crc_errors"] == 0 and link["corrupt"] == 0 and link["malformed"] == 0, link
+
+
+def test_unplugging_the_bridge_faults_and_its_watchdog_cuts_the_current(bridge_daemon):
+    d = bridge_daemon
+    d.home()
+    d.call("start")
+    t0 = d.status()["telemetry"]["t"]
+    d.wait_for(lambda: d.status()["telemetry"]["t"] > t0 + 1.0, 10, "hopping")
+    d.call("inject", name="unplug", value=True)
+    s = d.wait_mode("FAULT", 2)
+    assert "link" in s["fault_reason"], s["fault_reason"]
+    dev = d.wait_for(lambda: (x := d.status()["device"])["watchdog_tripped"] and x, 2, "bridge watchdog")
+    assert not dev["drive_enabled"]
+    d.wait_for(lambda: abs(d.status()["device"]["i_act"]) < 0.05, 2, "current to decay")
