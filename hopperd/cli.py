@@ -157,6 +157,12 @@ def _cmd_tui(args) -> int:
     return tui_main(args)
 
 
+def _cmd_install_service(args) -> int:
+    from hopperd.install import main as install_main
+
+    return install_main(args)
+
+
 def build_parser() -> argparse.ArgumentParser:
     p = argparse.ArgumentParser(prog="hopperd", description="MARCO Hopper II control daemon and tools")
     sub = p.add_subparsers(dest="command", required=True, metavar="COMMAND")
@@ -207,6 +213,13 @@ def build_parser() -> argparse.ArgumentParser:
     pt.add_argument("--snapshot", metavar="SVG", help="write an SVG screenshot of the main screen and exit")
     pt.add_argument("--size", default="80x24", help="terminal size for --snapshot, COLSxROWS (default 80x24)")
     pt.set_defaults(func=_cmd_tui)
+
+    pis = sub.add_parser("install-service", help="install the systemd unit, the config and the socket group (root)")
+    pis.add_argument("--user", default="hopperd", help="system user the daemon runs as (default hopperd)")
+    pis.add_argument("--group", default="hopperd", help="group that may use the control socket (default hopperd)")
+    pis.add_argument("--prefix", default="/", help="install under this root (for packaging and tests)")
+    pis.add_argument("--dry-run", action="store_true", help="print what would be done, change nothing")
+    pis.set_defaults(func=_cmd_install_service)
 
     prec = sub.add_parser("recording", help="recording maintenance")
     rsub = prec.add_subparsers(dest="recording_command", required=True, metavar="ACTION")
