@@ -79,9 +79,10 @@ async def _bench(seconds: float, overrides: dict, record_dir: str) -> dict:
             rows, _, n_lost = reader.read_new()
             chunks.append(rows)
             lost += n_lost
-        await sup.dispatch({"cmd": "stop"})
+        mode_end, fault = sup.mode.name, sup.fault_reason
+        if sup.mode == Mode.RUNNING:
+            await sup.dispatch({"cmd": "stop"})
         rows = np.concatenate(chunks)
-        mode_end = sup.mode.name
         granted = int(sup.box.q[I.GRANTED])
         rec = sup.recorder.status() if sup.recorder else {}
     finally:
@@ -104,7 +105,7 @@ async def _bench(seconds: float, overrides: dict, record_dir: str) -> dict:
         "wake_p50_us": pct(wake, 50), "wake_p99_us": pct(wake, 99), "wake_p999_us": pct(wake, 99.9),
         "wake_max_us": round(float(wake.max()), 2),
         "compute_p50_us": pct(comp, 50), "compute_p99_us": pct(comp, 99), "compute_max_us": round(float(comp.max()), 2),
-        "running_fraction": round(float(running.mean()), 4), "end_mode": mode_end,
+        "running_fraction": round(float(running.mean()), 4), "end_mode": mode_end, "fault_reason": fault,
         "telemetry_messages": telemetry[0], "recorder_rows": rec.get("rows_written", 0),
         "recorder_rows_lost": rec.get("rows_lost", 0),
         "realtime": granted_dict(granted),
