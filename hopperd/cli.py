@@ -143,6 +143,17 @@ def _cmd_analyze(args) -> int:
 
 
 def _cmd_replay(args) -> int:
+    if args.serve:
+        import asyncio
+
+        from hopperd.daemon import default_sim_socket
+        from hopperd.replay_server import ReplayServer
+
+        path = args.socket or default_sim_socket().replace("sim", "replay")
+        srv = ReplayServer(args.file, path, rate=args.rate, loop=args.loop, t_start=args.start, duration=args.duration)
+        print(f"hopperd replay: serving {args.file} on {path} at {args.rate:g}x (hopperd tui --socket {path})")
+        asyncio.run(srv.serve())
+        return 0
     from hopperd.replay import replay
 
     changes = dict(cfgmod.parse_assignment(t) for t in (args.set or []))
@@ -240,6 +251,10 @@ def build_parser() -> argparse.ArgumentParser:
     prp.add_argument("--set", action="append", metavar="KEY=VALUE", help="change a parameter for the replay")
     prp.add_argument("--start", type=float, help="start at this loop time [s]")
     prp.add_argument("--duration", type=float, help="replay this many seconds")
+    prp.add_argument("--serve", action="store_true", help="play the recording into the telemetry protocol (for the TUI)")
+    prp.add_argument("--socket", help="with --serve: socket path to serve on")
+    prp.add_argument("--rate", type=float, default=1.0, help="with --serve: playback speed (0 = as fast as possible)")
+    prp.add_argument("--loop", action="store_true", help="with --serve: start again at the end")
     prp.set_defaults(func=_cmd_replay)
 
     pb = sub.add_parser("bench", help="run a benchmark; it ends by printing one JSON line of its figures")

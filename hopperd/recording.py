@@ -60,6 +60,7 @@ class RecorderHandle:
         self.proc.start()
         self._status = {"active": False, "path": "", "rows_written": 0, "rows_lost": 0, "files": []}
         self.dead_reported = False
+        self.up = False
         self.send("t0", {"t0": t0_mono})
 
     def send(self, kind: str, payload: dict) -> bool:
@@ -77,10 +78,24 @@ class RecorderHandle:
                 kind, payload = self._from.recv()
                 if kind == "status":
                     self._status = payload
+                    self.up = True
                 out.append((kind, payload))
         except (EOFError, OSError):
             pass
         return out
+
+    async def wait_up(self, timeout: float = 60.0) -> None:
+        """Until the recorder process has attached to the ring and said so."""
+        import asyncio
+
+        t_end = time.monotonic() + timeout
+        while not self.up:
+            self.poll()
+            if not self.alive():
+                raise RuntimeError(f"recorder process exited during start-up (exit code {self.proc.exitcode})")
+            if time.monotonic() > t_end:
+                raise RuntimeError("recorder process did not come up")
+            await asyncio.sleep(0.01)
 
     def alive(self) -> bool:
         return self.proc.is_alive()

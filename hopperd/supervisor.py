@@ -406,6 +406,7 @@ class Supervisor:
         action = req.get("action")
         if action == "start" and (self.recorder is None or not self.recorder.alive()):
             self.start_recorder()
+            await self.recorder.wait_up()
         if self.recorder is None:
             raise ApiError("unavailable", "recording is off in this daemon (recording.enabled: false)")
         if action not in ("start", "stop"):
@@ -516,6 +517,7 @@ class Supervisor:
         await self.wait_rt_up()
         if self.cfg.recording.enabled:
             self.start_recorder()
+            await self.recorder.wait_up()
         self._tasks = [asyncio.create_task(self._watch()), asyncio.create_task(self._telemetry()),
                        asyncio.create_task(self._watch_recorder())]
         await self.serve()

@@ -292,6 +292,7 @@ class Recorder:
             self._open()
 
     def run(self, period: float = 0.02) -> None:
+        self._send("status", self.status())  # "up": the supervisor waits for this before it serves
         try:
             while self.running:
                 self.step()

@@ -75,3 +75,35 @@ def test_analysis_of_a_recorded_simulator_trace_matches_the_trace(tmp_path):
     apex = [tr.x_h[a:tds[tds > a][0] + 1].max() for a in offs if (tds > a).any()]
     assert len(hs) == len(apex) >= 8, (len(hs), len(apex))
     assert np.max(np.abs(np.array([h.apex_x_h for h in hs]) - np.array(apex))) < 1e-3
+
+
+def test_replay_serves_the_recording_as_telemetry(recorded_run, tmp_path):
+    """A viewer (the TUI) subscribes to a replayed run and sees it move; machine requests are refused."""
+    import asyncio
+    import json
+
+    from hopperd.replay_server import ReplayServer
+
+    sock = str(tmp_path / "replay.sock")
+
+    async def scenario():
+        srv = ReplayServer(recorded_run, sock, rate=0.0)
+        task = asyncio.create_task(srv.serve())
+        for _ in range(200):
+            if __import__("os").path.exists(sock):
+                break
+            await asyncio.sleep(0.01)
+        reader, writer = await asyncio.open_unix_connection(sock)
+        writer.write(b'{"cmd": "start"}\n{"cmd": "subscribe"}\n')
+        refused = json.loads(await reader.readline())
+        assert json.loads(await reader.readline())["subscribed"]
+        seen = [json.loads(await reader.readline()) for _ in range(40)]
+        writer.close()
+        await task
+        return refused, seen
+
+    refused, seen = asyncio.run(scenario())
+    assert refused["ok"] is False and refused["error"]["code"] == "replay"
+    ts = [m["telemetry"]["t"] for m in seen]
+    assert ts == sorted(ts) and ts[-1] > ts[0]
+    assert {m["mode"] for m in seen} <= {"IDLE", "HOMING", "READY", "RUNNING", "ESTOP"}
