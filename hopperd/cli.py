@@ -174,6 +174,12 @@ def _cmd_install_service(args) -> int:
     return install_main(args)
 
 
+def _cmd_selftest(args) -> int:
+    from hopperd.selftest import main as selftest_main
+
+    return selftest_main(args.scenarios + (["--keep", args.keep] if args.keep else []))
+
+
 def build_parser() -> argparse.ArgumentParser:
     p = argparse.ArgumentParser(prog="hopperd", description="MARCO Hopper II control daemon and tools")
     sub = p.add_subparsers(dest="command", required=True, metavar="COMMAND")
@@ -224,6 +230,11 @@ def build_parser() -> argparse.ArgumentParser:
     pt.add_argument("--snapshot", metavar="SVG", help="write an SVG screenshot of the main screen and exit")
     pt.add_argument("--size", default="80x24", help="terminal size for --snapshot, COLSxROWS (default 80x24)")
     pt.set_defaults(func=_cmd_tui)
+
+    pst = sub.add_parser("selftest", help="hardware-in-the-loop scenarios on the emulated DAQ bridge, judged on MCAP")
+    pst.add_argument("scenarios", nargs="*", help="which scenarios (default all)")
+    pst.add_argument("--keep", metavar="DIR", help="keep recordings and logs in DIR")
+    pst.set_defaults(func=_cmd_selftest)
 
     pis = sub.add_parser("install-service", help="install the systemd unit, the config and the socket group (root)")
     pis.add_argument("--user", default="hopperd", help="system user the daemon runs as (default hopperd)")

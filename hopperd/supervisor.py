@@ -113,7 +113,8 @@ class Supervisor:
         elif self._emulated_bridge():
             from sim_backend.bridge_device import BridgeDevice
 
-            self.device = BridgeDevice(self.cfg)
+            status = os.path.join(os.path.dirname(os.path.abspath(self.cfg.api.socket_path)), "bridge-status.json")
+            self.device = BridgeDevice(self.cfg, status_path=status)
         if self.device is not None:
             self.device.start()
             self._device_realtime(self.device.pid)

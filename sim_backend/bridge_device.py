@@ -11,44 +11,60 @@ from __future__ import annotations
 
 import multiprocessing as mp
 import os
-import signal
 import threading
 
 WIRE_FAULTS = ("bitflip", "truncate", "concat", "garbage", "silence", "hold")
 
 
-def _device_main(cfg, conn, parent_pid: int) -> None:  # pragma: no cover - runs in the child
-    import ctypes
+def _device_main(cfg, conn, status_path: str, linger: float) -> None:  # pragma: no cover - runs in the child
+    """The device. Like hardware it outlives a dead host: its watchdog cuts the current, it keeps
+    reporting to `status_path` for `linger` seconds, then it ends."""
+    import json
+    import time
 
     from sim_backend.backend import SimBackend
     from sim_backend.daq_bridge import DaqBridgeEmulator, LockstepBackendModel
 
-    libc = ctypes.CDLL(None)
-    libc.prctl(1, signal.SIGTERM, 0, 0, 0)  # PR_SET_PDEATHSIG: end with the supervisor
-    if os.getppid() != parent_pid:
-        return
     plant = SimBackend(cfg)
     plant.open()
     emu = DaqBridgeEmulator.from_config(cfg, model=LockstepBackendModel(plant))
     port = emu.open()
     emu.start()
     conn.send(("port", port))
+
+    def truth() -> dict:
+        t = plant.truth()
+        t["drive_enabled"] = float(emu.enabled)
+        t["watchdog_tripped"] = float(bool(emu.trips))
+        t["bridge_frames_sent"] = float(emu.frames_sent)
+        return t
+
+    def report(host_alive: bool) -> None:
+        if status_path:
+            tmp = status_path + ".tmp"
+            with open(tmp, "w") as f:
+                json.dump(dict(truth(), host_alive=host_alive, t_mono=time.monotonic()), f)
+            os.replace(tmp, status_path)
+
     try:
         while True:
             try:
+                if not conn.poll(0.1):
+                    report(True)
+                    continue
                 kind, name, value = conn.recv()
-            except (EOFError, OSError):
+            except (EOFError, OSError):  # the host is gone
+                t_end = time.monotonic() + linger
+                while time.monotonic() < t_end:
+                    report(False)
+                    time.sleep(0.05)
                 return
             try:
                 if kind == "stop":
                     conn.send(("ok", None))
                     return
                 if kind == "truth":
-                    t = plant.truth()
-                    t["drive_enabled"] = float(emu.enabled)
-                    t["watchdog_tripped"] = float(bool(emu.trips))
-                    t["bridge_frames_sent"] = float(emu.frames_sent)
-                    conn.send(("ok", t))
+                    conn.send(("ok", truth()))
                 elif kind == "inject":
                     if name == "unplug":
                         emu.unplug()
@@ -71,8 +87,10 @@ def _device_main(cfg, conn, parent_pid: int) -> None:  # pragma: no cover - runs
 class BridgeDevice:
     """Handle of the bridge device process; `port` is the pty the serial backend opens."""
 
-    def __init__(self, cfg):
+    def __init__(self, cfg, status_path: str = "", linger: float = 5.0):
         self.cfg = cfg
+        self.status_path = status_path
+        self.linger = linger
         self.port = ""
         self._proc = None
         self._conn = None
@@ -85,8 +103,9 @@ class BridgeDevice:
     def start(self, timeout: float = 120.0) -> None:
         ctx = mp.get_context("spawn")
         self._conn, child = ctx.Pipe()
-        self._proc = ctx.Process(target=_device_main, args=(self.cfg, child, os.getpid()),
-                                 name="hopperd-bridge", daemon=True)
+        # not a daemonic child: like hardware it must outlive a killed host (it ends itself after `linger`)
+        self._proc = ctx.Process(target=_device_main, args=(self.cfg, child, self.status_path, self.linger),
+                                 name="hopperd-bridge", daemon=False)
         self._proc.start()
         if not self._conn.poll(timeout):
             self.stop()

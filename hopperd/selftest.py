@@ -1,0 +1,318 @@
+"""`hopperd selftest`: the hardware-in-the-loop scenarios, judged on the MCAP recording afterwards.
+
+Each scenario starts the real daemon with the serial backend against the emulated DAQ bridge
+(which runs the plant in real time in its own process), the recorder on, and drives it over
+the socket as an operator would. The verdict comes from the recording, not from internal
+state. `tests/hil/` runs the same scenarios under pytest.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import signal
+import sys
+import tempfile
+import time
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import numpy as np
+
+from hopperd.harness import Daemon
+from logs import analysis
+from logs.reader import Recording
+
+BRIDGE_SETS = ("hal.serial.watchdog_timeout=0.05", "hal.serial.link_timeout=0.05")
+PUSH, FALL = 1, 0
+MODE_RUNNING, MODE_ESTOP, MODE_FAULT = 3, 5, 6
+
+
+@dataclass
+class Result:
+    name: str
+    ok: bool
+    summary: str
+    figures: dict = field(default_factory=dict)
+
+    def line(self) -> str:
+        return f"{'PASS' if self.ok else 'FAIL'} {self.name}: {self.summary}"
+
+
+class Rig:
+    """One daemon on the emulated bridge with its recording directory."""
+
+    def __init__(self, workdir: Path, *sets: str, socket_dir: Path | None = None):
+        self.dir = Path(workdir)
+        self.dir.mkdir(parents=True, exist_ok=True)
+        self.rec_dir = self.dir / "rec"
+        self.d = Daemon(self.dir, *BRIDGE_SETS, "recording.enabled=true", f"recording.directory={self.rec_dir}", *sets,
+                        extra_args=("--bridge",), socket_dir=socket_dir)
+
+    def t(self) -> float:
+        return self.d.status()["telemetry"]["t"]
+
+    def hop_for(self, seconds: float) -> None:
+        t0 = self.t()
+        self.d.wait_for(lambda: self.t() >= t0 + seconds, seconds + 60, f"{seconds} s of hopping", poll=0.05)
+
+    def begin(self, note: str) -> None:
+        self.d.call("record", action="start", note=note)
+        self.d.home()
+        self.d.call("start")
+
+    def finish(self) -> Recording:
+        d = self.d
+        if d.status()["mode"] == "RUNNING":
+            d.call("stop")
+            d.wait_mode("READY", 20)
+        d.call("record", action="stop")
+        d.wait_for(lambda: not d.status()["recording"]["active"], 20, "recording closed")
+        files = sorted(self.rec_dir.glob("*.mcap"))
+        return Recording(files[-1])
+
+    def close(self) -> None:
+        self.d.close()
+
+
+def _state(rec: Recording) -> dict:
+    return rec.state()
+
+
+def _consecutive(st: dict) -> tuple[bool, int]:
+    seq = st["seq"].astype(np.int64)
+    gaps = int(np.sum(np.diff(seq) - 1))
+    return gaps == 0, gaps
+
+
+def _running(st: dict) -> dict:
+    keep = st["mode"] == MODE_RUNNING
+    return {k: v[keep] for k, v in st.items()}
+
+
+# ----------------------------------------------------------------------------- scenarios
+def hopping_30s(work: Path) -> Result:
+    rig = Rig(work)
+    try:
+        rig.begin("selftest: 30 s hopping")
+        rig.hop_for(30.0)
+        rec = rig.finish()
+    finally:
+        rig.close()
+    st = _state(rec)
+    ok_seq, gaps = _consecutive(st)
+    run = _running(st)
+    hops = analysis.hops(run)
+    apex = np.array([h.apex_x_h for h in hops])
+    late = apex[2:] if len(apex) > 3 else apex
+    spread = float((late.max() - late.min()) / late.mean()) if len(late) else float("inf")
+    overruns = int(st["overruns"][-1] - st["overruns"][0])
+    ok = ok_seq and overruns == 0 and len(hops) >= 8 and spread < 0.05
+    return Result("hopping_30s", ok, f"{len(hops)} hops, apex {late.mean() if len(late) else 0:.4f} m "
+                  f"(spread {100 * spread:.2f} % after the 2nd), overruns {overruns}, lost rows {gaps}",
+                  {"hops": len(hops), "apex_spread": spread, "overruns": overruns, "lost_rows": gaps})
+
+
+def _estop_when(work: Path, name: str, cond, what: str) -> Result:
+    rig = Rig(work)
+    try:
+        rig.begin(f"selftest: {name}")
+        rig.hop_for(1.0)
+        rig.d.wait_for(lambda: cond(rig.d.status()["telemetry"]), 30, what, poll=0.001)
+        rig.d.call("estop")
+        rig.d.wait_mode("ESTOP", 2)
+        dev = rig.d.wait_for(lambda: abs((x := rig.d.status()["device"])["i_act"]) < 0.05 and x, 3, "current gone")
+        rig.d.call("reset")
+        rig.d.wait_mode("IDLE", 5)
+        rec = rig.finish()
+    finally:
+        rig.close()
+    st = _state(rec)
+    applied = np.flatnonzero(np.diff(st["estop"]) > 0)
+    if len(applied) == 0:
+        return Result(name, False, "the recording has no e-stop in it")
+    k = int(applied[0]) + 1  # the tick that applied the e-stop
+    phase_at = int(st["phase"][k - 1])
+    in_flight = bool(st["x_f"][k - 1] > 0.002)
+    after = st["i_set"][k:k + 500]
+    zero_after = bool(np.all(after == 0.0)) and bool(np.all(st["enable"][k:k + 500] == 0))
+    latched = bool(np.all(st["mode"][k:k + 500] == MODE_ESTOP))
+    ok = zero_after and latched and not dev["drive_enabled"]
+    return Result(name, ok, f"e-stop at t = {st['t'][k]:.3f} s in {'PUSH' if phase_at == PUSH else 'FALL'}"
+                  f"{' (foot in the air)' if in_flight else ''}; current 0 and drive off from that tick on: "
+                  f"{zero_after}; latched: {latched}", {"phase": phase_at, "in_flight": in_flight})
+
+
+def estop_mid_push(work: Path) -> Result:
+    return _estop_when(work, "estop_mid_push", lambda t: t["phase"] == PUSH and t["i_cmd"] > 3.0, "mid-push")
+
+
+def estop_mid_flight(work: Path) -> Result:
+    return _estop_when(work, "estop_mid_flight", lambda t: t["x_f"] > 0.004, "flight")
+
+
+def supply_sag(work: Path) -> Result:
+    rig = Rig(work)
+    try:
+        rig.begin("selftest: supply sag")
+        rig.hop_for(3.0)
+        t_sag = rig.t()
+        rig.d.call("inject", name="sag", value=0.5)
+        rig.hop_for(3.0)  # the loop keeps ticking (and the recording running) even if it faults
+        rig.d.call("inject", name="sag", value=1.0)
+        status = rig.d.status()
+        rec = rig.finish() if status["mode"] != "FAULT" else _finish_fault(rig)
+    finally:
+        rig.close()
+    st = _state(rec)
+    during = (st["t"] > t_sag + 0.05) & (np.abs(st["i_set"]) > 2.0) & (st["mode"] == MODE_RUNNING)
+    ratio = float(np.median(st["i_meas"][during] / st["i_set"][during])) if during.any() else float("nan")
+    faulted = bool((st["mode"] == MODE_FAULT).any())
+    events = [e["message"] for e in rec.events() if e["kind"] == "fault"]
+    safe = (np.all(np.abs(st["i_set"]) <= 10.5 + 1e-9) and np.all(st["x_h"] < 0.7)
+            and (not faulted or all("monitor" in m or "current" in m for m in events)))
+    ok = bool(safe) and (faulted or 0.35 < ratio < 0.65)
+    how = f"faulted: {events[0]}" if faulted else f"kept hopping at measured/set current {ratio:.2f}"
+    return Result("supply_sag", ok, f"sag to 50 % recorded (measured/set {ratio:.2f}); {how}",
+                  {"ratio": ratio, "faulted": faulted})
+
+
+def _finish_fault(rig: Rig) -> Recording:
+    rig.d.call("reset")
+    rig.d.wait_mode("IDLE", 5)
+    return rig.finish()
+
+
+def imu_spike_storm(work: Path) -> Result:
+    rig = Rig(work)
+    try:
+        rig.begin("selftest: IMU spike storm")
+        rig.hop_for(3.0)
+        rig.d.call("inject", name="spike_storm", value=True)
+        rig.hop_for(3.0)
+        rig.d.call("inject", name="spike_storm", value=False)
+        rig.hop_for(1.0)
+        mode = rig.d.status()["mode"]
+        rec = rig.finish() if mode != "FAULT" else _finish_fault(rig)
+    finally:
+        rig.close()
+    st = _state(rec)
+    spikes = int(np.sum(st["imu_spike"] > 0))
+    run = _running(st)
+    x_h_ok = bool(np.all((run["x_h"] > 0.15) & (run["x_h"] < 0.7)))
+    ok = mode == "RUNNING" and spikes > 20 and x_h_ok
+    return Result("imu_spike_storm", ok, f"{spikes} spike samples rejected, x_h estimate stayed in range: {x_h_ok}, "
+                  f"mode after the storm {mode}", {"spikes": spikes})
+
+
+def ground_step(work: Path, step: float) -> Result:
+    name = f"ground_step_{'+' if step > 0 else '-'}{abs(step) * 100:.0f}cm"
+    rig = Rig(work)
+    try:
+        rig.begin(f"selftest: ground step {step:+.2f} m")
+        rig.hop_for(12.0)
+        t_step = rig.t()
+        rig.d.call("inject", name="ground_height", value=step)
+        rig.hop_for(16.0)
+        mode = rig.d.status()["mode"]
+        rec = rig.finish() if mode != "FAULT" else _finish_fault(rig)
+    finally:
+        rig.close()
+    st = _running(_state(rec))
+    # contact is judged against the ground under the foot, which moved by `step` at t_step
+    ground = np.where(st["t"] >= t_step, step, 0.0)
+    hs = analysis.hops(dict(st, x_f=st["x_f"] - ground))
+    before = np.array([h.apex_x_h for h in hs if h.t_takeoff < t_step])[1:]
+    after = [h.apex_x_h for h in hs if h.t_takeoff >= t_step]
+    ref = float(before.mean()) if len(before) else float("nan")
+    # the leg now stands `step` higher or lower: compare the apex above the ground
+    rel = [(a - step - ref) / ref for a in after]
+    within = next((i for i, r in enumerate(rel) if abs(r) <= 0.10), None)
+    ok = mode == "RUNNING" and len(after) >= 2
+    recov = (f"back within 10 % of the undisturbed apex at hop {within + 1} after the step" if within is not None
+             and within < 5 else f"not back within 10 % in 5 hops: apex deviations "
+             f"{', '.join(f'{100 * r:+.1f} %' for r in rel[:5])}")
+    return Result(name, ok, f"{len(before)} hops before, {len(after)} after; {recov}",
+                  {"recovered_at_hop": within, "deviations": rel[:5]})
+
+
+def sigkill_and_restart(work: Path) -> Result:
+    sock_dir = Path(work) / "run"
+    sock_dir.mkdir(parents=True, exist_ok=True)
+    rig = Rig(work, socket_dir=sock_dir)
+    try:
+        rig.begin("selftest: daemon SIGKILL")
+        rig.hop_for(2.0)
+        t_kill = time.monotonic()
+        os.kill(rig.d.proc.pid, signal.SIGKILL)
+        rig.d.proc.wait(10)
+    finally:
+        rig.close()
+    status_file = sock_dir / "bridge-status.json"
+
+    def device_safe():
+        try:
+            s = json.loads(status_file.read_text())
+        except (OSError, ValueError):
+            return None
+        return s if (not s["host_alive"] and s["watchdog_tripped"] and not s["drive_enabled"]
+                     and abs(s["i_act"]) < 0.05) else None
+
+    deadline = time.monotonic() + 5
+    dev = None
+    while dev is None and time.monotonic() < deadline:
+        dev = device_safe()
+        time.sleep(0.02)
+    t_safe = time.monotonic() - t_kill
+    rig2 = Rig(work / "restart", socket_dir=sock_dir)
+    try:
+        mode = rig2.d.status()["mode"]
+        rig2.d.home()
+        homed = rig2.d.status()["mode"]
+    finally:
+        rig2.close()
+    ok = dev is not None and mode == "IDLE" and homed == "READY"
+    return Result("sigkill_and_restart", ok, f"after SIGKILL of the daemon the bridge watchdog disabled the drive "
+                  f"(current gone {t_safe:.2f} s after the kill): {dev is not None}; restart: {mode}, homes to {homed}",
+                  {"seconds_to_safe": t_safe})
+
+
+SCENARIOS = {
+    "hopping_30s": hopping_30s,
+    "estop_mid_push": estop_mid_push,
+    "estop_mid_flight": estop_mid_flight,
+    "supply_sag": supply_sag,
+    "imu_spike_storm": imu_spike_storm,
+    "ground_step_up": lambda w: ground_step(w, +0.02),
+    "ground_step_down": lambda w: ground_step(w, -0.02),
+    "sigkill_and_restart": sigkill_and_restart,
+}
+
+
+def run(name: str, work: Path) -> Result:
+    work = Path(work)
+    work.mkdir(parents=True, exist_ok=True)
+    try:
+        return SCENARIOS[name](work)
+    except Exception as exc:  # noqa: BLE001 - a scenario that breaks is a failed scenario, with the reason
+        return Result(name, False, f"{type(exc).__name__}: {str(exc).splitlines()[0] if str(exc) else ''}")
+
+
+def main(argv: list[str] | None = None) -> int:
+    ap = argparse.ArgumentParser(prog="hopperd selftest", description=__doc__)
+    ap.add_argument("scenarios", nargs="*", help=f"which (default all): {', '.join(SCENARIOS)}")
+    ap.add_argument("--keep", metavar="DIR", help="keep recordings and logs in DIR")
+    args = ap.parse_args(argv)
+    names = args.scenarios or list(SCENARIOS)
+    unknown = [n for n in names if n not in SCENARIOS]
+    if unknown:
+        print(f"hopperd selftest: unknown scenario {', '.join(unknown)}", file=sys.stderr)
+        return 2
+    base = Path(args.keep) if args.keep else Path(tempfile.mkdtemp(prefix="hopperd-selftest-"))
+    results = [run(n, base / n) for n in names]
+    for r in results:
+        print(r.line(), flush=True)
+    passed = sum(r.ok for r in results)
+    print(f"{passed} passed, {len(results) - passed} failed")
+    return 0 if passed == len(results) else 1

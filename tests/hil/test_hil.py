@@ -1,0 +1,14 @@
+"""Hardware-in-the-loop scenarios (also `hopperd selftest`): daemon → serial → emulated bridge → plant, judged on MCAP."""
+
+from __future__ import annotations
+
+import pytest
+
+from hopperd import selftest
+
+
+@pytest.mark.parametrize("name", list(selftest.SCENARIOS))
+def test_scenario(name, tmp_path):
+    r = selftest.run(name, tmp_path)
+    print(r.line())  # one summary line per scenario (pytest -s / -rA shows it)
+    assert r.ok, r.line()
