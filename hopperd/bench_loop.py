@@ -65,12 +65,7 @@ async def _bench(seconds: float, overrides: dict, record_dir: str) -> dict:
     telemetry = [0]
     sub = asyncio.create_task(_subscriber(cfg.api.socket_path, telemetry))
     try:
-        await sup.dispatch({"cmd": "home"})
-        while sup.mode != Mode.READY:
-            if sup.mode in (Mode.FAULT, Mode.ESTOP):
-                raise RuntimeError(f"homing failed: {sup.fault_reason}")
-            await asyncio.sleep(0.01)
-        await sup.dispatch({"cmd": "start"})
+        await sup.home_and_start()
         reader.read_new()  # measure from the start of hopping
         chunks, lost = [], 0
         t_end = time.monotonic() + seconds
@@ -118,13 +113,7 @@ def main(argv: list[str]) -> int:
     ap.add_argument("--hog", action="store_true", help="run a CPU hog pinned to the core the loop is not on")
     ap.add_argument("--set", action="append", default=[], metavar="KEY=VALUE", help="config override")
     args = ap.parse_args(argv)
-    over: dict = {}
-    for text in args.set:
-        key, value = cfgmod.parse_assignment(text)
-        node = over
-        for part in key.split(".")[:-1]:
-            node = node.setdefault(part, {})
-        node[key.split(".")[-1]] = value
+    over = cfgmod.assignments(args.set)
     stop = mp.get_context("spawn").Event()
     hog = None
     if args.hog:

@@ -59,14 +59,7 @@ async def _run(seconds: float, d: str) -> dict:
     await sup.start()
     reader = TickRing(sup.ring.name, ROW_COLUMNS)
     try:
-        if sup.mode != Mode.IDLE:
-            raise RuntimeError(f"daemon not IDLE after start: {sup.mode.name} {sup.fault_reason}")
-        await sup.dispatch({"cmd": "home"})
-        while sup.mode != Mode.READY:
-            if sup.mode in (Mode.FAULT, Mode.ESTOP):
-                raise RuntimeError(f"homing failed: {sup.fault_reason}")
-            await asyncio.sleep(0.01)
-        await sup.dispatch({"cmd": "start"})
+        await sup.home_and_start()
         pid = sup.recorder.proc.pid
         cpu0, t0 = _cpu_seconds(pid), time.monotonic()
         reader.read_new()

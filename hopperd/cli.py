@@ -37,16 +37,8 @@ def _cmd_bench(args) -> int:
 
 
 def _load_with_sets(args, extra: dict | None = None) -> cfgmod.Config:
-    over: dict = {}
-    for text in getattr(args, "set", None) or []:
-        key, value = cfgmod.parse_assignment(text)
-        node = over
-        parts = key.split(".")
-        for part in parts[:-1]:
-            node = node.setdefault(part, {})
-        node[parts[-1]] = value
-    if extra:
-        over = cfgmod.merge(over, extra)
+    """--config file, then what the command implies (`extra`), then the operator's --set (which wins)."""
+    over = cfgmod.merge(extra or {}, cfgmod.assignments(getattr(args, "set", None)))
     return cfgmod.load(args.config, over or None)
 
 

@@ -352,8 +352,8 @@ def load(path: str | Path | None = None, overrides: dict | None = None) -> Confi
     return from_dict(data, source)
 
 
-def replace(cfg: Config, changes: dict[str, Any]) -> Config:
-    """A new Config with dotted keys changed (`{"controller.delta_w": 3}`), validated like a file."""
+def nest(changes: dict[str, Any]) -> dict:
+    """`{"controller.delta_w": 3}` → `{"controller": {"delta_w": 3}}`."""
     over: dict = {}
     for key, value in changes.items():
         node = over
@@ -361,7 +361,17 @@ def replace(cfg: Config, changes: dict[str, Any]) -> Config:
         for part in parts[:-1]:
             node = node.setdefault(part, {})
         node[parts[-1]] = value
-    return from_dict(merge(to_dict(cfg), over), "set")
+    return over
+
+
+def replace(cfg: Config, changes: dict[str, Any]) -> Config:
+    """A new Config with dotted keys changed (`{"controller.delta_w": 3}`), validated like a file."""
+    return from_dict(merge(to_dict(cfg), nest(changes)), "set")
+
+
+def assignments(texts) -> dict:
+    """Command-line `KEY=VALUE` texts as one nested override mapping."""
+    return nest(dict(parse_assignment(t) for t in texts or []))
 
 
 def parse_assignment(text: str) -> tuple[str, Any]:

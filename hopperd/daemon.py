@@ -65,11 +65,11 @@ async def run_sim(cfg: cfgmod.Config, duration: float, single_process: bool = Fa
     try:
         await sup.start()
         print(f"hopperd sim: socket {cfg.api.socket_path}", flush=True)
-        await sup.dispatch({"cmd": "home"})
-        if not await _wait_mode(sup, {Mode.READY}, 10.0):
-            print(f"hopperd sim: homing did not finish: {sup.mode.name} {sup.fault_reason}", file=sys.stderr)
+        try:
+            await sup.home_and_start()
+        except RuntimeError as exc:
+            print(f"hopperd sim: {exc}", file=sys.stderr)
             return 1
-        await sup.dispatch({"cmd": "start"})
         t_end = time.monotonic() + duration
         while time.monotonic() < t_end and not stop.is_set():
             try:

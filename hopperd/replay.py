@@ -61,13 +61,7 @@ def config_of(rec: Recording) -> cfgmod.Config:
 
 def _controller(params: dict, changes: dict) -> Controller:
     """A recorded controller parameter set with the replay's `controller.*` changes on top."""
-    over: dict = {}
-    for key, value in changes.items():
-        node = over
-        parts = key.split(".")[1:]
-        for part in parts[:-1]:
-            node = node.setdefault(part, {})
-        node[parts[-1]] = value
+    over = cfgmod.nest(changes).get("controller", {})
     return msgspec.convert(cfgmod.merge(params, over), Controller)
 
 

@@ -419,6 +419,16 @@ class Supervisor:
         self.event("operator", f"record {action}" + (f" ({note})" if note else ""))
         return result
 
+    async def home_and_start(self, timeout: float = 10.0) -> None:
+        """Home, wait for READY, start (for scripted runs: `hopperd sim`, the benchmarks)."""
+        await self.dispatch({"cmd": "home"})
+        t_end = time.monotonic() + timeout
+        while self.mode != Mode.READY:
+            if self.mode in LATCHED or time.monotonic() > t_end:
+                raise RuntimeError(f"homing did not finish: {self.mode.name} {self.fault_reason}")
+            await asyncio.sleep(0.01)
+        await self.dispatch({"cmd": "start"})
+
     # ----------------------------------------------------------------- socket server
     async def serve(self) -> None:
         path = self.cfg.api.socket_path

@@ -14,7 +14,6 @@ from control import safety as S
 from control.controller import FALL, PUSH
 from control.core import ControlCore, TickOutput, validate_controller
 from control.estimator import encode_accel, encode_gyro
-from control.params import Controller
 from hal.types import STATUS_LINK_LOST, Sample
 from hopperd import config as C
 

@@ -173,9 +173,8 @@ def public_daemon(tmp_path):
     shutil.rmtree(sock_dir, ignore_errors=True)
 
 
-def test_disallowed_peer_is_refused(public_daemon):
-    d = public_daemon
-    assert oct(os.stat(d.socket).st_mode & 0o777) == "0o660"
+def _status_as_nobody(path: str) -> str:
+    """Ask for status from a forked child running as uid/gid 65534; returns what it got."""
     r, w = os.pipe()
     pid = os.fork()
     if pid == 0:  # child: become nobody and try
@@ -184,30 +183,7 @@ def test_disallowed_peer_is_refused(public_daemon):
             os.setgid(65534)
             os.setuid(65534)
             try:
-                Client(d.socket).call("status")
-                msg = b"connected-and-allowed"
-            except DaemonError as exc:
-                msg = exc.code.encode() + b":" + exc.message.encode()
-            except Exception as exc:  # noqa: BLE001 - report, the parent asserts
-                msg = repr(exc).encode()
-            os.write(w, msg)
-        finally:
-            os._exit(0)
-    os.close(w)
-    os.waitpid(pid, 0)
-    denied = os.read(r, 1000).decode()
-    assert denied.startswith("unreachable") and "Permission denied" in denied, denied
-    # with the file mode opened up, SO_PEERCRED still refuses the peer
-    os.chmod(d.socket, 0o666)
-    r, w = os.pipe()
-    pid = os.fork()
-    if pid == 0:
-        try:
-            os.close(r)
-            os.setgid(65534)
-            os.setuid(65534)
-            try:
-                Client(d.socket).call("status")
+                Client(path).call("status")
                 msg = b"allowed"
             except DaemonError as exc:
                 msg = exc.code.encode() + b":" + exc.message.encode()
@@ -218,6 +194,16 @@ def test_disallowed_peer_is_refused(public_daemon):
             os._exit(0)
     os.close(w)
     os.waitpid(pid, 0)
-    refused = os.read(r, 1000).decode()
+    return os.read(r, 1000).decode()
+
+
+def test_disallowed_peer_is_refused(public_daemon):
+    d = public_daemon
+    assert oct(os.stat(d.socket).st_mode & 0o777) == "0o660"
+    denied = _status_as_nobody(d.socket)
+    assert denied.startswith("unreachable") and "Permission denied" in denied, denied
+    # with the file mode opened up, SO_PEERCRED still refuses the peer
+    os.chmod(d.socket, 0o666)
+    refused = _status_as_nobody(d.socket)
     assert refused.startswith("forbidden") and "uid 65534" in refused, refused
     assert d.status()["mode"] == "IDLE"
