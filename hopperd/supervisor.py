@@ -334,6 +334,7 @@ class Supervisor:
             "rt_pid": int(self.box.q[I.PID]),
             "estop": self._estop_status(),
             "device": self.device.truth() if self.device is not None else None,
+            "device_pid": self.device.pid if self.device is not None else None,
             "link": json.loads(self.box.stats()) if self.box.q[I.STATS_LEN] else None,
             "rt_alive": self.rt_alive(),
             "backend": self.cfg.hal.backend,

@@ -28,6 +28,7 @@ An injection is acknowledged (inject_ack = inject_seq) once the device has appli
 from __future__ import annotations
 
 import math
+import os
 import multiprocessing as mp
 import time
 from multiprocessing import resource_tracker, shared_memory
@@ -80,8 +81,16 @@ def _seq_read(words: np.ndarray, lock: int, n: int, dst: np.ndarray) -> bool:
 
 
 # --------------------------------------------------------------------------- device process
-def _device_main(shm_name: str, cfg, seed) -> None:  # pragma: no cover - runs in the child
-    """The device: step the plant at loop.rate_hz on absolute deadlines, publish, watch the commands."""
+ORPHAN_LINGER = 5.0  # [s] a device whose host died keeps running (watchdog and all) this long, then ends
+
+
+def _device_main(shm_name: str, cfg, seed, parent_pid: int = 0) -> None:  # pragma: no cover - runs in the child
+    """The device: step the plant at loop.rate_hz on absolute deadlines, publish, watch the commands.
+
+    Like hardware it outlives a killed host (its watchdog cuts the current), but it ends itself
+    ORPHAN_LINGER seconds later so no simulated device is left running for ever."""
+    import os
+
     from sim_backend.machine import SimMachine, Watchdog
 
     shm = _attach(shm_name)
@@ -101,7 +110,14 @@ def _device_main(shm_name: str, cfg, seed) -> None:  # pragma: no cover - runs i
         inj_seen = w[ctrl + C_INJ_SEQ]
         w[ctrl + C_STATE] = STATE_RUNNING
         t_next = time.monotonic()
+        orphan_end = math.inf
+        n_tick = 0
         while w[ctrl + C_STOP] == 0.0:
+            n_tick += 1
+            if n_tick % 500 == 0 and parent_pid and orphan_end == math.inf and os.getppid() != parent_pid:
+                orphan_end = time.monotonic() + ORPHAN_LINGER
+            if time.monotonic() > orphan_end:
+                break
             # newest command (a torn or missing one keeps the previous: the watchdog sees no new seq)
             if not link_drop and _seq_read(w, OFF_CMD, 3, cmd_buf):
                 cmd_seq, cmd_i, cmd_en = int(cmd_buf[0]), float(cmd_buf[1]), cmd_buf[2] != 0.0
@@ -186,7 +202,7 @@ class SimDevice:
         self._w[:] = 0.0
         self._w[0], self._w[1] = MAGIC, VERSION
         ctx = mp.get_context("spawn")
-        self._proc = ctx.Process(target=_device_main, args=(self._shm.name, self.cfg, self.seed),
+        self._proc = ctx.Process(target=_device_main, args=(self._shm.name, self.cfg, self.seed, os.getpid()),
                                  name="hopperd-simdevice", daemon=True)
         self._proc.start()
         deadline = time.monotonic() + self.cfg.sim.device.start_timeout

@@ -116,7 +116,9 @@ def test_sigkill_loses_at_most_a_second_and_repair_indexes(tmp_path, victim):
         d.call("start")
         t0 = _loop_t(d)
         d.wait_for(lambda: _loop_t(d) >= t0 + 4.3, 60, "4 s of hopping", poll=0.1)
-        pid = d.status()["recording"]["pid"] if victim == "recorder" else d.proc.pid
+        status = d.status()
+        pid = status["recording"]["pid"] if victim == "recorder" else d.proc.pid
+        device_pid = status["device_pid"]
         t_kill = time.time()
         os.kill(pid, signal.SIGKILL)
         if victim == "recorder":
@@ -124,6 +126,9 @@ def test_sigkill_loses_at_most_a_second_and_repair_indexes(tmp_path, victim):
             assert d.status()["mode"] == "RUNNING"  # the loop does not care
         else:
             d.proc.wait(10)
+            # like hardware the simulated device outlives its host for a few seconds, then ends by itself
+            d.wait_for(lambda: not os.path.exists(f"/proc/{device_pid}") or
+                       open(f"/proc/{device_pid}/stat").read().split()[2] == "Z", 15, "orphaned device to end")
     finally:
         d.close()
     (path,) = _files(rec_dir)
