@@ -36,20 +36,32 @@ def smooth_sign(x):
 
 
 @njit(cache=True)
-def stribeck(v, f_s, f_c, f_v, v_s, delta, gain):
-    """Continuous Stribeck friction (3.30): (F_c + (F_s - F_c) exp(-|v/v_s|^delta)) tanh(gain v) + F_v v."""
+def stribeck_s(v, sgn, f_s, f_c, f_v, v_s, delta):
+    """(3.30) with the sign term sgn = tanh(gain v) given (places on one velocity share it)."""
     r = abs(v) / v_s
     if delta != 1.0:
         r = r**delta
     st = math.exp(-r) if r < _EXP_CUT else 0.0
-    return (f_c + (f_s - f_c) * st) * smooth_sign(gain * v) + f_v * v
+    return (f_c + (f_s - f_c) * st) * sgn + f_v * v
+
+
+@njit(cache=True)
+def stribeck(v, f_s, f_c, f_v, v_s, delta, gain):
+    """Continuous Stribeck friction (3.30): (F_c + (F_s - F_c) exp(-|v/v_s|^delta)) tanh(gain v) + F_v v."""
+    return stribeck_s(v, smooth_sign(gain * v), f_s, f_c, f_v, v_s, delta)
 
 
 @njit(cache=True)
 def screw_friction(v, p):
     """Ball-screw friction: Stribeck (3.19) or the backwards brake (3.21) F = tanh(30 v) k_bsv / exp(80 v)."""
+    return screw_friction_s(v, smooth_sign(p.tanh_gain * v), p)
+
+
+@njit(cache=True)
+def screw_friction_s(v, sgn, p):
+    """screw_friction with the Stribeck sign term sgn = tanh(gain v) given (the brake model has its own)."""
     if p.screw_model == SCREW_STRIBECK:
-        return stribeck(v, p.screw_fs, p.screw_fc, p.screw_fv, p.screw_vs, p.screw_delta, p.tanh_gain)
+        return stribeck_s(v, sgn, p.screw_fs, p.screw_fc, p.screw_fv, p.screw_vs, p.screw_delta)
     e = p.brake_exp * v
     if e < -_EXP_CUT:  # numerical guard: the brake is ~1e17 x k_bsv there already
         e = -_EXP_CUT
@@ -146,10 +158,23 @@ def motor_force(i_act, v_bs, p):
     The switch is blended by tanh(gain v sign(F)) with the friction's sign gain, so the force is
     continuous through v = 0 (the screw friction is smoothed the same way).
     """
+    return motor_force_s(i_act, smooth_sign(p.tanh_gain * v_bs), p)
+
+
+@njit(cache=True)
+def motor_force_s(i_act, sgn, p):
+    """motor_force with sgn = tanh(gain v_bs) given; tanh is odd, so tanh(gain v sign(F)) = sign(F) sgn."""
     f = i_act * p.k_force
-    s = v_bs if f >= 0.0 else -v_bs
-    w = 0.5 * (1.0 + smooth_sign(p.tanh_gain * s))
+    s = sgn if f >= 0.0 else -sgn
+    w = 0.5 * (1.0 + s)
     return f * (p.eta_b + (p.eta_f - p.eta_b) * w)
+
+
+@njit(cache=True)
+def carriage_friction(v_bs, sgn, p):
+    """Friction on the drive-train carriage: guide Stribeck (3.30) + ball screw (3.19)/(3.21); sgn = tanh(gain v_bs)."""
+    return (stribeck_s(v_bs, sgn, p.dt_fs, p.dt_fc, p.dt_fv, p.dt_vs, p.dt_delta)
+            + screw_friction_s(v_bs, sgn, p))
 
 
 @njit(cache=True)
@@ -161,63 +186,26 @@ def cable_force(x_end, ll, p):
 
 
 @njit(cache=True)
-def forces(b, p):
-    """Accelerations of the leg (exact 2-DoF Lagrangian, §2.1) and of the drive-train carriages (§2.4).
+def leg_accel(x_h, x_f, v_h, v_f, ll, c, c2, tau, p):
+    """Accelerations of the leg under the knee torque tau: the exact 2-DoF Lagrangian (§2.1).
 
     M [a_h, a_f] = [Q_h - G'(L) L'^2 / 2, Q_f + G'(L) L'^2 / 2] with
     Q_h = -(m1 + m2 + m3/2) g + tau/(2c) - F_ks + F_hs - F_fr,h   (+ fold limit)
     Q_f = -(m4 + m2 + m3/2) g - tau/(2c) + F_ks + F_GRF - F_fs - F_fr,f   (- fold limit)
-    Returns (a_h, a_f, a_bs, a_c2, tau, f_cable, f_grf, f_ks, f_hs, f_sea).
+    (ll, c, c2) = leg_geometry(x_h, x_f). Returns (a_h, a_f, f_grf, f_ks, f_hs).
     """
-    x_h = b.x_h
-    x_f = b.x_f
-    v_h = b.v_h
-    v_f = b.v_f
-    i_act = b.i_act
-    ll, c, c2 = leg_geometry(x_h, x_f, p)
     ld = v_h - v_f
     gg, gp = g_of_l(ll, c2, p)
-
     f_hs, f_ks, f_fold, f_fs = stop_forces(x_h, x_f, v_h, v_f, ll, ld, p)
     clamp = p.foot_clamp != 0.0
     f_grf = 0.0 if clamp else ground_force(x_f, v_f, p)
     fr_h = 0.0
     fr_f = 0.0
-    fr_on = p.fr_on != 0.0
-    gain = p.tanh_gain
-    if fr_on:
+    if p.fr_on != 0.0:
+        gain = p.tanh_gain
         fr_h = stribeck(v_h, p.hip_fs, p.hip_fc, p.hip_fv, p.hip_vs, p.hip_delta, gain)
         if not clamp:
             fr_f = stribeck(v_f, p.foot_fs, p.foot_fc, p.foot_fv, p.foot_vs, p.foot_delta, gain)
-
-    a_bs = 0.0
-    a_c2 = 0.0
-    f_sea = 0.0
-    if p.dt_mode == DT_IDEAL:
-        # (4.7)-(4.8) inverted: the commanded current is a torque on the knee.
-        tau = p.k_ideal * i_act
-        f_cable = tau / (p.r_p * p.eta_c)
-    else:
-        x_bs = b.x_bs
-        v_bs = b.v_bs
-        sea = p.layout == LAYOUT_SEA
-        f_cable = cable_force(b.x_c2 if sea else x_bs, ll, p)
-        tau = p.eta_c * p.r_p * f_cable
-        f_m = motor_force(i_act, v_bs, p)
-        fr_c = 0.0
-        if fr_on:
-            fr_c = stribeck(v_bs, p.dt_fs, p.dt_fc, p.dt_fv, p.dt_vs, p.dt_delta, gain) + screw_friction(v_bs, p)
-        f_c1 = f_m - fr_c - p.d_dt * v_bs + travel_stop_force(x_bs, v_bs, p)
-        if sea:
-            v_c2 = b.v_c2
-            f_sea = p.k_sea * (x_bs - b.x_c2)
-            a_bs = (f_c1 - f_sea) / p.m_dt
-            fr_2 = stribeck(v_c2, p.dt_fs, p.dt_fc, p.dt_fv, p.dt_vs, p.dt_delta, gain) if fr_on else 0.0
-            a_c2 = (f_sea - f_cable - fr_2) / p.m_sea
-        else:
-            a_bs = (f_c1 - f_cable) / p.m_dt
-            a_c2 = a_bs
-
     f_knee = tau / (2.0 * c)  # generalized force of the cable on L (the reaction goes into the frame)
     centr = 0.5 * gp * ld * ld
     q_h = -p.w_h + f_knee - f_ks + f_hs + f_fold - fr_h - centr
@@ -233,6 +221,49 @@ def forces(b, p):
         det = m11 * m22 - m12 * m12
         a_h = (m22 * q_h - m12 * q_f) / det
         a_f = (m11 * q_f - m12 * q_h) / det
+    return a_h, a_f, f_grf, f_ks, f_hs
+
+
+@njit(cache=True)
+def forces(b, p):
+    """Accelerations of the leg (leg_accel, §2.1) and of the drive-train carriages (§2.4) at the stored state.
+
+    Carriage 1: m_dt a_bs = F_motor - F_fr - d_dt v_bs + F_travel - F_cable (or - F_sea in the
+    series-elastic layout, whose second carriage has m_sea a_c2 = F_sea - F_cable - F_fr,2).
+    Returns (a_h, a_f, a_bs, a_c2, tau, f_cable, f_grf, f_ks, f_hs, f_sea).
+    """
+    x_h = b.x_h
+    x_f = b.x_f
+    i_act = b.i_act
+    ll, c, c2 = leg_geometry(x_h, x_f, p)
+    fr_on = p.fr_on != 0.0
+    a_bs = 0.0
+    a_c2 = 0.0
+    f_sea = 0.0
+    if p.dt_mode == DT_IDEAL:
+        # (4.7)-(4.8) inverted: the commanded current is a torque on the knee.
+        tau = p.k_ideal * i_act
+        f_cable = tau / (p.r_p * p.eta_c)
+    else:
+        x_bs = b.x_bs
+        v_bs = b.v_bs
+        sea = p.layout == LAYOUT_SEA
+        f_cable = cable_force(b.x_c2 if sea else x_bs, ll, p)
+        tau = p.eta_c * p.r_p * f_cable
+        sgn = smooth_sign(p.tanh_gain * v_bs)
+        f_m = motor_force_s(i_act, sgn, p)
+        fr_c = carriage_friction(v_bs, sgn, p) if fr_on else 0.0
+        f_c1 = f_m - fr_c - p.d_dt * v_bs + travel_stop_force(x_bs, v_bs, p)
+        if sea:
+            v_c2 = b.v_c2
+            f_sea = p.k_sea * (x_bs - b.x_c2)
+            a_bs = (f_c1 - f_sea) / p.m_dt
+            fr_2 = stribeck(v_c2, p.dt_fs, p.dt_fc, p.dt_fv, p.dt_vs, p.dt_delta, p.tanh_gain) if fr_on else 0.0
+            a_c2 = (f_sea - f_cable - fr_2) / p.m_sea
+        else:
+            a_bs = (f_c1 - f_cable) / p.m_dt
+            a_c2 = a_bs
+    a_h, a_f, f_grf, f_ks, f_hs = leg_accel(x_h, x_f, b.v_h, b.v_f, ll, c, c2, tau, p)
     return a_h, a_f, a_bs, a_c2, tau, f_cable, f_grf, f_ks, f_hs, f_sea
 
 
