@@ -11,8 +11,8 @@ import math
 
 from numba import njit
 
-from sim_backend.layout import DT_IDEAL
-from sim_backend.plant import energy, forces, leg_geometry, substep, thigh_angle
+from sim_backend.layout import DT_IDEAL, SCHEME_EULER
+from sim_backend.plant import advance_multirate, energy, forces, leg_geometry, substep, thigh_angle
 from sim_backend.sensors import sense
 
 # Columns of a recorded trace row (see `record`); simulate.Trace names them.
@@ -36,6 +36,8 @@ def outputs(b, p, a_h):
     b.psi_dot = -(b.v_h - b.v_f) / (2.0 * c)
     b.a_h = a_h
     b.ready = 1.0 if (b.enable != 0.0 and p.fault == 0.0) else 0.0
+    # Ready low while enabled = the drive reports a fault (hal STATUS_DEVICE_FAULT)
+    b.status = p.status_fault if (p.fault != 0.0 and b.enable != 0.0) else p.status_ok
     if p.dt_mode == DT_IDEAL:
         # no drive-train: report the cable end where the pulley's take-up puts it
         s_p = p.r_p * (p.psi0 - psi)
@@ -47,19 +49,23 @@ def outputs(b, p, a_h):
 
 @njit(cache=True)
 def tick_rec(b, p):
-    """Advance one control tick: N_SUB substeps of h with the command held, then outputs and sensors.
+    """Advance one control tick: n_sub substeps of h with the command held, then outputs and sensors.
 
     Time is seq x dt exactly (no accumulated rounding); the hip acceleration the IMU sees is the
     tick average (v_h(t) - v_h(t - dt)) / dt.
     """
-    n = int(p.n_sub)
-    h = p.h
     dt = p.dt_tick
     t0 = b.t
     v_h0 = b.v_h
-    for k in range(n):
-        substep(b, p, t0 + k * h)
-    b.seq += 1.0
+    if p.scheme == SCHEME_EULER and p.n_dt == 1.0:
+        # the plain single-rate scheme (sim.integrator = euler, sim.drivetrain_substeps = 1)
+        n = int(p.n_sub)
+        h = p.h
+        for k in range(n):
+            substep(b, p, t0 + k * h)
+    else:
+        advance_multirate(b, p, t0)
+    b.seq += 1
     b.t = b.seq * dt
     outputs(b, p, (b.v_h - v_h0) / dt)
     sense(b, p)

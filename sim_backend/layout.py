@@ -1,6 +1,7 @@
 """Layout of the two records the compiled plant works on: the buffer `b` (state, command, truth, sample) and the parameters `p`.
 
-Both are one-element numpy structured arrays of float64 fields. The kernel takes the arrays
+Both are one-element numpy structured arrays of 8-byte fields (float64; the buffer's integer
+sample fields INT_B_FIELDS are int64). The kernel takes the arrays
 and works on their single record (`b[0].x_h`, `p[0].k_c`): records are passed by reference
 without reference counting, which keeps a substep at tens of nanoseconds (array arguments
 to branchy helpers cost atomic refcount operations on every call). The Python side reads and
@@ -14,19 +15,27 @@ import numpy as np
 
 B_NAMES = (
     # plant state
-    "x_h", "x_f", "v_h", "v_f", "x_bs", "v_bs", "x_c2", "v_c2", "i_act", "t",
+    "x_h", "x_f", "v_h", "v_f", "x_bs", "v_bs", "x_c2", "v_c2", "i_act",
     # generator state (a 64-bit splitmix state kept exactly as two 32-bit halves)
     "rng_hi", "rng_lo", "spare_n", "has_spare",
-    # sensor state: impact spike samples left, last contact flags, sample counter
-    "spike_left", "prev_ground", "prev_knee", "seq",
+    # sensor state: impact spike samples left, last contact flags
+    "spike_left", "prev_ground", "prev_knee",
     # command (zero-order hold over the tick)
     "i_set", "enable",
     # true plant quantities at the end of the last tick
-    "tau", "f_cable", "f_grf", "phi", "psi", "psi_dot", "f_ks", "f_hs", "a_h", "f_sea", "ready",
-    # raw sample (what the DAQ delivers)
-    "u_pot", "u_lc_dt", "u_lc_grf", "u_imon", "acc_x", "acc_y", "acc_z", "gyr_x", "gyr_y", "gyr_z",
-    "u_pot_c2", "enc_m",
+    "tau", "f_cable", "f_grf", "phi", "psi", "psi_dot", "f_ks", "f_hs", "a_h", "f_sea",
+    # the published sample, contiguous and in hal.types.Sample slot order (seq, t_dev, ..., status)
+    # so that SimMachine fills the Sample from one unpack of this block
+    "seq", "t", "u_pot", "u_lc_dt", "u_lc_grf", "u_imon", "ready",
+    "acc_x", "acc_y", "acc_z", "gyr_x", "gyr_y", "gyr_z", "u_pot_c2", "enc_m", "status",
+    # integrator state: the previous step's accelerations (velocity synchronisation, plant.advance_multirate)
+    "a_h_prev", "a_f_prev", "a_bs_prev", "a_c2_prev",
 )
+# The published block: B_NAMES[SAMPLE_BLOCK_START : SAMPLE_BLOCK_START + len(SAMPLE_BLOCK)]
+SAMPLE_BLOCK = ("seq", "t", "u_pot", "u_lc_dt", "u_lc_grf", "u_imon", "ready",
+                "acc_x", "acc_y", "acc_z", "gyr_x", "gyr_y", "gyr_z", "u_pot_c2", "enc_m", "status")
+SAMPLE_BLOCK_START = B_NAMES.index("seq")
+assert B_NAMES[SAMPLE_BLOCK_START:SAMPLE_BLOCK_START + len(SAMPLE_BLOCK)] == SAMPLE_BLOCK
 
 _STRIBECK = ("fs", "fc", "fv", "vs", "delta")
 P_NAMES = (
@@ -45,7 +54,9 @@ P_NAMES = (
     # ESCON (2.5)
     "k_e", "r_m", "u_sup", "i_sup_max", "esc_alpha", "ripple_a", "ripple_w", "sag", "fault",
     # numerics (2.6)
-    "h", "n_sub", "dt_tick",
+    "h", "n_sub", "dt_tick", "n_dt", "scheme",
+    # hal.types STATUS_* codes the kernel publishes
+    "status_ok", "status_fault",
     # sensors (3)
     "pot_u0", "pot_mpv", "pot_umin", "pot_umax", "pot_levels",
     "lc_dt_k", "lc_preload", "lc_grf_k",
@@ -56,7 +67,12 @@ P_NAMES = (
     "enc_cpr", "potc2_u0", "potc2_mpv",
 )
 
-B_DTYPE = np.dtype([(n, np.float64) for n in B_NAMES])
+# Integer-valued sample fields are int64 in the record, so that the Sample fill gets Python ints
+# from one unpack (no per-field int() conversions); all other fields are float64.
+INT_B_FIELDS = frozenset(("seq", "acc_x", "acc_y", "acc_z", "gyr_x", "gyr_y", "gyr_z", "enc_m", "status"))
+B_DTYPE = np.dtype([(n, np.int64 if n in INT_B_FIELDS else np.float64) for n in B_NAMES])
+# struct format of SAMPLE_BLOCK (little-endian, as numpy lays out the record on every supported host)
+SAMPLE_BLOCK_FORMAT = "<" + "".join("q" if n in INT_B_FIELDS else "d" for n in SAMPLE_BLOCK)
 P_DTYPE = np.dtype([(n, np.float64) for n in P_NAMES])
 B_SIZE = len(B_NAMES)
 P_SIZE = len(P_NAMES)
@@ -77,7 +93,8 @@ def new_params() -> np.ndarray:
 
 
 def flat(rec_array: np.ndarray) -> np.ndarray:
-    """The same memory as a flat float64 array (index it with B_* / P_*)."""
+    """The same memory as a flat float64 array (index it with B_* / P_*; the INT_B_FIELDS of the
+    buffer hold int64 bit patterns there: read those through the record, `ba[0]["seq"]`)."""
     return rec_array.view(dtype=np.float64, type=np.ndarray)
 
 
@@ -86,6 +103,7 @@ GROUND_CUBIC, GROUND_LINEAR = 0.0, 1.0
 SCREW_STRIBECK, SCREW_BRAKE = 0.0, 1.0
 DT_FULL, DT_IDEAL = 0.0, 1.0
 LAYOUT_LOAD_CELL, LAYOUT_SEA = 0.0, 1.0
+SCHEME_EULER, SCHEME_SYNC = 0.0, 1.0
 
 # --------------------------------------------------------------------------- published records
 # hal.types.Sample fields the buffer carries under the same name (seq and t_dev come from seq and t).

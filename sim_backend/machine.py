@@ -8,10 +8,11 @@ and a handful of attribute stores; nothing is allocated. The device-side command
 from __future__ import annotations
 
 import math
+import struct
 
 import numba
 
-from hal.types import STATUS_DEVICE_FAULT, STATUS_OK, Sample
+from hal.types import Sample
 from sim_backend import layout as L
 from sim_backend import kernel
 from sim_backend.pack import pack_params, rest_pose
@@ -34,7 +35,7 @@ def entry_point(dispatcher, *args):
 class SimMachine:
     """The test bed in simulation: call `command(i_set, enable)` then `tick()`, read `sample`."""
 
-    __slots__ = ("cfg", "dt", "ba", "pa", "b", "p", "mv", "sample", "seed", "_tick")
+    __slots__ = ("cfg", "dt", "ba", "pa", "b", "p", "mv", "sample", "seed", "_tick", "_unpack", "_raw", "_off")
 
     def __init__(self, cfg, seed: int | None = None, dt: float | None = None):
         self.cfg = cfg
@@ -45,6 +46,9 @@ class SimMachine:
         self.p = L.flat(self.pa)
         self.mv = memoryview(self.b)  # item access gives plain Python floats, cheaply
         self.sample = Sample()
+        self._unpack = struct.Struct(L.SAMPLE_BLOCK_FORMAT).unpack_from
+        self._raw = memoryview(self.b).cast("B")
+        self._off = L.SAMPLE_BLOCK_START * 8
         self.seed = cfg.sim.seed if seed is None else seed
         self._tick = entry_point(kernel.tick, self.ba, self.pa)
         self.reset()
@@ -68,7 +72,6 @@ class SimMachine:
         b[L.B_V_F] = v_f
         b[L.B_X_BS] = b[L.B_X_C2] = x_bs
         b[L.B_RNG_HI], b[L.B_RNG_LO] = seed_state(self.seed)
-        b[L.B_SEQ] = 0.0
         kernel.settle(self.ba, self.pa)
         self._fill()
 
@@ -85,29 +88,12 @@ class SimMachine:
         return self.sample
 
     def _fill(self) -> None:
-        mv, s = self.mv, self.sample
-        s.seq = int(mv[L.B_SEQ])
-        s.t_dev = mv[L.B_T]
-        s.u_pot = mv[L.B_U_POT]
-        s.u_lc_dt = mv[L.B_U_LC_DT]
-        s.u_lc_grf = mv[L.B_U_LC_GRF]
-        s.u_imon = mv[L.B_U_IMON]
-        s.ready = mv[L.B_READY] != 0.0
-        s.acc_x = int(mv[L.B_ACC_X])
-        s.acc_y = int(mv[L.B_ACC_Y])
-        s.acc_z = int(mv[L.B_ACC_Z])
-        s.gyr_x = int(mv[L.B_GYR_X])
-        s.gyr_y = int(mv[L.B_GYR_Y])
-        s.gyr_z = int(mv[L.B_GYR_Z])
-        s.u_pot_c2 = mv[L.B_U_POT_C2]
-        s.enc_m = int(mv[L.B_ENC_M])
-        s.status = self._status()
-
-    def _status(self) -> int:
-        # Ready low while enabled = the drive reports a fault (hal STATUS_DEVICE_FAULT).
-        if self.p[L.P_FAULT] != 0.0 and self.mv[L.B_ENABLE] != 0.0:
-            return STATUS_DEVICE_FAULT
-        return STATUS_OK
+        # one C-level unpack of the published block (layout.SAMPLE_BLOCK, Sample slot order; the
+        # integer fields are int64 in the record): ~0.7 us instead of ~2.7 us of item reads and int()s
+        s = self.sample
+        (s.seq, s.t_dev, s.u_pot, s.u_lc_dt, s.u_lc_grf, s.u_imon, ready, s.acc_x, s.acc_y, s.acc_z,
+         s.gyr_x, s.gyr_y, s.gyr_z, s.u_pot_c2, s.enc_m, s.status) = self._unpack(self._raw, self._off)
+        s.ready = ready != 0.0
 
     # ------------------------------------------------------------------ faults and truth
     def inject(self, name: str, value) -> None:

@@ -13,6 +13,7 @@ import math
 import numpy as np
 
 from control.params import Calibration, DriveTrain, TestBed
+from hal.types import STATUS_DEVICE_FAULT, STATUS_OK
 from sim_backend import layout as L
 from sim_backend.params import Sim, Stribeck
 from sim_backend.sensors import ACCEL_LSB_PER_G, GYRO_LSB_PER_DPS
@@ -113,6 +114,13 @@ def pack_params(tb: TestBed, dt: DriveTrain, cal: Calibration, sim: Sim, dt_tick
     p[L.P_H] = h
     p[L.P_N_SUB] = n_sub
     p[L.P_DT_TICK] = dt_tick
+    n_dt = sim.drivetrain_substeps
+    if n_sub % n_dt:
+        raise ValueError(f"sim.drivetrain_substeps = {n_dt} must divide the {n_sub} substeps per tick")
+    p[L.P_N_DT] = n_dt
+    p[L.P_SCHEME] = L.SCHEME_EULER if sim.integrator == "euler" else L.SCHEME_SYNC
+    p[L.P_STATUS_OK] = STATUS_OK
+    p[L.P_STATUS_FAULT] = STATUS_DEVICE_FAULT
     # sensors, §3
     pot, lc, lg, im, nz = cal.pot, cal.load_cell_dt, cal.load_cell_grf, cal.current_monitor, sim.noise
     p[L.P_POT_U0] = pot.u_zero

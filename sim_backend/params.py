@@ -98,7 +98,15 @@ class Sim(Params):
         Literal["full", "ideal_torque"],
         Meta(description="full: motor, screw, cable; ideal_torque: the commanded torque acts on the knee"),
     ]
-    substep: num("[s] fixed integration step (10-20 us is stable)", gt=0, le=1e-3)
+    substep: num("[s] fixed integration step of the leg and contacts (PHYSICS.md 2.6: 10-20 us)", gt=0, le=1e-3)
+    integrator: Annotated[
+        Literal["euler", "sync"],
+        Meta(description="euler: semi-implicit Euler, velocity forces at the stored half-step velocity "
+                         "(first order; the 10 us reference); sync: the same with velocity forces at the "
+                         "synchronised velocity v + h/2 a (second order in them)"),
+    ]
+    drivetrain_substeps: num("[-] leg steps per drive-train carriage step (multi-rate; 1 = same rate)",
+                             ge=1, le=50, kind=int)
     seed: num("[-] random seed for noise and spikes", ge=0, kind=int)
     clock: Annotated[Literal["lockstep", "wallclock"], Meta(description="plant advances per write, or with real time")]
     watchdog_timeout: num("[s] simulated device disables the drive after this long without a command", gt=0, le=10)

@@ -13,7 +13,7 @@ import math
 from numba import njit
 
 from sim_backend.jitcache import invalidate_stale_cache
-from sim_backend.layout import DT_FULL, DT_IDEAL, GROUND_CUBIC, LAYOUT_SEA, SCREW_STRIBECK
+from sim_backend.layout import DT_FULL, DT_IDEAL, GROUND_CUBIC, LAYOUT_SEA, SCHEME_SYNC, SCREW_STRIBECK
 
 invalidate_stale_cache()
 
@@ -27,12 +27,19 @@ _C2_FLOOR = 1e-8
 
 @njit(cache=True)
 def smooth_sign(x):
-    """tanh(x), exact to the last bit, skipping the libm call where it saturates."""
+    """tanh(x) = sign(x) (1 - e) / (1 + e), e = exp(-2|x|); exactly +-1 where it saturates.
+
+    The identity costs one exp (~8 ns) where libm's tanh costs ~22 ns, and tanh runs up to four
+    times a substep (the friction places and the efficiency switch). Its rounding error is
+    below 2.3e-16 absolute (one ulp of 1.0), against libm's tanh within 3e-16 relative.
+    """
     if x > _TANH_SAT:
         return 1.0
     if x < -_TANH_SAT:
         return -1.0
-    return math.tanh(x)
+    e = math.exp(-2.0 * abs(x))
+    t = (1.0 - e) / (1.0 + e)
+    return t if x >= 0.0 else -t
 
 
 @njit(cache=True)
@@ -321,6 +328,95 @@ def substep(b, p, t):
 
 
 @njit(cache=True)
+def advance_multirate(b, p, t0):
+    """The n_sub steps of one tick with the multi-rate, velocity-synchronised scheme (§2.6, PHYSICS.md).
+
+    Same equations as `substep`, integrated differently in two ways:
+
+    - Velocity-dependent forces (friction, dampers, the centripetal term G'(L) L'^2 / 2) are
+      evaluated at the velocity synchronised with the positions, v + (h/2) a_prev, instead of
+      at the stored leapfrog velocity half a step behind (with scheme = sync; a_prev is the
+      acceleration of the previous step). That makes the step second order in the velocity-
+      dependent terms, so the energy error at h = 20 us stays below the 10 us plain scheme's.
+    - The drive-train carriage (M_dt ~ 115 kg) is stepped every n_dt leg steps (H = n_dt h),
+      RESPA-like: its own forces (guide and screw friction, motor damping, travel stops, the
+      efficiency switch's velocity) are evaluated once per H; the forces that couple it to the
+      fast parts (motor force with the ESCON current, cable or series spring) are evaluated
+      every leg step and their impulse summed, so the momentum exchange with the leg is the
+      same as at the leg rate. Its position moves every leg step with the velocity of the
+      block. The ESCON lag and the second carriage of the series-elastic layout stay at the
+      leg rate. With n_dt = 1 and scheme = euler this is `substep`'s scheme.
+    """
+    n = int(p.n_sub)
+    n_dt = int(p.n_dt)
+    h = p.h
+    hh = 0.5 * h if p.scheme == SCHEME_SYNC else 0.0
+    big_h = h * n_dt
+    full = p.dt_mode == DT_FULL
+    sea = p.layout == LAYOUT_SEA
+    clamp = p.foot_clamp != 0.0
+    fr_on = p.fr_on != 0.0
+    f_slow = 0.0
+    eff_pos = 0.0
+    eff_neg = 0.0
+    imp = 0.0
+    for j in range(n):
+        if full and j % n_dt == 0:
+            # start of a drive-train step: its own forces at its synchronised velocity
+            v_bs = b.v_bs + (hh * n_dt) * b.a_bs_prev
+            x_bs = b.x_bs
+            sgn = smooth_sign(p.tanh_gain * v_bs)
+            fr_c = carriage_friction(v_bs, sgn, p) if fr_on else 0.0
+            f_slow = -fr_c - p.d_dt * v_bs + travel_stop_force(x_bs, v_bs, p)
+            # motor efficiency for either sign of the motor force (motor_force_s)
+            eff_pos = p.eta_b + (p.eta_f - p.eta_b) * (0.5 * (1.0 + sgn))
+            eff_neg = p.eta_b + (p.eta_f - p.eta_b) * (0.5 * (1.0 - sgn))
+            imp = 0.0
+        b.i_act = escon_current(b, p, t0 + j * h)
+        x_h = b.x_h
+        x_f = b.x_f
+        ll, c, c2 = leg_geometry(x_h, x_f, p)
+        if full:
+            f_cable = cable_force(b.x_c2 if sea else b.x_bs, ll, p)
+            tau = p.eta_c * p.r_p * f_cable
+            f = b.i_act * p.k_force
+            f_m = f * (eff_pos if f >= 0.0 else eff_neg)
+            if sea:
+                f_sea = p.k_sea * (b.x_bs - b.x_c2)
+                imp += f_m - f_sea
+                v_c2 = b.v_c2 + hh * b.a_c2_prev
+                fr_2 = stribeck(v_c2, p.dt_fs, p.dt_fc, p.dt_fv, p.dt_vs, p.dt_delta, p.tanh_gain) if fr_on else 0.0
+                a_c2 = (f_sea - f_cable - fr_2) / p.m_sea
+                b.a_c2_prev = a_c2
+            else:
+                imp += f_m - f_cable
+        else:
+            tau = p.k_ideal * b.i_act
+        v_h = b.v_h + hh * b.a_h_prev
+        v_f = b.v_f + hh * b.a_f_prev
+        a_h, a_f, _fg, _fk, _fh = leg_accel(x_h, x_f, v_h, v_f, ll, c, c2, tau, p)
+        b.a_h_prev = a_h
+        b.a_f_prev = a_f
+        b.v_h += a_h * h
+        b.x_h += b.v_h * h
+        if not clamp:
+            b.v_f += a_f * h
+            b.x_f += b.v_f * h
+        if full:
+            if sea:
+                b.v_c2 += b.a_c2_prev * h
+                b.x_c2 += b.v_c2 * h
+            if j % n_dt == n_dt - 1:
+                a_bs = (f_slow + imp / n_dt) / p.m_dt  # the block's mean force
+                b.a_bs_prev = a_bs
+                b.v_bs += a_bs * big_h
+            b.x_bs += b.v_bs * h
+            if not sea:
+                b.v_c2 = b.v_bs
+                b.x_c2 = b.x_bs
+
+
+@njit(cache=True)
 def energy(b, p):
     """Mechanical energy of the leg and drive-train [J]: kinetic, gravity (height 0 = x = 0) and every
     spring's potential (stops, ground, cable, series spring). The potentials are written out
@@ -358,7 +454,7 @@ def energy(b, p):
             e += 0.5 * p.k_g * pen * pen
     if p.dt_mode == DT_FULL:
         x_bs = b.x_bs
-        e += 0.5 * p.m_dt * (b.v_bs + hh * a_bs) ** 2
+        e += 0.5 * p.m_dt * (b.v_bs + hh * p.n_dt * a_bs) ** 2  # the carriage steps n_dt h at a time
         sea = p.layout == LAYOUT_SEA
         x_end = b.x_c2 if sea else x_bs
         st = x_end - p.r_p * (p.psi0 - thigh_angle(ll, p))

@@ -224,6 +224,7 @@ def test_same_seed_same_trace_bit_identical():
 REF_SCRIPT = r"""
 import json, sys
 from hopperd import config as C
+from sim_backend import layout as L
 from sim_backend.machine import SimMachine
 m = SimMachine(C.load())
 m.command(8.0, True)
@@ -231,7 +232,7 @@ rows = []
 for k in range(25):
     m.tick()
     s = m.sample
-    rows.append([m.b[i] for i in range(len(m.b))])
+    rows.append([float(m.ba[0][n]) for n in L.B_NAMES])
 print(json.dumps(rows))
 """
 
@@ -246,7 +247,7 @@ def test_pure_python_reference_path_matches_compiled():
     rows = []
     for _ in range(25):
         m.tick()
-        rows.append(m.b.copy())
+        rows.append([float(m.ba[0][n]) for n in L.B_NAMES])  # every field (int64 ones too)
     got = np.array(rows)
     diff = np.max(np.abs(got - ref) / (np.abs(ref) + 1e-9))
     assert diff < 1e-9, f"max relative difference compiled vs reference {diff:.3e}"
