@@ -33,7 +33,9 @@ def main(argv: list[str]) -> int:
     ap = argparse.ArgumentParser(prog="hopperd bench sim", description=__doc__.splitlines()[0])
     ap.add_argument("--duration", type=float, default=10.0, help="simulated seconds per run (default 10)")
     ap.add_argument("--runs", type=int, default=3, help="timed runs after the warm-up (default 3)")
-    ap.add_argument("--set", action="append", default=[], metavar="KEY=VALUE", help="config override, e.g. sim.substep=2e-5")
+    ap.add_argument("--set", action="append", default=[], metavar="KEY=VALUE",
+                    help="config override, e.g. the old 10 us reference path: --set sim.substep=1e-5 "
+                         "--set sim.integrator=euler --set sim.drivetrain_substeps=1")
     args = ap.parse_args(argv)
 
     t0 = time.perf_counter()
@@ -70,8 +72,10 @@ def main(argv: list[str]) -> int:
     on = tr.f_grf > 0
     take_offs = int(np.count_nonzero(on[:-1] & ~on[1:]))
 
-    print(f"sim bench: drivetrain={cfg.sim.drivetrain} substep={cfg.sim.substep * 1e6:g} us ({n_sub}/tick), "
-          f"{args.runs} x {args.duration:g} s, controller: {ctl_name}")
+    sim = cfg.sim
+    print(f"sim bench: drivetrain={sim.drivetrain} substep={sim.substep * 1e6:g} us ({n_sub}/tick), "
+          f"integrator={sim.integrator}, drive-train step {sim.drivetrain_substeps} substeps "
+          f"({sim.drivetrain_substeps * sim.substep * 1e6:g} us), {args.runs} x {args.duration:g} s, controller: {ctl_name}")
     print(f"  warm-up (import, numba compile or cache load): {warmup_s:.2f} s")
     print(f"  per tick, plant + controller: median {med_tick:.2f} us  (min {min(tick_us):.2f}, max {max(tick_us):.2f})")
     print(f"  per tick, plant + sensors + glue alone: median {med_plant:.2f} us; per substep {substep_us * 1e3:.0f} ns")
@@ -80,5 +84,6 @@ def main(argv: list[str]) -> int:
     print(f"  realtime factor: {rtf:.1f}x  (plant alone {dt * 1e6 / med_plant:.1f}x)")
     print(json.dumps({"bench": "sim", "realtime_factor": round(rtf, 2), "warmup_s": round(warmup_s, 3),
                       "substep_us": round(substep_us, 4), "tick_us": round(med_tick, 3),
-                      "plant_tick_us": round(med_plant, 3), "controller": ctl_name.split(" ")[0]}))
+                      "plant_tick_us": round(med_plant, 3), "controller": ctl_name.split(" ")[0],
+                      "integrator": sim.integrator, "drivetrain_substeps": sim.drivetrain_substeps}))
     return 0
