@@ -193,7 +193,7 @@ sim:
   drivetrain: "full"  # full: motor, screw, cable; ideal_torque: the commanded torque acts on the knee
   substep: 2e-05  # [s] fixed integration step of the leg and contacts (PHYSICS.md 2.6: 10-20 us)
   integrator: "sync"  # euler: semi-implicit Euler, velocity forces at the stored half-step velocity (first order; the 10 us reference); sync: the same with velocity forces at the synchronised velocity v + h/2 a (second order in them)
-  drivetrain_substeps: 5  # [-] leg steps per drive-train carriage step (multi-rate; 1 = same rate)
+  drivetrain_substeps: 5  # [-] leg steps per step of the drive-train carriage's own forces (friction, damping, travel stops; multi-rate r-RESPA, 5 x 20 us = 100 us; coupling forces and the ESCON lag stay at the leg step; 1 = single rate); must divide the substeps per tick
   seed: 0  # [-] random seed for noise and spikes
   clock: "lockstep"  # plant advances per write, or with real time
   watchdog_timeout: 0.005  # [s] simulated device disables the drive after this long without a command

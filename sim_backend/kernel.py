@@ -49,7 +49,8 @@ def outputs(b, p, a_h):
 
 @njit(cache=True)
 def tick_rec(b, p):
-    """Advance one control tick: n_sub substeps of h with the command held, then outputs and sensors.
+    """Advance one control tick: n_sub substeps of h with the command held (plant.substep or
+    plant.advance_multirate, by sim.integrator / sim.drivetrain_substeps), then outputs and sensors.
 
     Time is seq x dt exactly (no accumulated rounding); the hip acceleration the IMU sees is the
     tick average (v_h(t) - v_h(t - dt)) / dt.

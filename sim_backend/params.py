@@ -105,7 +105,9 @@ class Sim(Params):
                          "(first order; the 10 us reference); sync: the same with velocity forces at the "
                          "synchronised velocity v + h/2 a (second order in them)"),
     ]
-    drivetrain_substeps: num("[-] leg steps per drive-train carriage step (multi-rate; 1 = same rate)",
+    drivetrain_substeps: num("[-] leg steps per step of the drive-train carriage's own forces (friction, damping, "
+                             "travel stops; multi-rate r-RESPA, 5 x 20 us = 100 us; coupling forces and the ESCON "
+                             "lag stay at the leg step; 1 = single rate); must divide the substeps per tick",
                              ge=1, le=50, kind=int)
     seed: num("[-] random seed for noise and spikes", ge=0, kind=int)
     clock: Annotated[Literal["lockstep", "wallclock"], Meta(description="plant advances per write, or with real time")]

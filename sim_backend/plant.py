@@ -4,6 +4,12 @@ Every function here is `@njit(cache=True)` over the buffer record `b` and the pa
 record `p` (fields in `sim_backend.layout`). The same functions run un-jitted (`.py_func`, or the whole
 module under NUMBA_DISABLE_JIT=1) as the pure-Python reference path the tests compare with.
 Nothing here allocates: accelerations and forces come back as tuples of floats.
+
+Two integrators over the same equations (§2.6): `substep`, semi-implicit Euler at one rate
+(sim.integrator = euler, drivetrain_substeps = 1: the 10 us reference path), and
+`advance_multirate`, the shipped default: velocity forces at the synchronised velocity, 20 us
+leg step, drive-train carriage forces every 100 us (see its docstring; tests/test_sim_fast.py
+compares the two).
 """
 
 from __future__ import annotations

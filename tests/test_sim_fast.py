@@ -144,3 +144,32 @@ def test_multirate_keeps_the_rest_pose():
     for _ in range(500):
         m.tick()
     assert abs(m.b[L.B_V_BS]) < 1e-12 and abs(m.b[L.B_X_BS] - x0) < 1e-12
+
+
+@pytest.mark.parametrize("over", [
+    {"sim": {"friction": {"screw_model": "brake"}}},
+    {"drivetrain": {"layout": "series_elastic"}},
+    {"sim": {"contacts": {"ground_model": "linear"}}},
+], ids=["brake screw", "series elastic", "linear ground"])
+def test_model_variants_follow_the_reference(over):
+    """Square-wave current (+6 / -3 A, 0.3 s each) for 3 s on the other model switches: the fast path
+    stays within 2 pot ADC LSB on the positions and 2 % of the peak cable force of the reference."""
+    traces = []
+    for sim in (REFERENCE, {}):
+        o = {k: dict(v) for k, v in over.items()}
+        o.setdefault("sim", {}).update(sim)
+        k = [0]
+
+        def square(_s, k=k):
+            k[0] += 1
+            return 6.0 if (k[0] // 300) % 2 == 0 else -3.0
+
+        traces.append(simulate(C.load(overrides=o), square, 3.0, seed=0))
+    ref, fast = traces
+    pot = _cfg().calibration.pot
+    lsb = (pot.u_max - pot.u_min) / (2**pot.adc_bits - 1) * pot.m_per_v
+    d = {n: float(np.abs(getattr(fast, n) - getattr(ref, n)).max()) for n in ("x_h", "x_f", "x_bs", "f_cable")}
+    msg = f"max |fast - reference|: {d}; peak cable force {ref.f_cable.max():.1f} N; 2 LSB = {2 * lsb:.3g} m"
+    assert ref.f_cable.max() > 100, msg
+    assert max(d["x_h"], d["x_f"], d["x_bs"]) < 2 * lsb, msg
+    assert d["f_cable"] < 0.02 * ref.f_cable.max(), msg
