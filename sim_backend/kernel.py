@@ -19,7 +19,7 @@ from sim_backend.sensors import sense
 TRACE_COLUMNS = ("t", "x_h", "x_f", "v_h", "v_f", "phi", "x_bs", "f_cable", "f_grf", "i_cmd", "i_act")
 
 
-@njit(cache=True)
+@njit(cache=True, error_model="numpy", fastmath={"contract", "arcp", "nsz"})
 def outputs(b, p, a_h):
     """The true plant quantities at the end of a tick (forces re-evaluated at the final state)."""
     _ah, _af, _abs, _ac2, tau, f_cable, f_grf, f_ks, f_hs, f_sea = forces(b, p)
@@ -47,7 +47,7 @@ def outputs(b, p, a_h):
         b.v_c2 = 0.0
 
 
-@njit(cache=True)
+@njit(cache=True, error_model="numpy", fastmath={"contract", "arcp", "nsz"})
 def tick_rec(b, p):
     """Advance one control tick: n_sub substeps of h with the command held (plant.substep or
     plant.advance_multirate, by sim.integrator / sim.drivetrain_substeps), then outputs and sensors.
@@ -72,7 +72,7 @@ def tick_rec(b, p):
     sense(b, p)
 
 
-@njit(cache=True)
+@njit(cache=True, error_model="numpy", fastmath={"contract", "arcp", "nsz"})
 def record_rec(b, rec, k):
     """Write trace row k (columns TRACE_COLUMNS) from the buffer."""
     rec[k, 0] = b.t
@@ -89,13 +89,13 @@ def record_rec(b, rec, k):
 
 
 # ---------------------------------------------------------------- entry points (one-record arrays)
-@njit(cache=True)
+@njit(cache=True, error_model="numpy", fastmath={"contract", "arcp", "nsz"})
 def tick(ba, pa):
     """One control tick on the buffer / parameter arrays (see tick_rec)."""
     tick_rec(ba[0], pa[0])
 
 
-@njit(cache=True)
+@njit(cache=True, error_model="numpy", fastmath={"contract", "arcp", "nsz"})
 def tick_record(ba, pa, rec, k):
     """tick() and record row k in one call (one dispatch per millisecond in `simulate`)."""
     b = ba[0]
@@ -103,7 +103,7 @@ def tick_record(ba, pa, rec, k):
     record_rec(b, rec, k)
 
 
-@njit(cache=True)
+@njit(cache=True, error_model="numpy", fastmath={"contract", "arcp", "nsz"})
 def run_const(ba, pa, n_ticks, rec):
     """n_ticks ticks under the current command, recording each (tests and benchmarks of the plant alone)."""
     b = ba[0]
@@ -113,14 +113,14 @@ def run_const(ba, pa, n_ticks, rec):
         record_rec(b, rec, k)
 
 
-@njit(cache=True)
+@njit(cache=True, error_model="numpy", fastmath={"contract", "arcp", "nsz"})
 def settle(ba, pa):
     """Outputs and sensors of the present state without advancing (after a reset)."""
     outputs(ba[0], pa[0], 0.0)
     sense(ba[0], pa[0])
 
 
-@njit(cache=True)
+@njit(cache=True, error_model="numpy", fastmath={"contract", "arcp", "nsz"})
 def energy_of(ba, pa):
     """plant.energy of the present state [J]."""
     return energy(ba[0], pa[0])

@@ -1,6 +1,6 @@
 """The equations of motion of the test bed (PHYSICS.md §2), compiled with numba; one definition for every path.
 
-Every function here is `@njit(cache=True)` over the buffer record `b` and the parameter
+Every function here is `@njit(cache=True, error_model="numpy", fastmath={"contract", "arcp", "nsz"})` over the buffer record `b` and the parameter
 record `p` (fields in `sim_backend.layout`). The same functions run un-jitted (`.py_func`, or the whole
 module under NUMBA_DISABLE_JIT=1) as the pure-Python reference path the tests compare with.
 Nothing here allocates: accelerations and forces come back as tuples of floats.
@@ -10,6 +10,11 @@ Two integrators over the same equations (§2.6): `substep`, semi-implicit Euler 
 `advance_multirate`, the shipped default: velocity forces at the synchronised velocity, 20 us
 leg step, drive-train carriage forces every 100 us (see its docstring; tests/test_sim_fast.py
 compares the two).
+
+Compiled with error_model="numpy" (no ZeroDivisionError branch on every division: no divisor
+here can be zero in a valid state) and the fastmath flags contract (FMA), arcp (x/y as
+x*(1/y)) and nsz only: rounding-level changes, still deterministic (bit-identical runs), no
+reassociation and no NaN/Inf assumptions. Together ~10 % of a substep.
 """
 
 from __future__ import annotations
@@ -31,7 +36,7 @@ _EXP_CUT = 40.0
 _C2_FLOOR = 1e-8
 
 
-@njit(cache=True)
+@njit(cache=True, error_model="numpy", fastmath={"contract", "arcp", "nsz"})
 def smooth_sign(x):
     """tanh(x) = sign(x) (1 - e) / (1 + e), e = exp(-2|x|); exactly +-1 where it saturates.
 
@@ -48,7 +53,7 @@ def smooth_sign(x):
     return t if x >= 0.0 else -t
 
 
-@njit(cache=True)
+@njit(cache=True, error_model="numpy", fastmath={"contract", "arcp", "nsz"})
 def stribeck_s(v, sgn, f_s, f_c, f_v, v_s, delta):
     """(3.30) with the sign term sgn = tanh(gain v) given (places on one velocity share it)."""
     r = abs(v) / v_s
@@ -58,19 +63,19 @@ def stribeck_s(v, sgn, f_s, f_c, f_v, v_s, delta):
     return (f_c + (f_s - f_c) * st) * sgn + f_v * v
 
 
-@njit(cache=True)
+@njit(cache=True, error_model="numpy", fastmath={"contract", "arcp", "nsz"})
 def stribeck(v, f_s, f_c, f_v, v_s, delta, gain):
     """Continuous Stribeck friction (3.30): (F_c + (F_s - F_c) exp(-|v/v_s|^delta)) tanh(gain v) + F_v v."""
     return stribeck_s(v, smooth_sign(gain * v), f_s, f_c, f_v, v_s, delta)
 
 
-@njit(cache=True)
+@njit(cache=True, error_model="numpy", fastmath={"contract", "arcp", "nsz"})
 def screw_friction(v, p):
     """Ball-screw friction: Stribeck (3.19) or the backwards brake (3.21) F = tanh(30 v) k_bsv / exp(80 v)."""
     return screw_friction_s(v, smooth_sign(p.tanh_gain * v), p)
 
 
-@njit(cache=True)
+@njit(cache=True, error_model="numpy", fastmath={"contract", "arcp", "nsz"})
 def screw_friction_s(v, sgn, p):
     """screw_friction with the Stribeck sign term sgn = tanh(gain v) given (the brake model has its own)."""
     if p.screw_model == SCREW_STRIBECK:
@@ -81,7 +86,7 @@ def screw_friction_s(v, sgn, p):
     return smooth_sign(p.brake_tanh * v) * p.k_bsv * math.exp(-e)
 
 
-@njit(cache=True)
+@njit(cache=True, error_model="numpy", fastmath={"contract", "arcp", "nsz"})
 def leg_geometry(x_h, x_f, p):
     """Leg length L = x_h - x_f, knee offset c = sqrt(l1^2 - L^2/4) and its square (§1)."""
     l1 = p.l1
@@ -92,7 +97,7 @@ def leg_geometry(x_h, x_f, p):
     return ll, math.sqrt(c2), c2
 
 
-@njit(cache=True)
+@njit(cache=True, error_model="numpy", fastmath={"contract", "arcp", "nsz"})
 def thigh_angle(ll, p):
     """psi = acos(L / (2 l1)) from x_h = x_f + 2 l1 cos(psi) (3.3); phi = 2 (pi/2 - psi) (3.2)."""
     q = ll / (2.0 * p.l1)
@@ -103,7 +108,7 @@ def thigh_angle(ll, p):
     return math.acos(q)
 
 
-@njit(cache=True)
+@njit(cache=True, error_model="numpy", fastmath={"contract", "arcp", "nsz"})
 def g_of_l(ll, c2, p):
     """G(L) = (m3 + m2/2) L^2/(16 c^2) + theta_cm/(2 c^2) and dG/dL (§2.1)."""
     ga = p.g_a
@@ -114,7 +119,7 @@ def g_of_l(ll, c2, p):
     return gg, gp
 
 
-@njit(cache=True)
+@njit(cache=True, error_model="numpy", fastmath={"contract", "arcp", "nsz"})
 def ground_force(x_f, v_f, p):
     """Ground under the foot: cubic (3.27) max(0, a_g p^3 (1 - b_g v)) or linear (3.26) max(0, k_g p - d_g v)."""
     pen = p.h_g - x_f
@@ -127,7 +132,7 @@ def ground_force(x_f, v_f, p):
     return f if f > 0.0 else 0.0
 
 
-@njit(cache=True)
+@njit(cache=True, error_model="numpy", fastmath={"contract", "arcp", "nsz"})
 def stop_forces(x_h, x_f, v_h, v_f, ll, ld, p):
     """One-sided stops (§2.2): hip stop (3.26), knee stop, fold limit, foot upper stop; each pushes, never pulls."""
     f_hs = 0.0
@@ -151,7 +156,7 @@ def stop_forces(x_h, x_f, v_h, v_f, ll, ld, p):
     return f_hs, f_ks, f_fold, f_fs
 
 
-@njit(cache=True)
+@njit(cache=True, error_model="numpy", fastmath={"contract", "arcp", "nsz"})
 def travel_stop_force(x, v, p):
     """Carriage travel stops at 0 and l_bs - carriage_length (§2.4), one-sided springs with damping."""
     if x < 0.0:
@@ -163,7 +168,7 @@ def travel_stop_force(x, v, p):
     return 0.0
 
 
-@njit(cache=True)
+@njit(cache=True, error_model="numpy", fastmath={"contract", "arcp", "nsz"})
 def motor_force(i_act, v_bs, p):
     """F_motor = i k_M i_T i_bs eta (§2.4): eta = eta_T eta_fwd (3.17) while the motor does positive work,
     1/(eta_T eta_back) (3.20) while the load back-drives it.
@@ -174,7 +179,7 @@ def motor_force(i_act, v_bs, p):
     return motor_force_s(i_act, smooth_sign(p.tanh_gain * v_bs), p)
 
 
-@njit(cache=True)
+@njit(cache=True, error_model="numpy", fastmath={"contract", "arcp", "nsz"})
 def motor_force_s(i_act, sgn, p):
     """motor_force with sgn = tanh(gain v_bs) given; tanh is odd, so tanh(gain v sign(F)) = sign(F) sgn."""
     f = i_act * p.k_force
@@ -183,14 +188,14 @@ def motor_force_s(i_act, sgn, p):
     return f * (p.eta_b + (p.eta_f - p.eta_b) * w)
 
 
-@njit(cache=True)
+@njit(cache=True, error_model="numpy", fastmath={"contract", "arcp", "nsz"})
 def carriage_friction(v_bs, sgn, p):
     """Friction on the drive-train carriage: guide Stribeck (3.30) + ball screw (3.19)/(3.21); sgn = tanh(gain v_bs)."""
     return (stribeck_s(v_bs, sgn, p.dt_fs, p.dt_fc, p.dt_fv, p.dt_vs, p.dt_delta)
             + screw_friction_s(v_bs, sgn, p))
 
 
-@njit(cache=True)
+@njit(cache=True, error_model="numpy", fastmath={"contract", "arcp", "nsz"})
 def stribeck_and_slope(v, sgn, f_s, f_c, f_v, v_s, delta, gain):
     """stribeck_s (3.30) and its derivative in v (exact for delta = 1; otherwise without the
     Stribeck-curve term, an estimate good enough for the linearly implicit update)."""
@@ -205,7 +210,7 @@ def stribeck_and_slope(v, sgn, f_s, f_c, f_v, v_s, delta, gain):
     return amp * sgn + f_v * v, d
 
 
-@njit(cache=True)
+@njit(cache=True, error_model="numpy", fastmath={"contract", "arcp", "nsz"})
 def carriage_friction_and_slope(v_bs, sgn, p):
     """carriage_friction and its derivative in v_bs (the brake model's own slope left out: an estimate)."""
     g = p.tanh_gain
@@ -216,7 +221,7 @@ def carriage_friction_and_slope(v_bs, sgn, p):
     return f + screw_friction_s(v_bs, sgn, p), d
 
 
-@njit(cache=True)
+@njit(cache=True, error_model="numpy", fastmath={"contract", "arcp", "nsz"})
 def cable_force(x_end, ll, p):
     """One-sided cable (3.24): s_p = r_p (psi0 - psi), F_cable = k_c max(0, x_end - s_p)."""
     s_p = p.r_p * (p.psi0 - thigh_angle(ll, p))
@@ -224,7 +229,7 @@ def cable_force(x_end, ll, p):
     return p.k_c * st if st > 0.0 else 0.0
 
 
-@njit(cache=True)
+@njit(cache=True, error_model="numpy", fastmath={"contract", "arcp", "nsz"})
 def leg_accel(x_h, x_f, v_h, v_f, ll, c, c2, tau, p):
     """Accelerations of the leg under the knee torque tau: the exact 2-DoF Lagrangian (§2.1).
 
@@ -263,7 +268,7 @@ def leg_accel(x_h, x_f, v_h, v_f, ll, c, c2, tau, p):
     return a_h, a_f, f_grf, f_ks, f_hs
 
 
-@njit(cache=True)
+@njit(cache=True, error_model="numpy", fastmath={"contract", "arcp", "nsz"})
 def forces(b, p):
     """Accelerations of the leg (leg_accel, §2.1) and of the drive-train carriages (§2.4) at the stored state.
 
@@ -306,7 +311,7 @@ def forces(b, p):
     return a_h, a_f, a_bs, a_c2, tau, f_cable, f_grf, f_ks, f_hs, f_sea
 
 
-@njit(cache=True)
+@njit(cache=True, error_model="numpy", fastmath={"contract", "arcp", "nsz"})
 def escon_current(b, p, t):
     """ESCON 50/5 in current mode (§2.5): first-order lag on the set value, clamped by the supply current
     limit and by the voltage the supply can give, |R_M i + k_E omega_M| <= U_supply.
@@ -337,7 +342,7 @@ def escon_current(b, p, t):
     return i
 
 
-@njit(cache=True)
+@njit(cache=True, error_model="numpy", fastmath={"contract", "arcp", "nsz"})
 def substep(b, p, t):
     """One fixed step h: ESCON current, then semi-implicit (symplectic) Euler, v += a h; x += v h (§2.6)."""
     h = p.h
@@ -359,7 +364,7 @@ def substep(b, p, t):
             b.x_c2 = b.x_bs
 
 
-@njit(cache=True)
+@njit(cache=True, error_model="numpy", fastmath={"contract", "arcp", "nsz"})
 def advance_multirate(b, p, t0):
     """The n_sub steps of one tick with the velocity-synchronised, multi-rate scheme (§2.6, PHYSICS.md).
 
@@ -462,7 +467,7 @@ def advance_multirate(b, p, t0):
                 b.x_c2 = b.x_bs
 
 
-@njit(cache=True)
+@njit(cache=True, error_model="numpy", fastmath={"contract", "arcp", "nsz"})
 def energy(b, p):
     """Mechanical energy of the leg and drive-train [J]: kinetic, gravity (height 0 = x = 0) and every
     spring's potential (stops, ground, cable, series spring). The potentials are written out

@@ -36,7 +36,7 @@ def seed_state(seed: int) -> tuple[float, float]:
     return float(z >> 32), float(z & 0xFFFFFFFF)
 
 
-@njit(cache=True)
+@njit(cache=True, error_model="numpy")
 def next_u64(b):
     """splitmix64: advance the state by the golden gamma and mix it."""
     z = (np.uint64(b.rng_hi) << _SH32) | np.uint64(b.rng_lo)
@@ -48,13 +48,13 @@ def next_u64(b):
     return z ^ (z >> _SH31)
 
 
-@njit(cache=True)
+@njit(cache=True, error_model="numpy")
 def uniform(b):
     """Uniform on [0, 1) with 53 random bits."""
     return float(next_u64(b) >> _SH11) * _TWO53
 
 
-@njit(cache=True)
+@njit(cache=True, error_model="numpy")
 def normal(b):
     """Standard normal by Box-Muller; the second value of each pair is kept for the next call."""
     if b.has_spare != 0.0:
@@ -68,13 +68,13 @@ def normal(b):
     return r * math.cos(_TWO_PI * u2)
 
 
-@njit(cache=True)
+@njit(cache=True, error_model="numpy")
 def noisy(b, sigma):
     """sigma x a standard normal; no draw at all when the noise is off."""
     return sigma * normal(b) if sigma != 0.0 else 0.0
 
 
-@njit(cache=True)
+@njit(cache=True, error_model="numpy")
 def adc(u, u_min, u_max, levels):
     """ADC quantization over [u_min, u_max] with `levels` = 2^bits - 1 steps; saturates at the rails."""
     code = math.floor((u - u_min) / (u_max - u_min) * levels + 0.5)
@@ -85,7 +85,7 @@ def adc(u, u_min, u_max, levels):
     return u_min + code * (u_max - u_min) / levels
 
 
-@njit(cache=True)
+@njit(cache=True, error_model="numpy")
 def int16(x):
     """Round to counts and saturate at the int16 range (MPU-6050 output registers)."""
     c = math.floor(x + 0.5)
@@ -96,7 +96,7 @@ def int16(x):
     return c
 
 
-@njit(cache=True)
+@njit(cache=True, error_model="numpy")
 def sense(b, p):
     """Fill the raw sample from the true state of the tick just finished.
 
