@@ -52,18 +52,20 @@ def main(argv: list[str]) -> int:
     warmup_s = time.perf_counter() - t0
 
     n_ticks = int(round(args.duration / dt))
-    tick_us, plant_us = [], []
+    tick_us, plant_us, tick_cpu_us, plant_cpu_us = [], [], [], []
     for r in range(args.runs):
         ctl, _ = _controller(cfg, dt)
-        t = time.perf_counter()
+        t, c = time.perf_counter(), time.process_time()
         tr = simulate(cfg, ctl, args.duration, seed=r)
         tick_us.append((time.perf_counter() - t) / n_ticks * 1e6)
+        tick_cpu_us.append((time.process_time() - c) / n_ticks * 1e6)
         # the same command sequence without the controller: the plant + sensors + glue alone
         cmds = iter(tr.i_cmd[1:].tolist())
         m = SimMachine(cfg, seed=r)
-        t = time.perf_counter()
+        t, c = time.perf_counter(), time.process_time()
         simulate(cfg, lambda s: next(cmds), args.duration, machine=m)
         plant_us.append((time.perf_counter() - t) / n_ticks * 1e6)
+        plant_cpu_us.append((time.process_time() - c) / n_ticks * 1e6)
     n_sub = round(dt / cfg.sim.substep)
     med_tick = statistics.median(tick_us)
     med_plant = statistics.median(plant_us)
@@ -82,8 +84,16 @@ def main(argv: list[str]) -> int:
     print(f"  controller share: {med_tick - med_plant:.2f} us/tick; last run: {take_offs} take-offs, "
           f"max foot clearance {tr.x_f.max() * 1e3:.1f} mm")
     print(f"  realtime factor: {rtf:.1f}x  (plant alone {dt * 1e6 / med_plant:.1f}x)")
+    # CPU time of this process: the same figures without the time other processes took the core
+    # (the wall-clock ones above are the headline; on a shared machine they include waiting)
+    med_tick_cpu = statistics.median(tick_cpu_us)
+    med_plant_cpu = statistics.median(plant_cpu_us)
+    print(f"  CPU time per tick: plant + controller {med_tick_cpu:.2f} us, plant alone {med_plant_cpu:.2f} us; "
+          f"realtime factor by CPU time {dt * 1e6 / med_tick_cpu:.1f}x")
     print(json.dumps({"bench": "sim", "realtime_factor": round(rtf, 2), "warmup_s": round(warmup_s, 3),
                       "substep_us": round(substep_us, 4), "tick_us": round(med_tick, 3),
                       "plant_tick_us": round(med_plant, 3), "controller": ctl_name.split(" ")[0],
-                      "integrator": sim.integrator, "drivetrain_substeps": sim.drivetrain_substeps}))
+                      "integrator": sim.integrator, "drivetrain_substeps": sim.drivetrain_substeps,
+                      "tick_cpu_us": round(med_tick_cpu, 3), "plant_tick_cpu_us": round(med_plant_cpu, 3),
+                      "realtime_factor_cpu": round(dt * 1e6 / med_tick_cpu, 2)}))
     return 0
