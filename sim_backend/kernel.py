@@ -11,15 +11,15 @@ import math
 
 from numba import njit
 
-from sim_backend.layout import DT_IDEAL
-from sim_backend.plant import energy, forces, leg_geometry, substep, thigh_angle
+from sim_backend.layout import DT_IDEAL, SCHEME_EULER
+from sim_backend.plant import advance_multirate, energy, forces, leg_geometry, substep, thigh_angle
 from sim_backend.sensors import sense
 
 # Columns of a recorded trace row (see `record`); simulate.Trace names them.
 TRACE_COLUMNS = ("t", "x_h", "x_f", "v_h", "v_f", "phi", "x_bs", "f_cable", "f_grf", "i_cmd", "i_act")
 
 
-@njit(cache=True)
+@njit(cache=True, error_model="numpy", fastmath={"contract", "arcp", "nsz"})
 def outputs(b, p, a_h):
     """The true plant quantities at the end of a tick (forces re-evaluated at the final state)."""
     _ah, _af, _abs, _ac2, tau, f_cable, f_grf, f_ks, f_hs, f_sea = forces(b, p)
@@ -36,6 +36,8 @@ def outputs(b, p, a_h):
     b.psi_dot = -(b.v_h - b.v_f) / (2.0 * c)
     b.a_h = a_h
     b.ready = 1.0 if (b.enable != 0.0 and p.fault == 0.0) else 0.0
+    # Ready low while enabled = the drive reports a fault (hal STATUS_DEVICE_FAULT)
+    b.status = p.status_fault if (p.fault != 0.0 and b.enable != 0.0) else p.status_ok
     if p.dt_mode == DT_IDEAL:
         # no drive-train: report the cable end where the pulley's take-up puts it
         s_p = p.r_p * (p.psi0 - psi)
@@ -45,27 +47,32 @@ def outputs(b, p, a_h):
         b.v_c2 = 0.0
 
 
-@njit(cache=True)
+@njit(cache=True, error_model="numpy", fastmath={"contract", "arcp", "nsz"})
 def tick_rec(b, p):
-    """Advance one control tick: N_SUB substeps of h with the command held, then outputs and sensors.
+    """Advance one control tick: n_sub substeps of h with the command held (plant.substep or
+    plant.advance_multirate, by sim.integrator / sim.drivetrain_substeps), then outputs and sensors.
 
     Time is seq x dt exactly (no accumulated rounding); the hip acceleration the IMU sees is the
     tick average (v_h(t) - v_h(t - dt)) / dt.
     """
-    n = int(p.n_sub)
-    h = p.h
     dt = p.dt_tick
     t0 = b.t
     v_h0 = b.v_h
-    for k in range(n):
-        substep(b, p, t0 + k * h)
-    b.seq += 1.0
+    if p.scheme == SCHEME_EULER and p.n_dt == 1.0:
+        # the plain single-rate scheme (sim.integrator = euler, sim.drivetrain_substeps = 1)
+        n = int(p.n_sub)
+        h = p.h
+        for k in range(n):
+            substep(b, p, t0 + k * h)
+    else:
+        advance_multirate(b, p, t0)
+    b.seq += 1
     b.t = b.seq * dt
     outputs(b, p, (b.v_h - v_h0) / dt)
     sense(b, p)
 
 
-@njit(cache=True)
+@njit(cache=True, error_model="numpy", fastmath={"contract", "arcp", "nsz"})
 def record_rec(b, rec, k):
     """Write trace row k (columns TRACE_COLUMNS) from the buffer."""
     rec[k, 0] = b.t
@@ -82,13 +89,13 @@ def record_rec(b, rec, k):
 
 
 # ---------------------------------------------------------------- entry points (one-record arrays)
-@njit(cache=True)
+@njit(cache=True, error_model="numpy", fastmath={"contract", "arcp", "nsz"})
 def tick(ba, pa):
     """One control tick on the buffer / parameter arrays (see tick_rec)."""
     tick_rec(ba[0], pa[0])
 
 
-@njit(cache=True)
+@njit(cache=True, error_model="numpy", fastmath={"contract", "arcp", "nsz"})
 def tick_record(ba, pa, rec, k):
     """tick() and record row k in one call (one dispatch per millisecond in `simulate`)."""
     b = ba[0]
@@ -96,7 +103,7 @@ def tick_record(ba, pa, rec, k):
     record_rec(b, rec, k)
 
 
-@njit(cache=True)
+@njit(cache=True, error_model="numpy", fastmath={"contract", "arcp", "nsz"})
 def run_const(ba, pa, n_ticks, rec):
     """n_ticks ticks under the current command, recording each (tests and benchmarks of the plant alone)."""
     b = ba[0]
@@ -106,14 +113,14 @@ def run_const(ba, pa, n_ticks, rec):
         record_rec(b, rec, k)
 
 
-@njit(cache=True)
+@njit(cache=True, error_model="numpy", fastmath={"contract", "arcp", "nsz"})
 def settle(ba, pa):
     """Outputs and sensors of the present state without advancing (after a reset)."""
     outputs(ba[0], pa[0], 0.0)
     sense(ba[0], pa[0])
 
 
-@njit(cache=True)
+@njit(cache=True, error_model="numpy", fastmath={"contract", "arcp", "nsz"})
 def energy_of(ba, pa):
     """plant.energy of the present state [J]."""
     return energy(ba[0], pa[0])

@@ -1,9 +1,20 @@
 """The equations of motion of the test bed (PHYSICS.md §2), compiled with numba; one definition for every path.
 
-Every function here is `@njit(cache=True)` over the buffer record `b` and the parameter
+Every function here is `@njit(cache=True, error_model="numpy", fastmath={"contract", "arcp", "nsz"})` over the buffer record `b` and the parameter
 record `p` (fields in `sim_backend.layout`). The same functions run un-jitted (`.py_func`, or the whole
 module under NUMBA_DISABLE_JIT=1) as the pure-Python reference path the tests compare with.
 Nothing here allocates: accelerations and forces come back as tuples of floats.
+
+Two integrators over the same equations (§2.6): `substep`, semi-implicit Euler at one rate
+(sim.integrator = euler, drivetrain_substeps = 1: the 10 us reference path), and
+`advance_multirate`, the shipped default: velocity forces at the synchronised velocity, 20 us
+leg step, drive-train carriage forces every 100 us (see its docstring; tests/test_sim_fast.py
+compares the two).
+
+Compiled with error_model="numpy" (no ZeroDivisionError branch on every division: no divisor
+here can be zero in a valid state) and the fastmath flags contract (FMA), arcp (x/y as
+x*(1/y)) and nsz only: rounding-level changes, still deterministic (bit-identical runs), no
+reassociation and no NaN/Inf assumptions. Together ~10 % of a substep.
 """
 
 from __future__ import annotations
@@ -13,7 +24,7 @@ import math
 from numba import njit
 
 from sim_backend.jitcache import invalidate_stale_cache
-from sim_backend.layout import DT_FULL, DT_IDEAL, GROUND_CUBIC, LAYOUT_SEA, SCREW_STRIBECK
+from sim_backend.layout import DT_FULL, DT_IDEAL, GROUND_CUBIC, LAYOUT_SEA, SCHEME_SYNC, SCREW_STRIBECK
 
 invalidate_stale_cache()
 
@@ -25,38 +36,57 @@ _EXP_CUT = 40.0
 _C2_FLOOR = 1e-8
 
 
-@njit(cache=True)
+@njit(cache=True, error_model="numpy", fastmath={"contract", "arcp", "nsz"})
 def smooth_sign(x):
-    """tanh(x), exact to the last bit, skipping the libm call where it saturates."""
+    """tanh(x) = sign(x) (1 - e) / (1 + e), e = exp(-2|x|); exactly +-1 where it saturates.
+
+    The identity costs one exp (~8 ns) where libm's tanh costs ~22 ns, and tanh runs up to four
+    times a substep (the friction places and the efficiency switch). Its rounding error is
+    below 2.3e-16 absolute (one ulp of 1.0), against libm's tanh within 3e-16 relative.
+    """
     if x > _TANH_SAT:
         return 1.0
     if x < -_TANH_SAT:
         return -1.0
-    return math.tanh(x)
+    e = math.exp(-2.0 * abs(x))
+    t = (1.0 - e) / (1.0 + e)
+    return t if x >= 0.0 else -t
 
 
-@njit(cache=True)
-def stribeck(v, f_s, f_c, f_v, v_s, delta, gain):
-    """Continuous Stribeck friction (3.30): (F_c + (F_s - F_c) exp(-|v/v_s|^delta)) tanh(gain v) + F_v v."""
+@njit(cache=True, error_model="numpy", fastmath={"contract", "arcp", "nsz"})
+def stribeck_s(v, sgn, f_s, f_c, f_v, v_s, delta):
+    """(3.30) with the sign term sgn = tanh(gain v) given (places on one velocity share it)."""
     r = abs(v) / v_s
     if delta != 1.0:
         r = r**delta
     st = math.exp(-r) if r < _EXP_CUT else 0.0
-    return (f_c + (f_s - f_c) * st) * smooth_sign(gain * v) + f_v * v
+    return (f_c + (f_s - f_c) * st) * sgn + f_v * v
 
 
-@njit(cache=True)
+@njit(cache=True, error_model="numpy", fastmath={"contract", "arcp", "nsz"})
+def stribeck(v, f_s, f_c, f_v, v_s, delta, gain):
+    """Continuous Stribeck friction (3.30): (F_c + (F_s - F_c) exp(-|v/v_s|^delta)) tanh(gain v) + F_v v."""
+    return stribeck_s(v, smooth_sign(gain * v), f_s, f_c, f_v, v_s, delta)
+
+
+@njit(cache=True, error_model="numpy", fastmath={"contract", "arcp", "nsz"})
 def screw_friction(v, p):
     """Ball-screw friction: Stribeck (3.19) or the backwards brake (3.21) F = tanh(30 v) k_bsv / exp(80 v)."""
+    return screw_friction_s(v, smooth_sign(p.tanh_gain * v), p)
+
+
+@njit(cache=True, error_model="numpy", fastmath={"contract", "arcp", "nsz"})
+def screw_friction_s(v, sgn, p):
+    """screw_friction with the Stribeck sign term sgn = tanh(gain v) given (the brake model has its own)."""
     if p.screw_model == SCREW_STRIBECK:
-        return stribeck(v, p.screw_fs, p.screw_fc, p.screw_fv, p.screw_vs, p.screw_delta, p.tanh_gain)
+        return stribeck_s(v, sgn, p.screw_fs, p.screw_fc, p.screw_fv, p.screw_vs, p.screw_delta)
     e = p.brake_exp * v
     if e < -_EXP_CUT:  # numerical guard: the brake is ~1e17 x k_bsv there already
         e = -_EXP_CUT
     return smooth_sign(p.brake_tanh * v) * p.k_bsv * math.exp(-e)
 
 
-@njit(cache=True)
+@njit(cache=True, error_model="numpy", fastmath={"contract", "arcp", "nsz"})
 def leg_geometry(x_h, x_f, p):
     """Leg length L = x_h - x_f, knee offset c = sqrt(l1^2 - L^2/4) and its square (§1)."""
     l1 = p.l1
@@ -67,7 +97,7 @@ def leg_geometry(x_h, x_f, p):
     return ll, math.sqrt(c2), c2
 
 
-@njit(cache=True)
+@njit(cache=True, error_model="numpy", fastmath={"contract", "arcp", "nsz"})
 def thigh_angle(ll, p):
     """psi = acos(L / (2 l1)) from x_h = x_f + 2 l1 cos(psi) (3.3); phi = 2 (pi/2 - psi) (3.2)."""
     q = ll / (2.0 * p.l1)
@@ -78,7 +108,7 @@ def thigh_angle(ll, p):
     return math.acos(q)
 
 
-@njit(cache=True)
+@njit(cache=True, error_model="numpy", fastmath={"contract", "arcp", "nsz"})
 def g_of_l(ll, c2, p):
     """G(L) = (m3 + m2/2) L^2/(16 c^2) + theta_cm/(2 c^2) and dG/dL (§2.1)."""
     ga = p.g_a
@@ -89,7 +119,7 @@ def g_of_l(ll, c2, p):
     return gg, gp
 
 
-@njit(cache=True)
+@njit(cache=True, error_model="numpy", fastmath={"contract", "arcp", "nsz"})
 def ground_force(x_f, v_f, p):
     """Ground under the foot: cubic (3.27) max(0, a_g p^3 (1 - b_g v)) or linear (3.26) max(0, k_g p - d_g v)."""
     pen = p.h_g - x_f
@@ -102,7 +132,7 @@ def ground_force(x_f, v_f, p):
     return f if f > 0.0 else 0.0
 
 
-@njit(cache=True)
+@njit(cache=True, error_model="numpy", fastmath={"contract", "arcp", "nsz"})
 def stop_forces(x_h, x_f, v_h, v_f, ll, ld, p):
     """One-sided stops (§2.2): hip stop (3.26), knee stop, fold limit, foot upper stop; each pushes, never pulls."""
     f_hs = 0.0
@@ -126,7 +156,7 @@ def stop_forces(x_h, x_f, v_h, v_f, ll, ld, p):
     return f_hs, f_ks, f_fold, f_fs
 
 
-@njit(cache=True)
+@njit(cache=True, error_model="numpy", fastmath={"contract", "arcp", "nsz"})
 def travel_stop_force(x, v, p):
     """Carriage travel stops at 0 and l_bs - carriage_length (§2.4), one-sided springs with damping."""
     if x < 0.0:
@@ -138,7 +168,7 @@ def travel_stop_force(x, v, p):
     return 0.0
 
 
-@njit(cache=True)
+@njit(cache=True, error_model="numpy", fastmath={"contract", "arcp", "nsz"})
 def motor_force(i_act, v_bs, p):
     """F_motor = i k_M i_T i_bs eta (§2.4): eta = eta_T eta_fwd (3.17) while the motor does positive work,
     1/(eta_T eta_back) (3.20) while the load back-drives it.
@@ -146,13 +176,52 @@ def motor_force(i_act, v_bs, p):
     The switch is blended by tanh(gain v sign(F)) with the friction's sign gain, so the force is
     continuous through v = 0 (the screw friction is smoothed the same way).
     """
+    return motor_force_s(i_act, smooth_sign(p.tanh_gain * v_bs), p)
+
+
+@njit(cache=True, error_model="numpy", fastmath={"contract", "arcp", "nsz"})
+def motor_force_s(i_act, sgn, p):
+    """motor_force with sgn = tanh(gain v_bs) given; tanh is odd, so tanh(gain v sign(F)) = sign(F) sgn."""
     f = i_act * p.k_force
-    s = v_bs if f >= 0.0 else -v_bs
-    w = 0.5 * (1.0 + smooth_sign(p.tanh_gain * s))
+    s = sgn if f >= 0.0 else -sgn
+    w = 0.5 * (1.0 + s)
     return f * (p.eta_b + (p.eta_f - p.eta_b) * w)
 
 
-@njit(cache=True)
+@njit(cache=True, error_model="numpy", fastmath={"contract", "arcp", "nsz"})
+def carriage_friction(v_bs, sgn, p):
+    """Friction on the drive-train carriage: guide Stribeck (3.30) + ball screw (3.19)/(3.21); sgn = tanh(gain v_bs)."""
+    return (stribeck_s(v_bs, sgn, p.dt_fs, p.dt_fc, p.dt_fv, p.dt_vs, p.dt_delta)
+            + screw_friction_s(v_bs, sgn, p))
+
+
+@njit(cache=True, error_model="numpy", fastmath={"contract", "arcp", "nsz"})
+def stribeck_and_slope(v, sgn, f_s, f_c, f_v, v_s, delta, gain):
+    """stribeck_s (3.30) and its derivative in v (exact for delta = 1; otherwise without the
+    Stribeck-curve term, an estimate good enough for the linearly implicit update)."""
+    r = abs(v) / v_s
+    if delta != 1.0:
+        r = r**delta
+    st = math.exp(-r) if r < _EXP_CUT else 0.0
+    amp = f_c + (f_s - f_c) * st
+    d = amp * gain * (1.0 - sgn * sgn) + f_v
+    if delta == 1.0:
+        d -= (f_s - f_c) * st * abs(sgn) / v_s
+    return amp * sgn + f_v * v, d
+
+
+@njit(cache=True, error_model="numpy", fastmath={"contract", "arcp", "nsz"})
+def carriage_friction_and_slope(v_bs, sgn, p):
+    """carriage_friction and its derivative in v_bs (the brake model's own slope left out: an estimate)."""
+    g = p.tanh_gain
+    f, d = stribeck_and_slope(v_bs, sgn, p.dt_fs, p.dt_fc, p.dt_fv, p.dt_vs, p.dt_delta, g)
+    if p.screw_model == SCREW_STRIBECK:
+        f2, d2 = stribeck_and_slope(v_bs, sgn, p.screw_fs, p.screw_fc, p.screw_fv, p.screw_vs, p.screw_delta, g)
+        return f + f2, d + d2
+    return f + screw_friction_s(v_bs, sgn, p), d
+
+
+@njit(cache=True, error_model="numpy", fastmath={"contract", "arcp", "nsz"})
 def cable_force(x_end, ll, p):
     """One-sided cable (3.24): s_p = r_p (psi0 - psi), F_cable = k_c max(0, x_end - s_p)."""
     s_p = p.r_p * (p.psi0 - thigh_angle(ll, p))
@@ -160,64 +229,27 @@ def cable_force(x_end, ll, p):
     return p.k_c * st if st > 0.0 else 0.0
 
 
-@njit(cache=True)
-def forces(b, p):
-    """Accelerations of the leg (exact 2-DoF Lagrangian, §2.1) and of the drive-train carriages (§2.4).
+@njit(cache=True, error_model="numpy", fastmath={"contract", "arcp", "nsz"})
+def leg_accel(x_h, x_f, v_h, v_f, ll, c, c2, tau, p):
+    """Accelerations of the leg under the knee torque tau: the exact 2-DoF Lagrangian (§2.1).
 
     M [a_h, a_f] = [Q_h - G'(L) L'^2 / 2, Q_f + G'(L) L'^2 / 2] with
     Q_h = -(m1 + m2 + m3/2) g + tau/(2c) - F_ks + F_hs - F_fr,h   (+ fold limit)
     Q_f = -(m4 + m2 + m3/2) g - tau/(2c) + F_ks + F_GRF - F_fs - F_fr,f   (- fold limit)
-    Returns (a_h, a_f, a_bs, a_c2, tau, f_cable, f_grf, f_ks, f_hs, f_sea).
+    (ll, c, c2) = leg_geometry(x_h, x_f). Returns (a_h, a_f, f_grf, f_ks, f_hs).
     """
-    x_h = b.x_h
-    x_f = b.x_f
-    v_h = b.v_h
-    v_f = b.v_f
-    i_act = b.i_act
-    ll, c, c2 = leg_geometry(x_h, x_f, p)
     ld = v_h - v_f
     gg, gp = g_of_l(ll, c2, p)
-
     f_hs, f_ks, f_fold, f_fs = stop_forces(x_h, x_f, v_h, v_f, ll, ld, p)
     clamp = p.foot_clamp != 0.0
     f_grf = 0.0 if clamp else ground_force(x_f, v_f, p)
     fr_h = 0.0
     fr_f = 0.0
-    fr_on = p.fr_on != 0.0
-    gain = p.tanh_gain
-    if fr_on:
+    if p.fr_on != 0.0:
+        gain = p.tanh_gain
         fr_h = stribeck(v_h, p.hip_fs, p.hip_fc, p.hip_fv, p.hip_vs, p.hip_delta, gain)
         if not clamp:
             fr_f = stribeck(v_f, p.foot_fs, p.foot_fc, p.foot_fv, p.foot_vs, p.foot_delta, gain)
-
-    a_bs = 0.0
-    a_c2 = 0.0
-    f_sea = 0.0
-    if p.dt_mode == DT_IDEAL:
-        # (4.7)-(4.8) inverted: the commanded current is a torque on the knee.
-        tau = p.k_ideal * i_act
-        f_cable = tau / (p.r_p * p.eta_c)
-    else:
-        x_bs = b.x_bs
-        v_bs = b.v_bs
-        sea = p.layout == LAYOUT_SEA
-        f_cable = cable_force(b.x_c2 if sea else x_bs, ll, p)
-        tau = p.eta_c * p.r_p * f_cable
-        f_m = motor_force(i_act, v_bs, p)
-        fr_c = 0.0
-        if fr_on:
-            fr_c = stribeck(v_bs, p.dt_fs, p.dt_fc, p.dt_fv, p.dt_vs, p.dt_delta, gain) + screw_friction(v_bs, p)
-        f_c1 = f_m - fr_c - p.d_dt * v_bs + travel_stop_force(x_bs, v_bs, p)
-        if sea:
-            v_c2 = b.v_c2
-            f_sea = p.k_sea * (x_bs - b.x_c2)
-            a_bs = (f_c1 - f_sea) / p.m_dt
-            fr_2 = stribeck(v_c2, p.dt_fs, p.dt_fc, p.dt_fv, p.dt_vs, p.dt_delta, gain) if fr_on else 0.0
-            a_c2 = (f_sea - f_cable - fr_2) / p.m_sea
-        else:
-            a_bs = (f_c1 - f_cable) / p.m_dt
-            a_c2 = a_bs
-
     f_knee = tau / (2.0 * c)  # generalized force of the cable on L (the reaction goes into the frame)
     centr = 0.5 * gp * ld * ld
     q_h = -p.w_h + f_knee - f_ks + f_hs + f_fold - fr_h - centr
@@ -233,10 +265,53 @@ def forces(b, p):
         det = m11 * m22 - m12 * m12
         a_h = (m22 * q_h - m12 * q_f) / det
         a_f = (m11 * q_f - m12 * q_h) / det
+    return a_h, a_f, f_grf, f_ks, f_hs
+
+
+@njit(cache=True, error_model="numpy", fastmath={"contract", "arcp", "nsz"})
+def forces(b, p):
+    """Accelerations of the leg (leg_accel, §2.1) and of the drive-train carriages (§2.4) at the stored state.
+
+    Carriage 1: m_dt a_bs = F_motor - F_fr - d_dt v_bs + F_travel - F_cable (or - F_sea in the
+    series-elastic layout, whose second carriage has m_sea a_c2 = F_sea - F_cable - F_fr,2).
+    Returns (a_h, a_f, a_bs, a_c2, tau, f_cable, f_grf, f_ks, f_hs, f_sea).
+    """
+    x_h = b.x_h
+    x_f = b.x_f
+    i_act = b.i_act
+    ll, c, c2 = leg_geometry(x_h, x_f, p)
+    fr_on = p.fr_on != 0.0
+    a_bs = 0.0
+    a_c2 = 0.0
+    f_sea = 0.0
+    if p.dt_mode == DT_IDEAL:
+        # (4.7)-(4.8) inverted: the commanded current is a torque on the knee.
+        tau = p.k_ideal * i_act
+        f_cable = tau / (p.r_p * p.eta_c)
+    else:
+        x_bs = b.x_bs
+        v_bs = b.v_bs
+        sea = p.layout == LAYOUT_SEA
+        f_cable = cable_force(b.x_c2 if sea else x_bs, ll, p)
+        tau = p.eta_c * p.r_p * f_cable
+        sgn = smooth_sign(p.tanh_gain * v_bs)
+        f_m = motor_force_s(i_act, sgn, p)
+        fr_c = carriage_friction(v_bs, sgn, p) if fr_on else 0.0
+        f_c1 = f_m - fr_c - p.d_dt * v_bs + travel_stop_force(x_bs, v_bs, p)
+        if sea:
+            v_c2 = b.v_c2
+            f_sea = p.k_sea * (x_bs - b.x_c2)
+            a_bs = (f_c1 - f_sea) / p.m_dt
+            fr_2 = stribeck(v_c2, p.dt_fs, p.dt_fc, p.dt_fv, p.dt_vs, p.dt_delta, p.tanh_gain) if fr_on else 0.0
+            a_c2 = (f_sea - f_cable - fr_2) / p.m_sea
+        else:
+            a_bs = (f_c1 - f_cable) / p.m_dt
+            a_c2 = a_bs
+    a_h, a_f, f_grf, f_ks, f_hs = leg_accel(x_h, x_f, b.v_h, b.v_f, ll, c, c2, tau, p)
     return a_h, a_f, a_bs, a_c2, tau, f_cable, f_grf, f_ks, f_hs, f_sea
 
 
-@njit(cache=True)
+@njit(cache=True, error_model="numpy", fastmath={"contract", "arcp", "nsz"})
 def escon_current(b, p, t):
     """ESCON 50/5 in current mode (§2.5): first-order lag on the set value, clamped by the supply current
     limit and by the voltage the supply can give, |R_M i + k_E omega_M| <= U_supply.
@@ -267,7 +342,7 @@ def escon_current(b, p, t):
     return i
 
 
-@njit(cache=True)
+@njit(cache=True, error_model="numpy", fastmath={"contract", "arcp", "nsz"})
 def substep(b, p, t):
     """One fixed step h: ESCON current, then semi-implicit (symplectic) Euler, v += a h; x += v h (§2.6)."""
     h = p.h
@@ -289,7 +364,110 @@ def substep(b, p, t):
             b.x_c2 = b.x_bs
 
 
-@njit(cache=True)
+@njit(cache=True, error_model="numpy", fastmath={"contract", "arcp", "nsz"})
+def advance_multirate(b, p, t0):
+    """The n_sub steps of one tick with the velocity-synchronised, multi-rate scheme (§2.6, PHYSICS.md).
+
+    Same equations as `substep` (semi-implicit Euler: v += a h; x += v h), integrated
+    differently in two ways:
+
+    - scheme = sync: velocity-dependent forces (friction, dampers, the centripetal term
+      G'(L) L'^2 / 2) are evaluated at the velocity synchronised with the positions,
+      v + (h/2) a_prev, instead of at the stored leapfrog velocity half a step behind (a_prev
+      is the previous step's acceleration). That makes the step second order in those terms:
+      the energy error at h = 20 us is ~20x below that of the plain scheme at 10 us.
+    - Multi-rate (r-RESPA) for the drive-train carriage (M_dt ~ 115 kg): its own forces
+      (guide and screw friction, motor damping, travel stops, the efficiency switch's velocity
+      dependence), whose exp/tanh cost most of a step, are evaluated once per drive-train step
+      H = n_dt h and given as one kick of H F at its start; the forces that couple it to the
+      fast parts (motor force with the ESCON current, cable or series spring) act every leg
+      step, as in the single-rate scheme. The kick is linearly implicit in the carriage's
+      velocity, (m - theta H D) dv = H F with D = dF/dv (theta = 1/2 with sync: trapezoidal,
+      A-stable, second order; 0 with euler), so the steep tanh(800 v) friction stays
+      accurate at H. The ESCON lag and the series-elastic layout's second carriage stay at
+      the leg rate. With n_dt = 1 and scheme = euler this is `substep`'s scheme exactly.
+    """
+    n = int(p.n_sub)
+    n_dt = int(p.n_dt)
+    h = p.h
+    sync = p.scheme == SCHEME_SYNC
+    hh = 0.5 * h if sync else 0.0
+    theta = 0.5 if sync else 0.0
+    big_h = h * n_dt
+    full = p.dt_mode == DT_FULL
+    sea = p.layout == LAYOUT_SEA
+    clamp = p.foot_clamp != 0.0
+    fr_on = p.fr_on != 0.0
+    eff_pos = 0.0
+    eff_neg = 0.0
+    m_dt = p.m_dt
+    left = 0  # leg steps left in the current drive-train step (a counter: no modulo per step)
+    for j in range(n):
+        if full and left == 0:
+            left = n_dt
+            # drive-train step: the carriage's own forces at its synchronised velocity, one kick
+            v_bs = b.v_bs + hh * b.a_bs_prev
+            x_bs = b.x_bs
+            sgn = smooth_sign(p.tanh_gain * v_bs)
+            fr_c = 0.0
+            d_slow = -p.d_dt  # dF/dv of the carriage's own forces
+            if fr_on:
+                fr_c, d_fr = carriage_friction_and_slope(v_bs, sgn, p)
+                d_slow -= d_fr
+            f_stop = travel_stop_force(x_bs, v_bs, p)
+            if f_stop != 0.0:
+                d_slow -= p.d_stop
+            f_slow = -fr_c - p.d_dt * v_bs + f_stop
+            # motor efficiency for either sign of the motor force (motor_force_s) and its slope in v
+            eff_pos = p.eta_b + (p.eta_f - p.eta_b) * (0.5 * (1.0 + sgn))
+            eff_neg = p.eta_b + (p.eta_f - p.eta_b) * (0.5 * (1.0 - sgn))
+            eff_slope = (p.eta_f - p.eta_b) * 0.5 * p.tanh_gain * (1.0 - sgn * sgn)
+            d_f = d_slow + eff_slope * abs(b.i_act * p.k_force)
+            b.v_bs += big_h * f_slow / (m_dt - theta * big_h * d_f)
+        left -= 1
+        b.i_act = escon_current(b, p, t0 + j * h)
+        x_h = b.x_h
+        x_f = b.x_f
+        ll, c, c2 = leg_geometry(x_h, x_f, p)
+        if full:
+            f_cable = cable_force(b.x_c2 if sea else b.x_bs, ll, p)
+            tau = p.eta_c * p.r_p * f_cable
+            f = b.i_act * p.k_force
+            f_m = f * (eff_pos if f >= 0.0 else eff_neg)
+            if sea:
+                f_sea = p.k_sea * (b.x_bs - b.x_c2)
+                a_bs = (f_m - f_sea) / m_dt
+                v_c2 = b.v_c2 + hh * b.a_c2_prev
+                fr_2 = stribeck(v_c2, p.dt_fs, p.dt_fc, p.dt_fv, p.dt_vs, p.dt_delta, p.tanh_gain) if fr_on else 0.0
+                a_c2 = (f_sea - f_cable - fr_2) / p.m_sea
+                b.a_c2_prev = a_c2
+            else:
+                a_bs = (f_m - f_cable) / m_dt
+            b.a_bs_prev = a_bs
+        else:
+            tau = p.k_ideal * b.i_act
+        v_h = b.v_h + hh * b.a_h_prev
+        v_f = b.v_f + hh * b.a_f_prev
+        a_h, a_f, _fg, _fk, _fh = leg_accel(x_h, x_f, v_h, v_f, ll, c, c2, tau, p)
+        b.a_h_prev = a_h
+        b.a_f_prev = a_f
+        b.v_h += a_h * h
+        b.x_h += b.v_h * h
+        if not clamp:
+            b.v_f += a_f * h
+            b.x_f += b.v_f * h
+        if full:
+            if sea:
+                b.v_c2 += b.a_c2_prev * h
+                b.x_c2 += b.v_c2 * h
+            b.v_bs += b.a_bs_prev * h
+            b.x_bs += b.v_bs * h
+            if not sea:
+                b.v_c2 = b.v_bs
+                b.x_c2 = b.x_bs
+
+
+@njit(cache=True, error_model="numpy", fastmath={"contract", "arcp", "nsz"})
 def energy(b, p):
     """Mechanical energy of the leg and drive-train [J]: kinetic, gravity (height 0 = x = 0) and every
     spring's potential (stops, ground, cable, series spring). The potentials are written out
