@@ -25,7 +25,7 @@ import msgspec
 
 from control.calibration import MovingAverage, m_per_count
 from control.controller import FALL, PUSH, ForcePid, Schedule, ThermalBudget
-from control.estimator import LegEstimator, accel_scale, gyro_scale, lowpass_alpha
+from control.estimator import INT16_MAX, INT16_MIN, LegEstimator, accel_scale, gyro_scale, lowpass_alpha
 from control.params import Calibration, Controller, DriveTrain, Estimator, Safety, TestBed
 from control.safety import (  # re-exported: the fault codes belong to the core's contract
     FAULT_CABLE_FORCE, FAULT_COMMAND, FAULT_CURRENT, FAULT_ESTIMATE, FAULT_LINK, FAULT_NAMES, FAULT_NAN, FAULT_NONE,
@@ -256,7 +256,16 @@ class ControlCore:
 
     # ----------------------------------------------------------------- the tick
     def tick(self, s) -> TickOutput:
-        """One loop period: calibrate, estimate, check, control; returns the (reused) TickOutput."""
+        """One loop period: calibrate, estimate, check, control; returns the (reused) TickOutput.
+
+        The helper objects' per-tick methods are fused in here for speed (one Python call per
+        tick instead of eight): `SafetyMonitor.check_sample/check_state`, `MovingAverage.push`,
+        `LegEstimator.update`, `Schedule.step`, `ForcePid.step`, `ThermalBudget.step`. Each
+        fused block does the same float operations in the same order on the same state slots,
+        so the result is bit-identical (tests/test_control_tick_regression.py runs both).
+        Anything unusual — a fault, a repeated or first sample, an uninitialised attitude —
+        takes the helper's own method, which stays the reference.
+        """
         if self._pending is not None:
             ctl, self._pending = self._pending, None
             self._configure(ctl)
@@ -266,17 +275,46 @@ class ControlCore:
         new = seq != self.seq_prev and seq >= 0
         self.seq_prev = seq
         o.seq = seq
-        o.t_dev = s.t_dev
+        o.t_dev = t_dev = s.t_dev
         active = self.active
+        u_pot = s.u_pot
+        u_lc = s.u_lc_dt
+        u_grf = s.u_lc_grf
+        u_im = s.u_imon
+        u_c2 = s.u_pot_c2
+        acc_x = s.acc_x
+        acc_y = s.acc_y
+        acc_z = s.acc_z
+        gyr_z = s.gyr_z
+        enc = s.enc_m
 
-        # --- safety on the raw sample (status, freshness, NaN, ADC ranges)
+        # --- safety on the raw sample: the common case (fresh, finite, in range) here, the rest by the monitor.
+        # IMU counts within int16 and encoder counts within ±2^30 are finite; comparing them with int
+        # bounds is several times cheaper than with ±1e300 (anything else takes the monitor's own check).
         mon = self.monitor
-        code = mon.check_sample(s, active)
+        last = mon.last_seq
+        # (two short conditions rather than one long one: CPython 3.11 only specialises a comparison
+        # whose jump is short)
+        if s.status or last < 0 or not 0 < seq - last <= mon.max_seq_gap or not -1e300 < t_dev < 1e300 \
+                or not 0.0 < t_dev - mon.last_t <= mon.max_age:
+            code = mon.check_sample(s, active)  # link fault, first, repeated or out-of-order sample
+        elif (-1e300 < u_pot < 1e300 and -1e300 < u_lc < 1e300 and -1e300 < u_grf < 1e300
+                and -1e300 < u_im < 1e300 and -1e300 < u_c2 < 1e300
+                and -32768 <= acc_x <= 32767 and -32768 <= acc_y <= 32767 and -32768 <= acc_z <= 32767
+                and -32768 <= gyr_z <= 32767 and -(2**30) < enc < 2**30
+                and mon.pot_lo <= u_pot <= mon.pot_hi and mon.im_lo <= u_im <= mon.im_hi
+                and (not mon.check_c2 or mon.c2_lo <= u_c2 <= mon.c2_hi)):
+            mon.repeats = 0
+            mon.last_seq = seq
+            mon.last_t = t_dev
+            code = FAULT_NONE
+        else:
+            code = mon.check_sample(s, active)  # names the bad value
 
         # --- calibration (3.1, 3.4, 3.7, 3.8)
-        x_f = (s.u_pot - self.pot_zero) * self.pot_mpv - self.x_f_off
+        x_f = (u_pot - self.pot_zero) * self.pot_mpv - self.x_f_off
         o.x_f = x_f
-        x_bs = s.enc_m * self.m_per_count - self.x_bs_off
+        x_bs = enc * self.m_per_count - self.x_bs_off
         o.x_bs = x_bs
         if new:
             xp = self.x_bs_prev
@@ -284,36 +322,136 @@ class ControlCore:
                 o.v_bs += self.alpha_v * ((x_bs - xp) / dt - o.v_bs)
             self.x_bs_prev = x_bs
         if self.sea:
-            x_c2 = (s.u_pot_c2 - self.c2_zero) * self.c2_mpv - self.x_c2_off
+            x_c2 = (u_c2 - self.c2_zero) * self.c2_mpv - self.x_c2_off
             o.x_c2 = x_c2
-            o.f_dt = self.k_sea * (x_bs - x_c2 - self.l_sea0)  # (4.20, 4.21)
+            o.f_dt = f_dt = self.k_sea * (x_bs - x_c2 - self.l_sea0)  # (4.20, 4.21)
         else:
-            f_raw = self.lc_gain * s.u_lc_dt - self.lc_pre - self.f_dt_off
-            o.f_dt = self.ma_dt.push(f_raw) if new else self.ma_dt.mean
+            f_raw = self.lc_gain * u_lc - self.lc_pre - self.f_dt_off
+            ma = self.ma_dt
             if not (-1e300 < f_raw < 1e300):
-                o.f_dt = f_raw  # show the bad value instead of the stale mean
-        o.f_grf = self.grf_gain * s.u_lc_grf - self.f_grf_off
-        o.i_meas = i_meas = (s.u_imon - self.im_off) * self.im_apv
+                f_dt = f_raw  # show the bad value instead of the stale mean (MovingAverage.push drops it)
+            elif new:  # (3.7): MovingAverage.push
+                idx = ma.idx
+                buf = ma.buf
+                ma.total += f_raw - buf[idx]
+                buf[idx] = f_raw
+                idx += 1
+                if idx == ma.window:
+                    idx = 0
+                    ma.total = math.fsum(buf)  # once per window: no drift
+                ma.idx = idx
+                count = ma.count
+                if count < ma.window:
+                    ma.count = count = count + 1
+                ma.mean = f_dt = ma.total / count
+            else:
+                f_dt = ma.mean
+            o.f_dt = f_dt
+        o.f_grf = self.grf_gain * u_grf - self.f_grf_off
+        o.i_meas = i_meas = (u_im - self.im_off) * self.im_apv
 
-        # --- estimation
+        # --- estimation: LegEstimator.update on an initialised attitude and a clean sample
         est = self.est
-        if new:
-            est.update(s.acc_x, s.acc_y, s.acc_z, s.gyr_z, x_f)
-        o.psi = est.psi
-        o.psi_dot = est.psi_dot
-        o.phi = est.phi
-        o.x_h = x_h = est.x_h
-        o.l = length = est.l
-        o.l_dot = est.l_dot
-        o.v_f = est.v_f
-        o.on_ground = est.on_ground
-        o.at_knee_stop = est.at_knee_stop
-        o.est_valid = valid = est.valid
-        o.imu_spike = est.spike
+        if not new or code or not est.initialized:
+            if new:
+                est.update(acc_x, acc_y, acc_z, gyr_z, x_f)
+            valid = None  # outputs copied below
+        else:
+            a_s = est.a_scale
+            fx = acc_x * a_s
+            fy = acc_y * a_s
+            fz = acc_z * a_s
+            w = gyr_z * est.w_scale - est.gyro_bias
+            if not (-1e300 < w < 1e300 and -1e300 < x_f < 1e300):
+                est.update(acc_x, acc_y, acc_z, gyr_z, x_f)  # refuses the sample (fx, fy, fz are finite here)
+                valid = False
+            else:
+                # gyro spike rejection: jump from the last good rate, or a saturated reading
+                jump = w - est.w_good
+                spike = False
+                if (gyr_z >= INT16_MAX or gyr_z <= INT16_MIN or jump > est.spike_jump or jump < -est.spike_jump) \
+                        and est.rejects < est.spike_max:
+                    spike = True
+                    est.rejects += 1
+                    w = est.w_good
+                else:
+                    est.rejects = 0
+                    est.w_good = w
+                # accelerometer: spike detection and gating
+                a2 = fx * fx + fy * fy + fz * fz
+                if a2 > est.accel_spike2 or acc_x >= INT16_MAX or acc_x <= INT16_MIN \
+                        or acc_y >= INT16_MAX or acc_y <= INT16_MIN:
+                    spike = True
+                if spike:
+                    est.spikes += 1
+                    est.hold = hold = est.spike_hold
+                else:
+                    hold = est.hold
+                a_dev = math.sqrt(a2) - 1.0
+                gate = est.gate
+                use_acc = hold == 0 and -gate < a_dev < gate
+                if hold:
+                    est.hold = hold - 1
+                # complementary filter
+                psi = est.psi + w * est.dt
+                if use_acc:
+                    e = math.atan2(fy, fx) - psi
+                    psi += est.alpha_fusion * e
+                    est.gyro_bias -= est.bias_step * e  # integral term: a persistent error is gyro bias
+                est.psi = psi
+                est.psi_dot = w
+                est.accel_used = use_acc
+                est.spike = spike
+                # kinematics (3.2), (3.3), L_dot
+                two_l1 = est.two_l1
+                length = two_l1 * math.cos(psi)
+                est.l = length
+                est.phi = phi = math.pi - 2.0 * psi
+                est.x_h = x_h = x_f + length
+                est.l_dot = l_dot = -two_l1 * math.sin(psi) * w
+                # foot velocity: filtered difference
+                xp = est.x_f_prev
+                v_f = est.v_f
+                if xp == xp:
+                    est.v_f = v_f = v_f + est.alpha_v * ((x_f - xp) / est.dt - v_f)
+                est.x_f_prev = x_f
+                est.on_ground = on_ground = x_f < est.contact_height
+                est.at_knee_stop = at_stop = length >= est.knee_limit
+                valid = -4.0 < psi < 4.0  # a diverged angle is not an estimate
+                if not valid:
+                    est.initialized = False
+                est.valid = valid
+                o.psi = psi
+                o.psi_dot = w
+                o.phi = phi
+                o.x_h = x_h
+                o.l = length
+                o.l_dot = l_dot
+                o.v_f = v_f
+                o.on_ground = on_ground
+                o.at_knee_stop = at_stop
+                o.est_valid = valid
+                o.imu_spike = spike
+        if valid is not True:
+            o.psi = est.psi
+            o.psi_dot = est.psi_dot
+            o.phi = phi = est.phi
+            o.x_h = x_h = est.x_h
+            o.l = length = est.l
+            o.l_dot = l_dot = est.l_dot
+            o.v_f = est.v_f
+            o.on_ground = est.on_ground
+            o.at_knee_stop = est.at_knee_stop
+            o.est_valid = valid = est.valid
+            o.imu_spike = est.spike
 
-        # --- safety on the state
+        # --- safety on the state: all in range here, the monitor names the first one that is not
         if code == FAULT_NONE:
-            code = mon.check_state(o)
+            p = self.safety_p
+            if not (p.x_f_min <= x_f <= p.x_f_max and -p.f_cable_max <= f_dt <= p.f_cable_max
+                    and -p.i_meas_max <= i_meas <= p.i_meas_max and p.x_bs_min <= x_bs <= p.x_bs_max
+                    and (not valid or (p.x_h_min <= x_h <= p.x_h_max and p.phi_min <= phi <= p.phi_max))):
+                code = mon.check_state(o)
             if code == FAULT_NONE and active and not valid:
                 code = FAULT_ESTIMATE
                 mon.reason = "no valid thigh-angle estimate while running"
@@ -323,15 +461,58 @@ class ControlCore:
 
         # --- control
         sched = self.schedule
+        th = self.thermal
+        lim = th.limit
         if active:
-            lim = self.thermal.limit
-            phase = sched.step(x_h, length, est.l_dot, dt)
-            k_v = sched.k_v
+            # Schedule.step (4.1)
+            sched.stalled = stalled = False
+            if sched.schmitt:
+                phase = sched.phase
+                t = sched.t_phase + dt
+                if phase == PUSH:
+                    if x_h >= sched.x_plus:
+                        phase = FALL
+                        t = 0.0
+                    elif t >= sched.timeout:
+                        phase = FALL
+                        t = 0.0
+                        sched.stall_count += 1
+                        sched.stalled = stalled = True
+                        sched.rest_left = sched.rest
+                else:
+                    rest = sched.rest_left
+                    if rest > 0.0:
+                        rest -= dt
+                        sched.rest_left = rest = rest if rest > 0.0 else 0.0
+                    if x_h <= sched.x_minus and rest <= 0.0:
+                        phase = PUSH
+                        t = 0.0
+                sched.phase = phase
+                sched.t_phase = t
+            else:
+                phase = PUSH
+                sched.t_phase += dt
+            if sched.constant:
+                sched.k_v = k_v = sched.k_const
+                sched.delta_k = dk = 0.0
+                sched.i_comp = i_comp = 0.0
+            elif phase == PUSH:
+                dk = 0.0
+                if sched.use_dk and l_dot > 0.0:  # energy injection on the upward stroke only (4.11)
+                    x = length - sched.x0
+                    if x > 0.0:
+                        dk = sched.dk_gain * x
+                sched.delta_k = dk
+                sched.k_v = k_v = sched.k0 + dk
+                sched.i_comp = i_comp = sched.i_plus
+            else:
+                sched.delta_k = dk = 0.0
+                sched.k_v = k_v = sched.k0 if sched.fall_k0 else 0.0
+                sched.i_comp = i_comp = sched.i_minus
             # (4.6): cos(phi/2) = sin(psi)
-            tau = self.two_l1 * math.cos(0.5 * o.phi) * (
+            tau = self.two_l1 * math.cos(0.5 * phi) * (
                 (k_v * (self.l0 - length) - self.m_g) * self.m_u_over_m + self.w_g)
             f_des = tau * self.inv_rp_eta  # (4.7)
-            f_dt = o.f_dt
             i_ff = 0.0
             i_pid = 0.0
             if self.sea_mode:
@@ -342,14 +523,45 @@ class ControlCore:
                 if self.ff_on:
                     i_ff = f_des * self.a_per_n  # (4.8)
                 if self.pid_on:
+                    pid = self.pid
                     if phase == PUSH:
-                        i_pid = self.pid.step(f_des - f_dt, dt)  # (4.15)
-                    else:
-                        self.pid.reset()  # off in FALL: the knee-stop impact would wind it up
+                        # ForcePid.step (4.15) on F_err = F_des - F_dt
+                        f_err = f_des - f_dt
+                        if pid.fresh:
+                            pid.fresh = False
+                            d = 0.0
+                        else:
+                            d = pid.d_f
+                            d = d + pid.beta * ((f_err - pid.e_prev) / dt - d)
+                        pid.d_f = d
+                        pid.e_prev = f_err
+                        integ0 = pid.integ
+                        integ = integ0 + f_err * dt
+                        a = pid.a_per_n
+                        k_p = pid.k_p
+                        k_i = pid.k_i
+                        k_d = pid.k_d
+                        i_pid = a * (k_p * f_err + k_i * integ + k_d * d)
+                        pid_lim = pid.limit
+                        if i_pid > pid_lim:
+                            if f_err > 0.0:
+                                integ = integ0  # hold: would wind further up
+                                i_pid = a * (k_p * f_err + k_i * integ + k_d * d)
+                            if i_pid > pid_lim:
+                                i_pid = pid_lim
+                        elif i_pid < -pid_lim:
+                            if f_err < 0.0:
+                                integ = integ0
+                                i_pid = a * (k_p * f_err + k_i * integ + k_d * d)
+                            if i_pid < -pid_lim:
+                                i_pid = -pid_lim
+                        pid.integ = integ
+                        pid.i_out = i_pid
+                    elif not pid.fresh:
+                        pid.reset()  # off in FALL: the knee-stop impact would wind it up
             if phase == PUSH:  # (4.12), c_switch = 1 while the force is tracked
                 e = f_des - f_dt
                 o.f_err_int += (e if e >= 0.0 else -e) * dt
-            i_comp = sched.i_comp
             i = i_ff + i_comp + i_pid
             if i > lim:
                 i = lim
@@ -360,33 +572,46 @@ class ControlCore:
                 i = 0.0
             o.phase = phase
             o.k_v = k_v
-            o.delta_k = sched.delta_k
+            o.delta_k = dk
             o.tau = tau
             o.f_des = f_des
             o.i_ff = i_ff
             o.i_comp = i_comp
             o.i_pid = i_pid
             o.stall_count = sched.stall_count
-            if sched.stalled and self.stall_limit and sched.stall_count >= self.stall_limit:
+            if stalled and self.stall_limit and sched.stall_count >= self.stall_limit:
                 self._latch(FAULT_STALL_LIMIT, f"{sched.stall_count} stalls (limit {self.stall_limit})")
                 i = 0.0
         else:
-            lim = self.thermal.limit
             i = 0.0
             o.k_v = o.delta_k = o.tau = o.f_des = o.i_ff = o.i_comp = o.i_pid = 0.0
         o.i_cmd = i
         o.t_phase = sched.t_phase
         o.active = self.active
 
-        # --- thermal budget: the larger of commanded and measured current
+        # --- thermal budget (ThermalBudget.step): the larger of commanded and measured current
         i2 = i * i
         im2 = i_meas * i_meas
         if im2 > i2 and im2 < 1e300:
             i2 = im2
-        th = self.thermal
-        th.step(i2, dt)
+        used = th.used + (i2 - th.i_cont2) * dt
+        cap = th.cap
+        if used < 0.0:
+            used = 0.0
+        elif used > cap:
+            used = cap
+        th.used = used
+        frac = used / cap
+        if frac > 1.0:
+            frac = 1.0
+        th.fraction = frac
+        lim_next = th.lim_cold
+        ds = th.ds
+        if frac > ds:
+            lim_next -= (lim_next - th.i_cont) * (frac - ds) / (1.0 - ds)
+        th.limit = lim_next
         o.i_limit = lim  # the limit that applied to this tick's command
-        o.i2t = th.fraction
+        o.i2t = frac
         o.fault = self.fault
         o.fault_reason = self.fault_reason
         return o
