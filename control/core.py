@@ -25,7 +25,7 @@ import msgspec
 
 from control.calibration import MovingAverage, m_per_count
 from control.controller import FALL, PUSH, ForcePid, Schedule, ThermalBudget
-from control.estimator import INT16_MAX, INT16_MIN, LegEstimator, accel_scale, gyro_scale, lowpass_alpha
+from control.estimator import LegEstimator, accel_scale, gyro_scale, lowpass_alpha
 from control.params import Calibration, Controller, DriveTrain, Estimator, Safety, TestBed
 from control.safety import (  # re-exported: the fault codes belong to the core's contract
     FAULT_CABLE_FORCE, FAULT_COMMAND, FAULT_CURRENT, FAULT_ESTIMATE, FAULT_LINK, FAULT_NAMES, FAULT_NAN, FAULT_NONE,
@@ -116,6 +116,9 @@ class ControlCore:
         # controller constants
         "mode", "sea_mode", "ff_on", "pid_on", "l0", "m_g", "m_u_over_m", "w_g", "two_l1", "inv_rp_eta", "a_per_n", "i_max",
         "sea_kp", "sea_kd", "stall_limit",
+        # the fused tick's own copies of fixed limits (set once in __init__, see _fast_limits)
+        "u_pot_lo", "u_pot_hi", "u_im_lo", "u_im_hi", "u_c2_lo", "u_c2_hi", "neg_spike_jump", "neg_two_l1_est",
+        "f_cable_max", "neg_f_cable_max", "i_meas_max", "neg_i_meas_max",
         # run state
         "active", "fault", "fault_reason", "seq_prev",
     )
@@ -161,6 +164,32 @@ class ControlCore:
         self.fault_reason = ""
         self.seq_prev = -1
         self.out.i_limit = self.thermal.limit
+        self._fast_limits()
+
+    def _fast_limits(self) -> None:
+        """Bounds for the tick's fast sample check, and negated limits (so the tick does not negate each time).
+
+        A voltage inside its ADC range is also finite when the range itself lies inside ±1e300,
+        so the fast check needs no separate finiteness test for it; a range that does not (only
+        possible for a struct built by hand) gets NaN bounds, which send every sample to the
+        monitor's full check. Without the SEA pot the second-carriage voltage only has to be
+        finite: for a float, nextafter(-1e300, 0) <= u is exactly -1e300 < u.
+        """
+        mon, est, p = self.monitor, self.est, self.safety_p
+
+        def inside(lo: float, hi: float) -> tuple[float, float]:
+            return (lo, hi) if -1e300 < lo and hi < 1e300 else (math.nan, math.nan)
+
+        self.u_pot_lo, self.u_pot_hi = inside(mon.pot_lo, mon.pot_hi)
+        self.u_im_lo, self.u_im_hi = inside(mon.im_lo, mon.im_hi)
+        if mon.check_c2:
+            self.u_c2_lo, self.u_c2_hi = inside(mon.c2_lo, mon.c2_hi)
+        else:
+            self.u_c2_lo, self.u_c2_hi = math.nextafter(-1e300, 0.0), math.nextafter(1e300, 0.0)
+        self.neg_spike_jump = -est.spike_jump
+        self.neg_two_l1_est = -est.two_l1
+        self.f_cable_max, self.neg_f_cable_max = p.f_cable_max, -p.f_cable_max
+        self.i_meas_max, self.neg_i_meas_max = p.i_meas_max, -p.i_meas_max
 
     # ----------------------------------------------------------------- parameters
     def _configure(self, ctl: Controller) -> None:
@@ -263,8 +292,11 @@ class ControlCore:
         `LegEstimator.update`, `Schedule.step`, `ForcePid.step`, `ThermalBudget.step`. Each
         fused block does the same float operations in the same order on the same state slots,
         so the result is bit-identical (tests/test_control_tick_regression.py runs both).
-        Anything unusual — a fault, a repeated or first sample, an uninitialised attitude —
-        takes the helper's own method, which stays the reference.
+        Anything unusual — a fault, a repeated or first sample, a saturated IMU reading, an
+        uninitialised attitude — takes the helper's own method, which stays the reference.
+
+        (*) `True if <comparison> else False` keeps the comparison in a conditional jump, which
+        CPython 3.11 specialises; a bare `flag = x < y` runs the generic comparison, ~4x slower.
         """
         if self._pending is not None:
             ctl, self._pending = self._pending, None
@@ -272,7 +304,7 @@ class ControlCore:
         o = self.out
         dt = self.dt
         seq = s.seq
-        new = seq != self.seq_prev and seq >= 0
+        new = True if seq != self.seq_prev and seq >= 0 else False  # (*)
         self.seq_prev = seq
         o.seq = seq
         o.t_dev = t_dev = s.t_dev
@@ -288,28 +320,29 @@ class ControlCore:
         gyr_z = s.gyr_z
         enc = s.enc_m
 
-        # --- safety on the raw sample: the common case (fresh, finite, in range) here, the rest by the monitor.
-        # IMU counts within int16 and encoder counts within ±2^30 are finite; comparing them with int
-        # bounds is several times cheaper than with ±1e300 (anything else takes the monitor's own check).
+        # --- safety on the raw sample: the common case (fresh, finite, in range, IMU not saturated) here,
+        # everything else by the monitor. Inside their ranges the pot and monitor voltages are finite
+        # (_fast_limits); IMU counts strictly inside int16 and encoder counts inside ±2^30 are too, and
+        # comparing them with int bounds is several times cheaper than with ±1e300.
+        # (Two short conditions rather than one long one: CPython 3.11 only specialises a comparison
+        # whose jump is short.)
         mon = self.monitor
         last = mon.last_seq
-        # (two short conditions rather than one long one: CPython 3.11 only specialises a comparison
-        # whose jump is short)
+        clean = False
         if s.status or last < 0 or not 0 < seq - last <= mon.max_seq_gap or not -1e300 < t_dev < 1e300 \
                 or not 0.0 < t_dev - mon.last_t <= mon.max_age:
             code = mon.check_sample(s, active)  # link fault, first, repeated or out-of-order sample
-        elif (-1e300 < u_pot < 1e300 and -1e300 < u_lc < 1e300 and -1e300 < u_grf < 1e300
-                and -1e300 < u_im < 1e300 and -1e300 < u_c2 < 1e300
-                and -32768 <= acc_x <= 32767 and -32768 <= acc_y <= 32767 and -32768 <= acc_z <= 32767
-                and -32768 <= gyr_z <= 32767 and -(2**30) < enc < 2**30
-                and mon.pot_lo <= u_pot <= mon.pot_hi and mon.im_lo <= u_im <= mon.im_hi
-                and (not mon.check_c2 or mon.c2_lo <= u_c2 <= mon.c2_hi)):
+        elif (self.u_pot_lo <= u_pot <= self.u_pot_hi and self.u_im_lo <= u_im <= self.u_im_hi
+                and self.u_c2_lo <= u_c2 <= self.u_c2_hi and -1e300 < u_lc < 1e300 and -1e300 < u_grf < 1e300
+                and -32768 < acc_x < 32767 and -32768 < acc_y < 32767 and -32768 < acc_z < 32767
+                and -32768 < gyr_z < 32767 and -(2**30) < enc < 2**30):
             mon.repeats = 0
             mon.last_seq = seq
             mon.last_t = t_dev
             code = FAULT_NONE
+            clean = True
         else:
-            code = mon.check_sample(s, active)  # names the bad value
+            code = mon.check_sample(s, active)  # names the bad value (or passes a saturated IMU sample)
 
         # --- calibration (3.1, 3.4, 3.7, 3.8)
         x_f = (u_pot - self.pot_zero) * self.pot_mpv - self.x_f_off
@@ -352,7 +385,7 @@ class ControlCore:
 
         # --- estimation: LegEstimator.update on an initialised attitude and a clean sample
         est = self.est
-        if not new or code or not est.initialized:
+        if not new or not clean or not est.initialized:
             if new:
                 est.update(acc_x, acc_y, acc_z, gyr_z, x_f)
             valid = None  # outputs copied below
@@ -366,32 +399,31 @@ class ControlCore:
                 est.update(acc_x, acc_y, acc_z, gyr_z, x_f)  # refuses the sample (fx, fy, fz are finite here)
                 valid = False
             else:
-                # gyro spike rejection: jump from the last good rate, or a saturated reading
+                # gyro spike rejection: jump from the last good rate (not saturated: the sample is clean)
                 jump = w - est.w_good
                 spike = False
-                if (gyr_z >= INT16_MAX or gyr_z <= INT16_MIN or jump > est.spike_jump or jump < -est.spike_jump) \
-                        and est.rejects < est.spike_max:
+                if (jump > est.spike_jump or jump < self.neg_spike_jump) and est.rejects < est.spike_max:
                     spike = True
                     est.rejects += 1
                     w = est.w_good
                 else:
                     est.rejects = 0
                     est.w_good = w
-                # accelerometer: spike detection and gating
+                # accelerometer: spike detection and gating (not saturated: the sample is clean)
                 a2 = fx * fx + fy * fy + fz * fz
-                if a2 > est.accel_spike2 or acc_x >= INT16_MAX or acc_x <= INT16_MIN \
-                        or acc_y >= INT16_MAX or acc_y <= INT16_MIN:
+                if a2 > est.accel_spike2:
                     spike = True
                 if spike:
                     est.spikes += 1
                     est.hold = hold = est.spike_hold
                 else:
                     hold = est.hold
-                a_dev = math.sqrt(a2) - 1.0
-                gate = est.gate
-                use_acc = hold == 0 and -gate < a_dev < gate
                 if hold:
                     est.hold = hold - 1
+                    use_acc = False
+                else:
+                    gate = est.gate
+                    use_acc = True if -gate < math.sqrt(a2) - 1.0 < gate else False  # (*)
                 # complementary filter
                 psi = est.psi + w * est.dt
                 if use_acc:
@@ -408,16 +440,16 @@ class ControlCore:
                 est.l = length
                 est.phi = phi = math.pi - 2.0 * psi
                 est.x_h = x_h = x_f + length
-                est.l_dot = l_dot = -two_l1 * math.sin(psi) * w
+                est.l_dot = l_dot = self.neg_two_l1_est * math.sin(psi) * w
                 # foot velocity: filtered difference
                 xp = est.x_f_prev
                 v_f = est.v_f
                 if xp == xp:
                     est.v_f = v_f = v_f + est.alpha_v * ((x_f - xp) / est.dt - v_f)
                 est.x_f_prev = x_f
-                est.on_ground = on_ground = x_f < est.contact_height
-                est.at_knee_stop = at_stop = length >= est.knee_limit
-                valid = -4.0 < psi < 4.0  # a diverged angle is not an estimate
+                est.on_ground = on_ground = True if x_f < est.contact_height else False  # (*)
+                est.at_knee_stop = at_stop = True if length >= est.knee_limit else False
+                valid = True if -4.0 < psi < 4.0 else False  # a diverged angle is not an estimate
                 if not valid:
                     est.initialized = False
                 est.valid = valid
@@ -448,8 +480,8 @@ class ControlCore:
         # --- safety on the state: all in range here, the monitor names the first one that is not
         if code == FAULT_NONE:
             p = self.safety_p
-            if not (p.x_f_min <= x_f <= p.x_f_max and -p.f_cable_max <= f_dt <= p.f_cable_max
-                    and -p.i_meas_max <= i_meas <= p.i_meas_max and p.x_bs_min <= x_bs <= p.x_bs_max
+            if not (p.x_f_min <= x_f <= p.x_f_max and self.neg_f_cable_max <= f_dt <= self.f_cable_max
+                    and self.neg_i_meas_max <= i_meas <= self.i_meas_max and p.x_bs_min <= x_bs <= p.x_bs_max
                     and (not valid or (p.x_h_min <= x_h <= p.x_h_max and p.phi_min <= phi <= p.phi_max))):
                 code = mon.check_state(o)
             if code == FAULT_NONE and active and not valid:

@@ -18,6 +18,7 @@ Regenerate the fixture only from a known-good tick: `python tests/test_control_t
 
 from __future__ import annotations
 
+import functools
 import json
 import math
 from pathlib import Path
@@ -298,13 +299,19 @@ def assert_same(name: str, got: np.ndarray, want: np.ndarray, scenario: str) -> 
         pytest.fail(f"{scenario}.{name}: {diff.size} ticks differ, first at tick {k}: got {got[k]!r}, main {want[k]!r}")
 
 
-@pytest.fixture(scope="module")
-def recorded():
+@functools.lru_cache(maxsize=1)
+def recording():
+    """(stored config, samples, arrays) of the fixture, read once."""
     with np.load(FIXTURE) as z:
         data = {key: z[key] for key in z.files}
     stored = json.loads(str(data["config_json"]))
     samples = samples_from_arrays({k[len("sample__"):]: v for k, v in data.items() if k.startswith("sample__")})
     return stored, samples, data
+
+
+@pytest.fixture(scope="module")
+def recorded():
+    return recording()
 
 
 TICKS = {"fused": lambda core, s: core.tick(s), "reference": reference_tick}
@@ -357,34 +364,37 @@ def state_of(core: ControlCore) -> dict:
 weird_float = st.one_of(
     st.floats(allow_nan=True, allow_infinity=True),
     st.floats(-10, 10),
-    st.sampled_from([0.0, -0.0, 5.0, -4.0, 1e308, -1e308, math.nan, math.inf]),
+    st.sampled_from([0.0, -0.0, 5.0, -4.0, 1e300, -1e300, 1e308, math.nan, math.inf, -math.inf]),
 )
-weird_int = st.one_of(st.integers(-40000, 40000), st.sampled_from([32767, -32768, 0]))
-ops = st.sampled_from(["tick", "tick", "tick", "tick", "tick", "same", "start", "stop", "clear", "set"])
+weird_int = st.one_of(st.integers(-40000, 40000), st.integers(-(2**40), 2**40),
+                      st.sampled_from([32767, -32768, 2**30, -(2**30), 0]))
+imu_count = st.one_of(st.integers(-32768, 32767), st.sampled_from([32767, -32768, 32766, -32767, 0]))
+CORRUPTIBLE = ("u_pot", "u_lc_dt", "u_lc_grf", "u_imon", "u_pot_c2", "acc_x", "acc_y", "acc_z", "gyr_z", "enc_m",
+               "t_dev")
+# one tick: a recorded hop sample (`pick`) continuing our seq and t_dev, maybe one field replaced,
+# maybe IMU counts from anywhere in int16 (gyro jumps, accelerometer spikes, saturation)
+tick_row = st.tuples(
+    st.sampled_from(["tick"] * 6 + ["same", "start", "stop", "clear", "set"]),
+    st.floats(0.0, 1.0),
+    st.one_of(st.none(), st.none(), st.tuples(st.sampled_from(CORRUPTIBLE), st.one_of(weird_float, weird_int)),
+              st.tuples(st.just("status"), st.sampled_from([1, 8]))),
+    st.one_of(st.none(), st.tuples(imu_count, imu_count, imu_count, imu_count)),
+    st.one_of(st.just(1), st.just(1), st.integers(-2, 12)),
+)
+# extra configuration for the differential test: at 2 g / 250 dps full scale a saturated reading is
+# below the spike thresholds (4 g, 4 rad/s per tick), so only the saturation tests flag it
+DIFF_CONFIGS = {name: changes for name, (changes, _) in SCENARIOS.items()}
+DIFF_CONFIGS["imu_2g_250dps"] = {"calibration.imu.accel_range_g": 2, "calibration.imu.gyro_range_dps": 250}
 
 _CFG_CACHE: dict = {}
 
 
-@settings(max_examples=150, deadline=None, suppress_health_check=[HealthCheck.too_slow])
-@given(
-    scenario=st.sampled_from(list(SCENARIOS)),
-    rows=st.lists(
-        st.tuples(ops, st.fixed_dictionaries({
-            "u_pot": weird_float, "u_lc_dt": weird_float, "u_lc_grf": weird_float, "u_imon": weird_float,
-            "u_pot_c2": weird_float, "acc_x": weird_int, "acc_y": weird_int, "acc_z": weird_int,
-            "gyr_z": weird_int, "enc_m": weird_int, "t_dev_step": weird_float, "seq_step": st.integers(-2, 12),
-            "status": st.sampled_from([0, 0, 0, 0, 1]),
-        }), st.floats(0.0, 1.0)),
-        min_size=1, max_size=25,
-    ),
-)
-def test_fused_tick_equals_reference_on_any_input(recorded, scenario, rows):
+def warm_pair(recorded, name):
     stored, samples, _ = recorded
-    if scenario not in _CFG_CACHE:
-        changes, _ = SCENARIOS[scenario]
-        cfg = scenario_config(stored, changes)
-        _CFG_CACHE[scenario] = (cfg, C.replace(cfg, {"controller.delta_w": 2.0, "controller.i_max": 6.0}).controller)
-    cfg, other = _CFG_CACHE[scenario]
+    if name not in _CFG_CACHE:
+        cfg = scenario_config(stored, DIFF_CONFIGS[name])
+        _CFG_CACHE[name] = (cfg, C.replace(cfg, {"controller.delta_w": 2.0, "controller.i_max": 6.0}).controller)
+    cfg, other = _CFG_CACHE[name]
     fused, ref = make_core(cfg), make_core(cfg)
     for s in samples[:REST]:  # a warm, tared, running start from the recorded rest
         fused.tick(s)
@@ -392,8 +402,15 @@ def test_fused_tick_equals_reference_on_any_input(recorded, scenario, rows):
     for c in (fused, ref):
         c.tare(samples[REST - 200:REST])
         c.start()
+    return fused, ref, other, samples
+
+
+@settings(max_examples=200, deadline=None, suppress_health_check=[HealthCheck.too_slow])
+@given(config=st.sampled_from(list(DIFF_CONFIGS)), rows=st.lists(tick_row, min_size=1, max_size=30))
+def test_fused_tick_equals_reference_on_any_input(config, rows):
+    fused, ref, other, samples = warm_pair(recording(), config)
     s = _copy(samples[REST])
-    for op, r, mix in rows:
+    for op, pick, corrupt, imu, seq_step in rows:
         if op in ("start", "stop", "clear", "set"):
             for c in (fused, ref):
                 if op == "start":
@@ -404,21 +421,74 @@ def test_fused_tick_equals_reference_on_any_input(recorded, scenario, rows):
                     c.clear_fault()
                 else:
                     c.set_controller(other)
-        else:
-            if op == "tick":
-                good = samples[REST + int(mix * (HOP - 1))]
-                for k in ("u_pot", "u_lc_dt", "u_lc_grf", "u_imon", "u_pot_c2", "acc_x", "acc_y", "acc_z",
-                          "gyr_z", "enc_m"):
-                    # mostly plausible values, sometimes the weird one
-                    setattr(s, k, r[k] if mix < 0.3 else getattr(good, k))
-                s.status = r["status"]
-                s.seq += r["seq_step"]
-                step = r["t_dev_step"] if mix < 0.2 else DT * max(r["seq_step"], 1)
-                s.t_dev = s.t_dev + step if math.isfinite(step) else step
-            fused.tick(s)
-            reference_tick(ref, s)
-            assert state_of(fused) == state_of(ref)
-    assert state_of(fused) == state_of(ref)
+            continue
+        if op == "tick":
+            good = samples[REST + int(pick * (HOP - 1))]
+            for k in ("u_pot", "u_lc_dt", "u_lc_grf", "u_imon", "u_pot_c2", "acc_x", "acc_y", "acc_z", "gyr_z",
+                      "enc_m"):
+                setattr(s, k, getattr(good, k))
+            s.status = 0
+            s.seq += seq_step
+            s.t_dev = s.t_dev + DT * max(seq_step, 1) if math.isfinite(s.t_dev) else 0.0
+            if imu is not None:
+                s.acc_x, s.acc_y, s.acc_z, s.gyr_z = imu
+            if corrupt is not None:
+                setattr(s, *corrupt)
+        fused.tick(s)
+        reference_tick(ref, s)
+        assert state_of(fused) == state_of(ref)
+
+
+def _imu_rows(samples, rows):
+    s = _copy(samples[REST])
+    out = []
+    for acc_x, acc_y, gyr_z in rows:
+        s.seq += 1
+        s.t_dev += DT
+        s.acc_x, s.acc_y, s.gyr_z = acc_x, acc_y, gyr_z
+        out.append(_copy(s))
+    return out
+
+
+def test_unsaturated_spikes_stay_on_the_fused_path_and_match(recorded):
+    """Default 16 g / 2000 dps: 5 g accelerometer spikes and 5 rad/s gyro jumps (five in a row, beyond spike_max)
+    are handled by the fused estimator — LegEstimator.update is never called — exactly like the reference."""
+    from unittest import mock
+
+    from control.estimator import LegEstimator
+
+    fused, ref, _, samples = warm_pair(recorded, "vmc")
+    assert fused.cal.imu.accel_range_g == 16 and fused.cal.imu.gyro_range_dps == 2000
+    rows = _imu_rows(samples, [(10240 if k % 7 == 3 else 2000, 600, 4700 if (k % 5 == 1 or 30 <= k <= 34) else 10)
+                               for k in range(60)])
+    spikes0 = fused.est.spikes
+    states, rejects = [], []
+    with mock.patch.object(LegEstimator, "update", side_effect=AssertionError("fell back to update")):
+        for r in rows:
+            fused.tick(r)
+            states.append(state_of(fused))
+            rejects.append(fused.est.rejects)
+    assert fused.est.spikes - spikes0 >= 15
+    assert max(rejects) == fused.est.spike_max and rejects[34] == 0  # the fourth jump in a row is accepted
+    for r, want in zip(rows, states):
+        reference_tick(ref, r)
+        assert state_of(ref) == want
+
+
+def test_saturated_imu_readings_match_the_reference(recorded):
+    """2 g / 250 dps: a saturated accelerometer (2 g) or gyro (4.4 rad/s, reached by small steps) is a spike
+    only through the saturation tests; the fused tick leaves those samples to LegEstimator.update."""
+    fused, ref, _, samples = warm_pair(recorded, "imu_2g_250dps")
+    ramp = [(16000, 3000, 10 + 2500 * k) for k in range(13)]  # 0.33 rad/s per tick up to 30010
+    rows = _imu_rows(samples, [(16000, 3000, 10)] * 30 + [(32767, 3000, 10), (16000, -32768, 10)]
+                     + [(16000, 3000, 10)] * 25 + ramp + [(16000, 3000, 32767)] * 2 + [(16000, 3000, 30000)] * 5)
+    spikes = []
+    for r in rows:
+        fused.tick(r)
+        reference_tick(ref, r)
+        assert state_of(fused) == state_of(ref)
+        spikes.append(fused.est.spike)
+    assert spikes[30] and spikes[31] and spikes[30 + 2 + 25 + 13] and not spikes[29]
 
 
 # --------------------------------------------------------------------------- regenerating the recording
