@@ -117,7 +117,7 @@ class ControlCore:
         "mode", "sea_mode", "ff_on", "pid_on", "l0", "m_g", "m_u_over_m", "w_g", "two_l1", "inv_rp_eta", "a_per_n", "i_max",
         "sea_kp", "sea_kd", "stall_limit",
         # the fused tick's own copies of fixed limits (set once in __init__, see _fast_limits)
-        "u_pot_lo", "u_pot_hi", "u_im_lo", "u_im_hi", "u_c2_lo", "u_c2_hi", "neg_spike_jump", "neg_two_l1_est",
+        "u_pot_lo", "u_pot_hi", "u_im_lo", "u_im_hi", "u_c2_lo", "u_c2_hi", "neg_spike_jump", "neg_gate", "neg_two_l1_est",
         "f_cable_max", "neg_f_cable_max", "i_meas_max", "neg_i_meas_max",
         # run state
         "active", "fault", "fault_reason", "seq_prev",
@@ -187,6 +187,7 @@ class ControlCore:
         else:
             self.u_c2_lo, self.u_c2_hi = math.nextafter(-1e300, 0.0), math.nextafter(1e300, 0.0)
         self.neg_spike_jump = -est.spike_jump
+        self.neg_gate = -est.gate
         self.neg_two_l1_est = -est.two_l1
         self.f_cable_max, self.neg_f_cable_max = p.f_cable_max, -p.f_cable_max
         self.i_meas_max, self.neg_i_meas_max = p.i_meas_max, -p.i_meas_max
@@ -295,8 +296,11 @@ class ControlCore:
         Anything unusual — a fault, a repeated or first sample, a saturated IMU reading, an
         uninitialised attitude — takes the helper's own method, which stays the reference.
 
-        (*) `True if <comparison> else False` keeps the comparison in a conditional jump, which
-        CPython 3.11 specialises; a bare `flag = x < y` runs the generic comparison, ~4x slower.
+        (*) Spelled for CPython 3.11's specialising interpreter: a comparison is fast only right
+        before a short conditional jump, so flags are `True if <comparison> else False` (a bare
+        `flag = x < y` runs the generic comparison, ~4x slower), ranges are `lo <= x and x <= hi`
+        (a chain `lo <= x <= hi` costs ~25 ns more), and long conditions are split or negated so
+        their jumps stay short.
         """
         if self._pending is not None:
             ctl, self._pending = self._pending, None
@@ -321,28 +325,29 @@ class ControlCore:
         enc = s.enc_m
 
         # --- safety on the raw sample: the common case (fresh, finite, in range, IMU not saturated) here,
-        # everything else by the monitor. Inside their ranges the pot and monitor voltages are finite
+        # everything else by the monitor (*). Inside their ranges the pot and monitor voltages are finite
         # (_fast_limits); IMU counts strictly inside int16 and encoder counts inside ±2^30 are too, and
         # comparing them with int bounds is several times cheaper than with ±1e300.
-        # (Two short conditions rather than one long one: CPython 3.11 only specialises a comparison
-        # whose jump is short.)
         mon = self.monitor
         last = mon.last_seq
+        step = seq - last
         clean = False
-        if s.status or last < 0 or not 0 < seq - last <= mon.max_seq_gap or not -1e300 < t_dev < 1e300 \
-                or not 0.0 < t_dev - mon.last_t <= mon.max_age:
+        if not (not s.status and last >= 0 and 0 < step and step <= mon.max_seq_gap and -1e300 < t_dev
+                and t_dev < 1e300 and 0.0 < (dt_dev := t_dev - mon.last_t) and dt_dev <= mon.max_age):
             code = mon.check_sample(s, active)  # link fault, first, repeated or out-of-order sample
-        elif (self.u_pot_lo <= u_pot <= self.u_pot_hi and self.u_im_lo <= u_im <= self.u_im_hi
-                and self.u_c2_lo <= u_c2 <= self.u_c2_hi and -1e300 < u_lc < 1e300 and -1e300 < u_grf < 1e300
-                and -32768 < acc_x < 32767 and -32768 < acc_y < 32767 and -32768 < acc_z < 32767
-                and -32768 < gyr_z < 32767 and -(2**30) < enc < 2**30):
+        elif not (self.u_pot_lo <= u_pot and u_pot <= self.u_pot_hi
+                  and self.u_im_lo <= u_im and u_im <= self.u_im_hi and self.u_c2_lo <= u_c2 and u_c2 <= self.u_c2_hi
+                  and -1e300 < u_lc and u_lc < 1e300 and -1e300 < u_grf and u_grf < 1e300
+                  and -32768 < acc_x and acc_x < 32767 and -32768 < acc_y and acc_y < 32767
+                  and -32768 < acc_z and acc_z < 32767 and -32768 < gyr_z and gyr_z < 32767
+                  and -(2**30) < enc and enc < 2**30):
+            code = mon.check_sample(s, active)  # names the bad value (or passes a saturated IMU sample)
+        else:
             mon.repeats = 0
             mon.last_seq = seq
             mon.last_t = t_dev
             code = FAULT_NONE
             clean = True
-        else:
-            code = mon.check_sample(s, active)  # names the bad value (or passes a saturated IMU sample)
 
         # --- calibration (3.1, 3.4, 3.7, 3.8)
         x_f = (u_pot - self.pot_zero) * self.pot_mpv - self.x_f_off
@@ -352,7 +357,8 @@ class ControlCore:
         if new:
             xp = self.x_bs_prev
             if xp == xp:
-                o.v_bs += self.alpha_v * ((x_bs - xp) / dt - o.v_bs)
+                v_bs = o.v_bs
+                o.v_bs = v_bs + self.alpha_v * ((x_bs - xp) / dt - v_bs)
             self.x_bs_prev = x_bs
         if self.sea:
             x_c2 = (u_c2 - self.c2_zero) * self.c2_mpv - self.x_c2_off
@@ -361,7 +367,7 @@ class ControlCore:
         else:
             f_raw = self.lc_gain * u_lc - self.lc_pre - self.f_dt_off
             ma = self.ma_dt
-            if not (-1e300 < f_raw < 1e300):
+            if not (-1e300 < f_raw and f_raw < 1e300):
                 f_dt = f_raw  # show the bad value instead of the stale mean (MovingAverage.push drops it)
             elif new:  # (3.7): MovingAverage.push
                 idx = ma.idx
@@ -369,12 +375,13 @@ class ControlCore:
                 ma.total += f_raw - buf[idx]
                 buf[idx] = f_raw
                 idx += 1
-                if idx == ma.window:
+                window = ma.window
+                if idx == window:
                     idx = 0
                     ma.total = math.fsum(buf)  # once per window: no drift
                 ma.idx = idx
                 count = ma.count
-                if count < ma.window:
+                if count < window:
                     ma.count = count = count + 1
                 ma.mean = f_dt = ma.total / count
             else:
@@ -395,7 +402,7 @@ class ControlCore:
             fy = acc_y * a_s
             fz = acc_z * a_s
             w = gyr_z * est.w_scale - est.gyro_bias
-            if not (-1e300 < w < 1e300 and -1e300 < x_f < 1e300):
+            if not (-1e300 < w and w < 1e300 and -1e300 < x_f and x_f < 1e300):
                 est.update(acc_x, acc_y, acc_z, gyr_z, x_f)  # refuses the sample (fx, fy, fz are finite here)
                 valid = False
             else:
@@ -422,10 +429,10 @@ class ControlCore:
                     est.hold = hold - 1
                     use_acc = False
                 else:
-                    gate = est.gate
-                    use_acc = True if -gate < math.sqrt(a2) - 1.0 < gate else False  # (*)
+                    a_dev = math.sqrt(a2) - 1.0
+                    use_acc = True if self.neg_gate < a_dev and a_dev < est.gate else False  # (*)
                 # complementary filter
-                psi = est.psi + w * est.dt
+                psi = est.psi + w * dt  # est.dt is the core's dt
                 if use_acc:
                     e = math.atan2(fy, fx) - psi
                     psi += est.alpha_fusion * e
@@ -445,11 +452,11 @@ class ControlCore:
                 xp = est.x_f_prev
                 v_f = est.v_f
                 if xp == xp:
-                    est.v_f = v_f = v_f + est.alpha_v * ((x_f - xp) / est.dt - v_f)
+                    est.v_f = v_f = v_f + est.alpha_v * ((x_f - xp) / dt - v_f)
                 est.x_f_prev = x_f
                 est.on_ground = on_ground = True if x_f < est.contact_height else False  # (*)
                 est.at_knee_stop = at_stop = True if length >= est.knee_limit else False
-                valid = True if -4.0 < psi < 4.0 else False  # a diverged angle is not an estimate
+                valid = True if -4.0 < psi and psi < 4.0 else False  # a diverged angle is not an estimate
                 if not valid:
                     est.initialized = False
                 est.valid = valid
@@ -480,9 +487,12 @@ class ControlCore:
         # --- safety on the state: all in range here, the monitor names the first one that is not
         if code == FAULT_NONE:
             p = self.safety_p
-            if not (p.x_f_min <= x_f <= p.x_f_max and self.neg_f_cable_max <= f_dt <= self.f_cable_max
-                    and self.neg_i_meas_max <= i_meas <= self.i_meas_max and p.x_bs_min <= x_bs <= p.x_bs_max
-                    and (not valid or (p.x_h_min <= x_h <= p.x_h_max and p.phi_min <= phi <= p.phi_max))):
+            if not (p.x_f_min <= x_f and x_f <= p.x_f_max
+                    and self.neg_f_cable_max <= f_dt and f_dt <= self.f_cable_max
+                    and self.neg_i_meas_max <= i_meas and i_meas <= self.i_meas_max
+                    and p.x_bs_min <= x_bs and x_bs <= p.x_bs_max
+                    and (not valid or (p.x_h_min <= x_h and x_h <= p.x_h_max
+                                       and p.phi_min <= phi and phi <= p.phi_max))):
                 code = mon.check_state(o)
             if code == FAULT_NONE and active and not valid:
                 code = FAULT_ESTIMATE
@@ -599,7 +609,7 @@ class ControlCore:
                 i = lim
             elif i < -lim:
                 i = -lim
-            elif not (-1e300 < i < 1e300):
+            elif not (-1e300 < i and i < 1e300):
                 self._latch(FAULT_COMMAND, f"i = {i!r} (i_ff {i_ff!r}, i_comp {i_comp!r}, i_pid {i_pid!r})")
                 i = 0.0
             o.phase = phase
@@ -633,9 +643,7 @@ class ControlCore:
         elif used > cap:
             used = cap
         th.used = used
-        frac = used / cap
-        if frac > 1.0:
-            frac = 1.0
+        frac = used / cap  # <= 1: used <= cap and cap > 0 (validate_controller: i_cont < i_peak, t_peak > 0)
         th.fraction = frac
         lim_next = th.lim_cold
         ds = th.ds
