@@ -19,6 +19,7 @@ in `control.laws` (4.6-4.22, calculators, PID gain helpers), `control.calibratio
 from __future__ import annotations
 
 import math
+from math import atan2, cos, sin, sqrt
 from typing import Iterable
 
 import msgspec
@@ -117,8 +118,8 @@ class ControlCore:
         "mode", "sea_mode", "ff_on", "pid_on", "l0", "m_g", "m_u_over_m", "w_g", "two_l1", "inv_rp_eta", "a_per_n", "i_max",
         "sea_kp", "sea_kd", "stall_limit",
         # the fused tick's own copies of fixed limits (set once in __init__, see _fast_limits)
-        "u_pot_lo", "u_pot_hi", "u_im_lo", "u_im_hi", "u_c2_lo", "u_c2_hi", "neg_spike_jump", "neg_gate", "neg_two_l1_est",
-        "f_cable_max", "neg_f_cable_max", "i_meas_max", "neg_i_meas_max",
+        "u_pot_lo", "u_pot_hi", "u_im_lo", "u_im_hi", "u_c2_lo", "u_c2_hi",
+        "neg_spike_jump", "neg_gate", "neg_two_l1_est", "f_cable_max", "neg_f_cable_max", "i_meas_max", "neg_i_meas_max",
         # run state
         "active", "fault", "fault_reason", "seq_prev",
     )
@@ -173,7 +174,9 @@ class ControlCore:
         so the fast check needs no separate finiteness test for it; a range that does not (only
         possible for a struct built by hand) gets NaN bounds, which send every sample to the
         monitor's full check. Without the SEA pot the second-carriage voltage only has to be
-        finite: for a float, nextafter(-1e300, 0) <= u is exactly -1e300 < u.
+        finite: for a float, nextafter(-1e300, 0) <= u is exactly -1e300 < u. Copies, not
+        views: the monitor's, the estimator's and the safety limits are fixed at construction
+        (neither has a configure()); only the controller parameters change, in _configure.
         """
         mon, est, p = self.monitor, self.est, self.safety_p
 
@@ -340,7 +343,7 @@ class ControlCore:
                   and -1e300 < u_lc and u_lc < 1e300 and -1e300 < u_grf and u_grf < 1e300
                   and -32768 < acc_x and acc_x < 32767 and -32768 < acc_y and acc_y < 32767
                   and -32768 < acc_z and acc_z < 32767 and -32768 < gyr_z and gyr_z < 32767
-                  and -(2**30) < enc and enc < 2**30):
+                  and -(2**30 - 1) <= enc and enc <= 2**30 - 1):  # 3.11 compares ints below 2^30 fast
             code = mon.check_sample(s, active)  # names the bad value (or passes a saturated IMU sample)
         else:
             mon.repeats = 0
@@ -429,12 +432,12 @@ class ControlCore:
                     est.hold = hold - 1
                     use_acc = False
                 else:
-                    a_dev = math.sqrt(a2) - 1.0
+                    a_dev = sqrt(a2) - 1.0
                     use_acc = True if self.neg_gate < a_dev and a_dev < est.gate else False  # (*)
                 # complementary filter
                 psi = est.psi + w * dt  # est.dt is the core's dt
                 if use_acc:
-                    e = math.atan2(fy, fx) - psi
+                    e = atan2(fy, fx) - psi
                     psi += est.alpha_fusion * e
                     est.gyro_bias -= est.bias_step * e  # integral term: a persistent error is gyro bias
                 est.psi = psi
@@ -443,11 +446,11 @@ class ControlCore:
                 est.spike = spike
                 # kinematics (3.2), (3.3), L_dot
                 two_l1 = est.two_l1
-                length = two_l1 * math.cos(psi)
+                length = two_l1 * cos(psi)
                 est.l = length
                 est.phi = phi = math.pi - 2.0 * psi
                 est.x_h = x_h = x_f + length
-                est.l_dot = l_dot = self.neg_two_l1_est * math.sin(psi) * w
+                est.l_dot = l_dot = self.neg_two_l1_est * sin(psi) * w
                 # foot velocity: filtered difference
                 xp = est.x_f_prev
                 v_f = est.v_f
@@ -552,7 +555,7 @@ class ControlCore:
                 sched.k_v = k_v = sched.k0 if sched.fall_k0 else 0.0
                 sched.i_comp = i_comp = sched.i_minus
             # (4.6): cos(phi/2) = sin(psi)
-            tau = self.two_l1 * math.cos(0.5 * phi) * (
+            tau = self.two_l1 * cos(0.5 * phi) * (
                 (k_v * (self.l0 - length) - self.m_g) * self.m_u_over_m + self.w_g)
             f_des = tau * self.inv_rp_eta  # (4.7)
             i_ff = 0.0
