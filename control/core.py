@@ -14,6 +14,12 @@ Modes (controller.mode):
 Fault codes are re-exported here from `control.safety`; the stand-alone pure functions live
 in `control.laws` (4.6-4.22, calculators, PID gain helpers), `control.calibration` (3.1,
 3.4, 3.7, 3.8, fits) and `control.estimator` (MPU-6050 decoding, the filter).
+
+Speed: `tick` runs at 1 kHz in CPython, so it fuses the per-tick methods of its helper
+objects (SafetyMonitor, MovingAverage, LegEstimator, Schedule, ForcePid, ThermalBudget) into
+one function over their state slots, and hands every unusual tick to those methods. The
+methods stay the reference: tests/test_control_tick_regression.py checks the fused tick
+against them and against main's recorded outputs, bit for bit.
 """
 
 from __future__ import annotations
@@ -119,7 +125,8 @@ class ControlCore:
         "sea_kp", "sea_kd", "stall_limit",
         # the fused tick's own copies of fixed limits (set once in __init__, see _fast_limits)
         "u_pot_lo", "u_pot_hi", "u_im_lo", "u_im_hi", "u_c2_lo", "u_c2_hi",
-        "neg_spike_jump", "neg_gate", "neg_two_l1_est", "f_cable_max", "neg_f_cable_max", "i_meas_max", "neg_i_meas_max",
+        "accel_spike2", "neg_spike_jump", "neg_gate", "neg_two_l1_est",
+        "f_cable_max", "neg_f_cable_max", "i_meas_max", "neg_i_meas_max",
         # run state
         "active", "fault", "fault_reason", "seq_prev",
     )
@@ -168,7 +175,7 @@ class ControlCore:
         self._fast_limits()
 
     def _fast_limits(self) -> None:
-        """Bounds for the tick's fast sample check, and negated limits (so the tick does not negate each time).
+        """Bounds for the tick's fast sample check, and squared or negated limits (computed once, not per tick).
 
         A voltage inside its ADC range is also finite when the range itself lies inside ±1e300,
         so the fast check needs no separate finiteness test for it; a range that does not (only
@@ -189,6 +196,7 @@ class ControlCore:
             self.u_c2_lo, self.u_c2_hi = inside(mon.c2_lo, mon.c2_hi)
         else:
             self.u_c2_lo, self.u_c2_hi = math.nextafter(-1e300, 0.0), math.nextafter(1e300, 0.0)
+        self.accel_spike2 = est.accel_spike * est.accel_spike
         self.neg_spike_jump = -est.spike_jump
         self.neg_gate = -est.gate
         self.neg_two_l1_est = -est.two_l1
@@ -421,7 +429,7 @@ class ControlCore:
                     est.w_good = w
                 # accelerometer: spike detection and gating (not saturated: the sample is clean)
                 a2 = fx * fx + fy * fy + fz * fz
-                if a2 > est.accel_spike2:
+                if a2 > self.accel_spike2:
                     spike = True
                 if spike:
                     est.spikes += 1

@@ -69,7 +69,7 @@ class LegEstimator:
     __slots__ = (
         # parameters (plain floats, read once)
         "dt", "l1", "two_l1", "l_max", "a_scale", "w_scale", "alpha_fusion", "bias_step", "gate", "spike_jump",
-        "spike_max", "spike_hold", "accel_spike", "accel_spike2", "alpha_v", "contact_height", "knee_limit",
+        "spike_max", "spike_hold", "accel_spike", "alpha_v", "contact_height", "knee_limit",
         # state
         "gyro_bias", "initialized", "w_good", "rejects", "hold", "x_f_prev", "spikes",
         # outputs
@@ -91,7 +91,6 @@ class LegEstimator:
         self.spike_max = est.spike_max
         self.spike_hold = est.spike_hold
         self.accel_spike = est.accel_spike
-        self.accel_spike2 = est.accel_spike * est.accel_spike
         self.alpha_v = lowpass_alpha(est.v_f_cutoff, dt)
         self.contact_height = est.contact_height
         self.knee_limit = tb.l_max - est.knee_stop_margin

@@ -272,7 +272,7 @@ def _copy(s: Sample) -> Sample:
 
 
 def scenario_config(stored: dict, changes: dict):
-    """The recorded configuration (merged onto today's defaults so added keys keep loading), then the scenario's changes."""
+    """The recorded configuration (merged onto today's defaults, so added keys keep loading), then the changes."""
     base = C.from_dict(C.merge(C.to_dict(C.load()), stored), "fixture")
     return C.replace(base, changes) if changes else base
 
