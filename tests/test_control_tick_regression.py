@@ -1,6 +1,6 @@
-"""ControlCore.tick regression: every TickOutput field, tick by tick, bit-identical to main's implementation and to the unfused reference.
+"""ControlCore.tick regression: every TickOutput field, tick by tick, bit-identical to main's tick and to the unfused reference.
 
-Three checks of the fused (fast) tick:
+Four checks of the fused (fast) tick:
 1. against `tests/data/control_tick_main.npz`, recorded with the tick of main at d3e6f0a
    (before the tick was fused for speed): raw samples of the benchmark's synthetic hop, the
    configurations and every output field of five scenarios (modes, schedules, PID, faults,
@@ -10,7 +10,9 @@ Three checks of the fused (fast) tick:
    `SafetyMonitor.check_*`, `Schedule.step`, `ForcePid.step`, `ThermalBudget.step`) — so the
    reference itself is pinned;
 3. fused against reference on arbitrary inputs and lifecycle calls (hypothesis), comparing
-   outputs and the helper objects' whole state after every tick.
+   outputs and the helper objects' whole state after every tick;
+4. the estimator's spike paths: unsaturated spikes stay on the fused path (LegEstimator.update
+   is never called) and saturated readings, which the fused tick hands to update(), match.
 
 Floats are compared by their bit patterns (so -0.0 != 0.0 and NaN == NaN of the same payload).
 Regenerate the fixture only from a known-good tick: `python tests/test_control_tick_regression.py`.
