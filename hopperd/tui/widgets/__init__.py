@@ -1,0 +1,1 @@
+"""The console's widgets, one small widget per file."""

@@ -1,0 +1,36 @@
+"""The action bar: one compact button per operator action, labelled with its key; e-stop first and red."""
+
+from __future__ import annotations
+
+from textual.app import ComposeResult
+from textual.containers import Horizontal
+from textual.widgets import Button
+
+from hopperd.tui.messages import ActionRequested
+
+# (action, label with its key, variant)
+ACTIONS = (
+    ("estop", "Esc E-STOP", "error"),
+    ("start", "s Start", "success"),
+    ("stop", "x Stop", "warning"),
+    ("home", "h Home", "primary"),
+    ("reset", "r Reset…", "default"),
+    ("record", "c Rec…", "default"),
+)
+
+
+class ActionBar(Horizontal):
+    """Buttons that post ActionRequested; the keys are the app's bindings."""
+
+    DEFAULT_CSS = """
+    ActionBar { height: 1; width: 100%; }
+    ActionBar Button { margin-right: 1; min-width: 8; }
+    """
+
+    def compose(self) -> ComposeResult:
+        for action, label, variant in ACTIONS:
+            yield Button(label, id=f"act-{action}", variant=variant, compact=True)
+
+    def on_button_pressed(self, event: Button.Pressed) -> None:
+        event.stop()
+        self.post_message(ActionRequested(event.button.id.removeprefix("act-")))

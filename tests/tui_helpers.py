@@ -1,0 +1,48 @@
+"""Helpers of the console's pilot tests: bounded waits on conditions, and a daemon brought to a known mode."""
+
+from __future__ import annotations
+
+import asyncio
+
+# The console tests check the console, not the fault logic: on this shared VM whole processes stall
+# for tens of ms now and then, so the daemon under test gets wide freshness and overrun limits.
+CALM = ("recording.enabled=false", "safety.max_seq_gap=1000", "safety.stale_ticks=500", "safety.max_sample_age=1.0",
+        "loop.heartbeat_timeout=1.0", "loop.overrun_budget=100000", "sim.device.link_timeout=0.5",
+        "sim.watchdog_timeout=0.5")
+
+
+async def until(pilot, cond, timeout: float, what: str, step: float = 0.02):
+    """Let the app run until cond() is true; fail after `timeout` s (the condition decides, not the sleep)."""
+    loop = asyncio.get_running_loop()
+    t_end = loop.time() + timeout
+    while True:
+        v = cond()
+        if v:
+            return v
+        if loop.time() > t_end:
+            raise AssertionError(f"timed out after {timeout} s waiting for {what}")
+        await pilot.pause(step)
+
+
+def bring_to(d, mode: str) -> None:
+    """Drive the daemon to IDLE, READY or RUNNING from wherever it is (blocking: call it in a thread)."""
+    s = d.status()["mode"]
+    if s in ("ESTOP", "FAULT"):
+        d.call("reset")
+        d.wait_mode("IDLE")
+    elif s in ("RUNNING", "STOPPING", "HOMING"):
+        d.call("stop")
+        d.wait_for(lambda: d.status()["mode"] in ("READY", "IDLE"), 20, "stopped")
+    if mode == "IDLE":
+        if d.status()["mode"] == "READY":
+            d.call("estop")
+            d.wait_mode("ESTOP")
+            d.call("reset")
+        d.wait_mode("IDLE")
+        return
+    if d.status()["mode"] == "IDLE":
+        d.home()
+    d.wait_mode("READY")
+    if mode == "RUNNING":
+        d.call("start")
+        d.wait_mode("RUNNING")
