@@ -95,9 +95,9 @@ def test_estop_key_from_the_parameter_editor_while_typing(daemon):
 
 def test_reset_requires_confirmation(daemon):
     async def body():
-        await asyncio.to_thread(bring_to, daemon, "READY")
-        daemon.call("estop")
-        await asyncio.to_thread(daemon.wait_mode, "ESTOP")
+        if daemon.status()["mode"] != "ESTOP":  # the test before leaves it latched
+            daemon.call("estop")
+            await asyncio.to_thread(daemon.wait_mode, "ESTOP")
         app = HopperConsole(daemon.socket)
         async with app.run_test(size=(80, 24)) as pilot:
             await connected(pilot, app)

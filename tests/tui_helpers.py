@@ -15,9 +15,13 @@ async def until(pilot, cond, timeout: float, what: str, step: float = 0.02):
     """Let the app run until cond() is true; fail after `timeout` s (the condition decides, not the sleep)."""
     loop = asyncio.get_running_loop()
     t_end = loop.time() + timeout
+    t0 = loop.time()
     while True:
         v = cond()
         if v:
+            import os
+            if os.environ.get("TUI_TIMING"):
+                print(f"[{loop.time() - t0:6.2f} s] {what}")
             return v
         if loop.time() > t_end:
             raise AssertionError(f"timed out after {timeout} s waiting for {what}")

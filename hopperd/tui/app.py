@@ -31,7 +31,10 @@ from hopperd.tui.widgets.plots import CURRENTS, HEIGHTS, TracePlot
 from hopperd.tui.widgets.readouts import Readouts
 from hopperd.tui.widgets.stats import LoopStats
 
-DISPLAY_HZ = 20.0  # readouts, banner and plots are redrawn at this rate (telemetry arrives at 50 Hz)
+DISPLAY_HZ = 20.0  # readouts and banner are redrawn at this rate (telemetry arrives at 50 Hz)
+# A plotext redraw costs 8-20 ms of CPU per plot (measured): at 5 Hz the two plots take ~15 % of a
+# core on the lab PC that also runs the loop, and a scroll step of 0.2 s is smooth enough for ~2 Hz hops.
+PLOT_HZ = 5.0
 STATUS_HZ = 2.0  # recorder and real-time status are polled at this rate
 ESTOP_KEY = "escape"
 
@@ -107,6 +110,7 @@ class HopperConsole(App):
         self.banner.say("connecting to " + self.socket_path)
         self.refresh_display()
         self.set_interval(1.0 / DISPLAY_HZ, self.refresh_display)
+        self.set_interval(1.0 / PLOT_HZ, self.refresh_plots)
         self.set_interval(1.0 / STATUS_HZ, self._poll_status)
         self.run_worker(self.link.run(), name="subscription", group="link", exit_on_error=False)
 
@@ -114,7 +118,9 @@ class HopperConsole(App):
         self.banner.refresh_banner()
         self.readouts.refresh_values()
         self.stats.refresh_stats()
-        if self.query_one(TabbedContent).active == "live":
+
+    def refresh_plots(self) -> None:
+        if self.query_one(TabbedContent).active == "live":  # hidden plots cost nothing
             for plot in self.plots:
                 plot.redraw()
 
@@ -316,7 +322,7 @@ def parse_size(text: str) -> tuple[int, int]:
 
 
 SNAPSHOT_WAIT_S = 5.0  # at most this long for the link and a few seconds of plot before the screenshot
-SNAPSHOT_HISTORY_S = 3.0
+SNAPSHOT_HISTORY_S = 2.0
 
 
 def snapshot(socket_path: str, path: str, size: tuple[int, int]) -> str:
@@ -332,6 +338,7 @@ def snapshot(socket_path: str, path: str, size: tuple[int, int]) -> str:
                 break
             await pilot.pause(0.05)
         app.refresh_display()
+        app.refresh_plots()
         await pilot.pause()
         directory, name = os.path.split(os.path.abspath(path))
         app.save_screenshot(filename=name, path=directory)

@@ -30,6 +30,7 @@ class StateBanner(Static):
         super().__init__(**kw)
         self.state = state
         self.feedback = Text("")
+        self._shown = None
 
     def say(self, message: str, style: str = "") -> None:
         """Show the result of the last operator action on the second line."""
@@ -60,4 +61,6 @@ class StateBanner(Static):
         if s.fault_reason and s.mode in ("FAULT", "ESTOP"):
             line.append(f" {s.mode}: {s.fault_reason} ", style="bold red")
         line.append_text(self.feedback)
-        self.update(line)
+        if line.plain != self._shown:
+            self._shown = line.plain
+            self.update(line, layout=False)

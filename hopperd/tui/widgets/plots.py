@@ -20,14 +20,22 @@ class TracePlot(PlotextPlot):
         self.title = title
         self.series = series
         self.n_points = 0  # points drawn by the last redraw (the tests read it)
+        self._drawn = None
 
     def redraw(self) -> None:
+        stale = self.state.stale()
+        hist = self.state.history
+        key = (len(hist), hist[-1][0] if hist else None, stale, self.size)
+        if key == self._drawn:
+            return  # nothing new (e.g. disconnected): no plotext build
+        self._drawn = key
         plt = self.plt
         plt.clear_data()
         plt.clear_figure()
-        stale = self.state.stale()
         plt.title(self.title + ("  [STALE]" if stale else ""))
         hist = list(self.state.history)
+        step = max(1, len(hist) // max(1, 2 * self.size.width))  # braille: 2 dots per column, no more
+        hist = hist[::-1][::step][::-1]  # keep the newest sample
         self.n_points = len(hist)
         if hist:
             t_end = hist[-1][0]

@@ -2,7 +2,6 @@
 
 from __future__ import annotations
 
-from rich.table import Table
 from rich.text import Text
 from textual.widgets import Static
 
@@ -25,12 +24,13 @@ class Readouts(Static):
     """A table of the latest telemetry values; dashes (and 'stale') when they are not current."""
 
     DEFAULT_CSS = """
-    Readouts { height: auto; width: 100%; }
+    Readouts { height: 10; width: 100%; }
     """
 
     def __init__(self, state: ConsoleState, **kw) -> None:
         super().__init__(**kw)
         self.state = state
+        self._shown = None
 
     def values(self) -> dict[str, str]:
         """label → the text shown, as the operator reads it (also what the tests read)."""
@@ -47,14 +47,17 @@ class Readouts(Static):
     def refresh_values(self) -> None:
         vals = self.values()
         stale = self.state.stale()
-        table = Table.grid(padding=(0, 1))
-        table.add_column(style="bold")
-        table.add_column(justify="right", min_width=7)
-        table.add_column(style="dim")
+        text = Text(no_wrap=True, overflow="ellipsis")
         for label, _key, _scale, _spec, unit in ROWS:
-            table.add_row(label, vals[label], unit)
+            text.append(f"{label:<7}", style="bold")
+            text.append(f"{vals[label]:>9} ", style="dim" if stale else "")
+            text.append(f"{unit}\n", style="dim")
         phase = vals["phase"]
-        table.add_row("phase", Text(phase, style="bold magenta" if phase == "PUSH" else "bold blue"), "")
+        text.append(f"{'phase':<7}", style="bold")
+        text.append(f"{phase:>9}", style="bold magenta" if phase == "PUSH" else "bold blue")
+        text.append("\n")
         if stale:
-            table.add_row("", Text("STALE", style="bold black on yellow"), "")
-        self.update(table)
+            text.append(" STALE: not the leg's state now ", style="bold black on yellow")
+        if text.plain != self._shown:  # unchanged text costs no redraw
+            self._shown = text.plain
+            self.update(text, layout=False)  # fixed height: no relayout at 20 Hz

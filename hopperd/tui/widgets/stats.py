@@ -4,7 +4,6 @@ from __future__ import annotations
 
 import math
 
-from rich.table import Table
 from rich.text import Text
 from textual.widgets import Static
 
@@ -19,33 +18,39 @@ class LoopStats(Static):
     """Latency p99 and overruns from the telemetry, the recorder from the last status poll."""
 
     DEFAULT_CSS = """
-    LoopStats { height: auto; width: 100%; }
+    LoopStats { height: 5; width: 100%; }
     """
 
     def __init__(self, state: ConsoleState, **kw) -> None:
         super().__init__(**kw)
         self.state = state
+        self._shown = None
 
     def refresh_stats(self) -> None:
         s = self.state
         tel = s.telemetry or {}
         status = s.status or {}
         stale = s.stale()
-        table = Table.grid(padding=(0, 1))
-        table.add_column(style="bold")
-        table.add_column()
-        table.add_row("wake p99", "--" if stale else _us(s.latency_p99_us()))
-        table.add_row("comp p99", "--" if stale else _us(s.compute_p99_us()))
+        text = Text(no_wrap=True, overflow="ellipsis")
+
+        def row(label: str, value: Text | str) -> None:
+            text.append(f"{label:<9}", style="bold")
+            text.append_text(value if isinstance(value, Text) else Text(value))
+            text.append("\n")
+
+        row("wake p99", "--" if stale else _us(s.latency_p99_us()))
+        row("comp p99", "--" if stale else _us(s.compute_p99_us()))
         ovr, missed = tel.get("overruns"), tel.get("missed")
-        ovr_text = "--" if stale or ovr is None else f"{ovr} ovr / {missed} missed"
-        table.add_row("overruns", Text(ovr_text, style="bold red" if (ovr or 0) > 0 and not stale else ""))
+        ovr_text = "--" if stale or ovr is None else f"{ovr} ovr, {missed} missed"
+        row("overruns", Text(ovr_text, style="bold red" if (ovr or 0) > 0 and not stale else ""))
         rt = status.get("realtime") or {}
-        if rt:
-            denied = [k for k, v in rt.items() if not v]
-            table.add_row("rt", Text("granted" if not denied else "DENIED " + ",".join(denied),
-                                     style="" if not denied else "bold yellow"))
-        table.add_row("rec", self.recorder_text())
-        self.update(table)
+        denied = [k for k, v in rt.items() if not v]
+        row("realtime", Text("--" if not rt else "granted" if not denied else "DENIED " + ",".join(denied),
+                             style="bold yellow" if denied else ""))
+        row("rec", self.recorder_text())
+        if text.plain != self._shown:
+            self._shown = text.plain
+            self.update(text, layout=False)
 
     def recorder_text(self) -> Text:
         rec = (self.state.status or {}).get("recording")

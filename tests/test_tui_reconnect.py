@@ -1,0 +1,62 @@
+"""The console never lies about the connection: a killed daemon shows as disconnected within 1 s, and it reconnects."""
+
+from __future__ import annotations
+
+import asyncio
+import signal
+
+from hopperd.tui.app import HopperConsole
+from tests.daemon_fixture import Daemon
+from tests.tui_helpers import CALM, until
+
+
+def test_killed_daemon_shows_disconnected_within_1s_and_reconnects(tmp_path):
+    sock_dir = tmp_path / "sock"
+    sock_dir.mkdir()
+    (tmp_path / "a").mkdir()
+    (tmp_path / "b").mkdir()
+
+    async def body():
+        d = await asyncio.to_thread(Daemon, tmp_path / "a", *CALM, socket_dir=sock_dir)
+        d2 = None
+        try:
+            app = HopperConsole(d.socket)
+            async with app.run_test(size=(80, 24)) as pilot:
+                await until(pilot, lambda: app.state.connected and not app.state.stale(), 10, "live telemetry")
+                assert app.readouts.values()["x_h"] != "--"
+                assert "connected" in str(app.banner.connection_text())
+
+                loop = asyncio.get_running_loop()
+                d.proc.send_signal(signal.SIGKILL)
+                t_kill = loop.time()
+                await until(pilot, lambda: "DISCONNECTED" in str(app.banner.render()), 1.0,
+                            "DISCONNECTED on the banner within 1 s")
+                assert loop.time() - t_kill <= 1.0
+                # last values are not shown as live numbers
+                assert set(app.readouts.values().values()) == {"--"}
+                await asyncio.to_thread(d.proc.wait)
+                attempts = app.link.attempts
+                await until(pilot, lambda: app.link.attempts >= attempts + 2, 5, "reconnection attempts")
+                assert "DISCONNECTED" in str(app.banner.render())
+                # the age of the last telemetry keeps counting on the banner
+                age = app.state.age()
+                await until(pilot, lambda: app.state.age() > age + 0.2, 5, "age grows")
+
+                d2 = await asyncio.to_thread(Daemon, tmp_path / "b", *CALM, socket_dir=sock_dir)
+                t_up = loop.time()
+                await until(pilot, lambda: app.state.connected and not app.state.stale(), 5, "reconnected with telemetry")
+                assert loop.time() - t_up < 5
+                await until(pilot, lambda: "connected" in str(app.banner.connection_text())
+                            and "DISCONNECTED" not in str(app.banner.render()), 2, "banner says connected")
+                assert app.readouts.values()["x_h"] != "--"
+                # requests work again on the new daemon (the old request connection was dropped)
+                await until(pilot, lambda: app.state.status is not None and app.state.status.get("rt_pid")
+                            == d2.status()["rt_pid"], 5, "status from the new daemon")
+        finally:
+            if d.proc.poll() is None:
+                d.proc.kill()
+            d.close()
+            if d2 is not None:
+                d2.close()
+
+    asyncio.run(body())
