@@ -3,11 +3,12 @@
 from __future__ import annotations
 
 import asyncio
+import os
 import signal
 
 from hopperd.tui.app import HopperConsole
 from tests.daemon_fixture import Daemon
-from tests.tui_helpers import CALM, until
+from tests.tui_helpers import CALM, descendants, until
 
 
 def test_killed_daemon_shows_disconnected_within_1s_and_reconnects(tmp_path):
@@ -19,6 +20,7 @@ def test_killed_daemon_shows_disconnected_within_1s_and_reconnects(tmp_path):
     async def body():
         d = await asyncio.to_thread(Daemon, tmp_path / "a", *CALM, socket_dir=sock_dir)
         d2 = None
+        orphans: list[int] = []
         try:
             app = HopperConsole(d.socket)
             async with app.run_test(size=(80, 24)) as pilot:
@@ -27,6 +29,7 @@ def test_killed_daemon_shows_disconnected_within_1s_and_reconnects(tmp_path):
                 assert "connected" in str(app.banner.connection_text())
 
                 loop = asyncio.get_running_loop()
+                orphans = descendants(d.proc.pid)
                 d.proc.send_signal(signal.SIGKILL)
                 t_kill = loop.time()
                 await until(pilot, lambda: "DISCONNECTED" in str(app.banner.render()), 1.0,
@@ -56,6 +59,13 @@ def test_killed_daemon_shows_disconnected_within_1s_and_reconnects(tmp_path):
             if d.proc.poll() is None:
                 d.proc.kill()
             d.close()
+            for pid in orphans:  # whatever of the killed daemon outlived it (not this test's subject)
+                try:
+                    with open(f"/proc/{pid}/cmdline", "rb") as f:
+                        if b"multiprocessing" in f.read():  # still that process, not a reused pid
+                            os.kill(pid, signal.SIGKILL)
+                except (OSError, ProcessLookupError):
+                    pass
             if d2 is not None:
                 d2.close()
 

@@ -50,3 +50,24 @@ def bring_to(d, mode: str) -> None:
     if mode == "RUNNING":
         d.call("start")
         d.wait_mode("RUNNING")
+
+
+def descendants(pid: int) -> list[int]:
+    """Pids of all living descendants of pid (from /proc)."""
+    import os
+
+    parent = {}
+    for name in os.listdir("/proc"):
+        if name.isdigit():
+            try:
+                with open(f"/proc/{name}/stat") as f:
+                    parent[int(name)] = int(f.read().rsplit(")", 1)[1].split()[1])
+            except (OSError, ValueError, IndexError):
+                pass
+    out, todo = [], [pid]
+    while todo:
+        p = todo.pop()
+        kids = [c for c, pp in parent.items() if pp == p]
+        out += kids
+        todo += kids
+    return out

@@ -141,6 +141,7 @@ class HopperConsole(App):
         self.refresh_display()
         if msg.connected and not was:
             self.log_local("console", f"connected to {self.socket_path}")
+            self.banner.say(f"connected to {self.socket_path}")
             self.run_worker(self._load_daemon_view(), group="load")
         elif was and not msg.connected:
             self.log_local("error", f"disconnected: {msg.detail}")

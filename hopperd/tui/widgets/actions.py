@@ -29,7 +29,9 @@ class ActionBar(Horizontal):
 
     def compose(self) -> ComposeResult:
         for action, label, variant in ACTIONS:
-            yield Button(label, id=f"act-{action}", variant=variant, compact=True)
+            button = Button(label, id=f"act-{action}", variant=variant, compact=True)
+            button.can_focus = False  # keys do it; a focused button would only hide its colour
+            yield button
 
     def on_button_pressed(self, event: Button.Pressed) -> None:
         event.stop()

@@ -13,8 +13,8 @@ MODE_STYLE = {
     "HOMING": ("◐", "bold black on dark_orange"),
     "READY": ("●", "bold black on green"),
     "RUNNING": ("▶", "bold black on bright_cyan"),
-    "STOPPING": ("■", "bold black on yellow"),
-    "ESTOP": ("⛔", "bold white on red"),
+    "STOPPING": ("▼", "bold black on yellow"),
+    "ESTOP": ("■", "bold white on red"),
     "FAULT": ("✖", "bold white on red"),
 }
 
@@ -44,7 +44,7 @@ class StateBanner(Static):
                         style="bold white on red")
         if s.stale():
             why = "RT loop lost" if s.daemon_stale else "no telemetry"
-            return Text(f" ⚠ STALE ({why}) · last {age_text(s.age())} ", style="bold black on yellow")
+            return Text(f" ! STALE ({why}) · last {age_text(s.age())} ", style="bold black on yellow")
         return Text(f" ✔ connected · {s.rate_hz():.0f} Hz · {age_text(s.age())} ", style="green")
 
     def refresh_banner(self) -> None:

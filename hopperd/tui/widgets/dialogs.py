@@ -10,7 +10,7 @@ from textual.widgets import Button, Input, Label
 
 _DIALOG_CSS = """
 {name} {{ align: center middle; background: $background 60%; }}
-{name} > Vertical {{ width: 64; max-width: 95%; height: auto; border: thick $warning; background: $surface;
+{name} > Vertical {{ width: 64; max-width: 95%; height: auto; border: heavy $warning; background: $surface;
                     padding: 0 1; }}
 {name} Label {{ width: 100%; margin-bottom: 1; }}
 {name} Horizontal {{ height: auto; align: center middle; }}

@@ -9,13 +9,16 @@ from textual.widgets import RichLog
 
 # kind → (tag, style): the tag says it without colour
 KIND_STYLE = {
-    "fault": ("FAULT", "bold white on red"),
-    "transition": ("MODE ", "cyan"),
-    "params": ("PARAM", "bold magenta"),
-    "operator": ("OPER ", "bold"),
-    "console": ("TUI  ", "dim"),
-    "refused": ("REFUS", "bold yellow"),
-    "error": ("ERROR", "bold red"),
+    "fault": ("FAULT ", "bold white on red"),
+    "transition": ("MODE  ", "cyan"),
+    "params": ("PARAM ", "bold magenta"),
+    "operator": ("OPER  ", "bold"),
+    "daemon": ("DAEMON", ""),
+    "recording": ("REC   ", "green"),
+    "recorder": ("REC   ", "green"),
+    "console": ("TUI   ", "dim"),
+    "refused": ("REFUSE", "bold yellow"),
+    "error": ("ERROR ", "bold red"),
 }
 
 
@@ -23,7 +26,7 @@ class EventLog(RichLog):
     """Appends one line per event; keeps the text of each line for whoever asks (e.g. tests)."""
 
     DEFAULT_CSS = """
-    EventLog { height: 1fr; border: round $primary-darken-2; }
+    EventLog { height: 1fr; border: round $primary-darken-2; overflow-x: hidden; }
     """
 
     def __init__(self, **kw) -> None:
@@ -33,7 +36,7 @@ class EventLog(RichLog):
 
     def add(self, event: dict) -> None:
         kind = str(event.get("kind", "?"))
-        tag, style = KIND_STYLE.get(kind, (kind[:5].upper().ljust(5), ""))
+        tag, style = KIND_STYLE.get(kind, (kind[:6].upper().ljust(6), ""))
         if "estop" in str(event.get("message", "")):
             style = "bold white on red"
         t_wall = event.get("t_wall") or time.time()

@@ -11,7 +11,9 @@ from hopperd.tui.model import ConsoleState
 
 
 def _us(v: float) -> str:
-    return "--" if math.isnan(v) else f"{v:.0f} µs"
+    if math.isnan(v):
+        return "--"
+    return f"{v:.1f} µs" if abs(v) < 100 else f"{v:.0f} µs"
 
 
 class LoopStats(Static):
@@ -34,7 +36,7 @@ class LoopStats(Static):
         text = Text(no_wrap=True, overflow="ellipsis")
 
         def row(label: str, value: Text | str) -> None:
-            text.append(f"{label:<9}", style="bold")
+            text.append(f"{label:<10}", style="bold")
             text.append_text(value if isinstance(value, Text) else Text(value))
             text.append("\n")
 
