@@ -131,3 +131,28 @@ def test_without_a_daemon_the_console_says_disconnected_and_shows_no_numbers(tmp
                         "the e-stop says it was not confirmed")
 
     asyncio.run(body())
+
+
+def test_event_log_shows_a_daemon_event_once_and_tags_kinds():
+    from textual.app import App
+
+    from hopperd.tui.widgets.events import EventLog
+
+    class One(App):
+        def compose(self):
+            yield EventLog(id="log")
+
+    async def body():
+        app = One()
+        async with app.run_test(size=(80, 10)) as pilot:
+            log = app.query_one(EventLog)
+            ev = {"t_wall": 1.0e9, "kind": "fault", "message": "RT loop heartbeat lost"}
+            log.add(ev)
+            log.add(dict(ev))  # fetched again with the history after a reconnect
+            log.add({"kind": "console", "message": "disconnected"})
+            await pilot.pause()
+            assert len(log.lines_text) == 2
+            assert "FAULT  RT loop heartbeat lost" in log.lines_text[0]
+            assert "TUI    disconnected" in log.lines_text[1]
+
+    asyncio.run(body())

@@ -160,10 +160,8 @@ class HopperConsole(App):
         try:
             events = (await self.link.request("events"))["events"]
             for log in self.query(EventLog):
-                log.clear()
-                log.lines_text.clear()
                 for ev in events[-200:]:
-                    log.add(ev)
+                    log.add(ev)  # already shown ones are skipped: no duplicates after a reconnect
             await self._reload_params()
         except DaemonError as exc:
             self.banner.say(f"could not load the daemon's state: {exc.message}", "bold red")

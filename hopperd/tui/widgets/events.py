@@ -33,8 +33,14 @@ class EventLog(RichLog):
         super().__init__(wrap=True, markup=False, max_lines=1000, **kw)
         self.border_title = "events"
         self.lines_text: list[str] = []
+        self._seen: set = set()  # daemon events already shown (the history is fetched again on reconnect)
 
     def add(self, event: dict) -> None:
+        if "t_wall" in event:
+            key = (event["t_wall"], event.get("kind"), event.get("message"))
+            if key in self._seen:
+                return
+            self._seen.add(key)
         kind = str(event.get("kind", "?"))
         tag, style = KIND_STYLE.get(kind, (kind[:6].upper().ljust(6), ""))
         if "estop" in str(event.get("message", "")):
