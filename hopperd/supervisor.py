@@ -76,6 +76,7 @@ class Supervisor:
         self._server: asyncio.base_events.Server | None = None
         self._tasks: list[asyncio.Task] = []
         self._stopping = False
+        self.loop_stats: dict = {}  # the last second's latency and compute percentiles
         self.last_estop: dict | None = None  # the last e-stop request: counter, loop tick when it was seen
         self.recorder = None  # hopperd.recording.RecorderHandle when recording is enabled
         self.recorder_slow_s = recorder_slow_s  # test hook: an artificially slow recorder
@@ -244,6 +245,26 @@ class Supervisor:
             else:
                 self.event("transition", f"{old.name} -> {mode.name}", previous=old.name, mode=mode.name)
 
+    async def _loop_stats(self) -> None:
+        """Exact per-second latency/compute percentiles over every tick (the ring has them all)."""
+        import numpy as np
+
+        reader = TickRing(self.ring.name, ROW_COLUMNS)
+        iw, ic = _COL["wake_us"], _COL["compute_us"]
+        try:
+            while True:
+                await asyncio.sleep(1.0)
+                rows, _, _ = reader.read_new()
+                if len(rows):
+                    w, c = rows[:, iw], rows[:, ic]
+                    self.loop_stats = {
+                        "ticks": int(len(rows)), "wake_p50_us": float(np.percentile(w, 50)),
+                        "wake_p99_us": float(np.percentile(w, 99)), "wake_max_us": float(w.max()),
+                        "compute_p50_us": float(np.percentile(c, 50)), "compute_p99_us": float(np.percentile(c, 99)),
+                        "compute_max_us": float(c.max())}
+        finally:
+            reader.close()
+
     async def _telemetry(self) -> None:
         period = 1.0 / self.cfg.api.telemetry_hz
         while True:
@@ -332,6 +353,7 @@ class Supervisor:
             "missed": int(self.box.q[I.MISSED]),
             "realtime": granted_dict(self.box.q[I.GRANTED]),
             "rt_pid": int(self.box.q[I.PID]),
+            "loop_stats": self.loop_stats,
             "estop": self._estop_status(),
             "device": self.device.truth() if self.device is not None else None,
             "device_pid": self.device.pid if self.device is not None else None,
@@ -531,7 +553,7 @@ class Supervisor:
             self.start_recorder()
             await self.recorder.wait_up()
         self._tasks = [asyncio.create_task(self._watch()), asyncio.create_task(self._telemetry()),
-                       asyncio.create_task(self._watch_recorder())]
+                       asyncio.create_task(self._watch_recorder()), asyncio.create_task(self._loop_stats())]
         await self.serve()
         self.event("daemon", f"up: backend {self.cfg.hal.backend}, socket {self.cfg.api.socket_path}")
 

@@ -9,7 +9,7 @@ from hal import cia402 as co
 from hal.canopen_backend import CanopenBackend, CanopenError
 from hal.types import STATUS_BUS_ERROR, STATUS_DEVICE_FAULT, STATUS_LINK_LOST, Command
 from hopperd import config as C
-from test_canopen_helpers import free_channel, make_backend, make_drive, tick_until, wait_for
+from tests.test_canopen_helpers import free_channel, make_backend, make_drive, tick_until, wait_for
 
 
 @pytest.fixture(scope="module")
