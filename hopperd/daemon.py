@@ -26,14 +26,37 @@ async def _until_signal(stop: asyncio.Event) -> None:
 
 
 async def run_daemon(cfg: cfgmod.Config, single_process: bool = False, recorder_slow_s: float = 0.0) -> int:
-    sup = Supervisor(cfg, single_process=single_process, recorder_slow_s=recorder_slow_s)
+    """The service: supervisor up → READY=1 and the heartbeat-gated watchdog → until SIGTERM/SIGINT → STOPPING=1."""
+    from hopperd import systemd
+
+    notifier = systemd.Notifier.from_env()  # also hides the notify variables from the child processes
+    log = systemd.make_logger()
+    sup = Supervisor(cfg, single_process=single_process, recorder_slow_s=recorder_slow_s, log=log)
     stop = asyncio.Event()
     await _until_signal(stop)
+    watchdog = None
     try:
-        await sup.start()
+        notifier.status("starting: device, RT loop, recorder")
+        try:
+            await sup.start()
+        except Exception as exc:
+            log(f"hopperd: error: start-up failed: {type(exc).__name__}: {exc}")
+            notifier.status(f"start-up failed: {exc}")
+            raise
+        hook = systemd.status_hook(notifier)
+        sup.event_hooks.append(hook)
+        notifier.ready(f"{sup.mode.name}: backend {cfg.hal.backend}, socket {cfg.api.socket_path}")
+        if notifier.watchdog_s:
+            watchdog = asyncio.create_task(systemd.watchdog_task(sup, notifier, log=log))
+            log(f"hopperd: systemd: watchdog every {notifier.watchdog_s / 2:g} s while the RT heartbeat advances")
         await stop.wait()
+        sup.event_hooks.remove(hook)  # the shutdown's own e-stop is not news for `systemctl status`
+        notifier.stopping("stopping: motor off, RT loop ending")
     finally:
+        if watchdog is not None:
+            watchdog.cancel()
         await sup.shutdown()
+        notifier.close()
     return 0
 
 
