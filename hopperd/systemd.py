@@ -122,7 +122,7 @@ def rt_heartbeat_advancing(sup, last_tick: int) -> tuple[bool, int]:
 
 
 async def watchdog_task(sup, notifier: Notifier, interval_s: float | None = None,
-                        log: Callable[[str], None] | None = None) -> None:
+                        log: Callable[[str], None] | None = None, sleep=asyncio.sleep) -> None:
     """Ping WATCHDOG=1 every half interval, but only when the RT heartbeat advanced since the last check.
 
     A frozen (SIGSTOP, stuck in a driver) or dead RT loop therefore stops the pings, and systemd
@@ -136,7 +136,7 @@ async def watchdog_task(sup, notifier: Notifier, interval_s: float | None = None
     last_tick = int(sup.box.q[I.TICK])
     silent = False
     while True:
-        await asyncio.sleep(period)
+        await sleep(period)
         alive, last_tick = rt_heartbeat_advancing(sup, last_tick)
         if alive:
             notifier.watchdog()
