@@ -69,6 +69,8 @@ class SerialLinkError(RuntimeError):
 class SerialBackend(Backend):
     """DAQ bridge over a serial port (or pyserial URL); see the module docstring."""
 
+    FAULT_NAMES = FAULT_NAMES  # Sample.code → what the bridge means by it (the loop adds it to fault reasons)
+
     def __init__(self, serial, monitor, rate_hz: float, *, port: str | None = None, clock=time.monotonic):
         """`serial`: the `hal.serial` config section; `monitor`: `calibration.current_monitor`; `rate_hz`: loop rate."""
         self.cfg = serial

@@ -132,7 +132,7 @@ safety:
   x_f_min: -0.03  # [m] foot height plausible range, low end
   x_f_max: 0.22  # [m] foot height plausible range, high end
   phi_min: 0.15  # [rad] knee angle plausible range, low end
-  phi_max: 2.35  # [rad] knee angle plausible range, high end
+  phi_max: 2.45  # [rad] knee angle plausible range, high end
   x_bs_min: -0.005  # [m] cable carriage range, low end
   x_bs_max: 0.375  # [m] cable carriage range, high end
   f_cable_max: 1500.0  # [N] cable force limit (drive-train load cell)

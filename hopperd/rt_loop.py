@@ -109,6 +109,13 @@ class RtLoop:
         self.box.set_fault_reason(reason)
         self._enter(Mode.FAULT, t)
 
+    def _explain(self, reason: str, code: int) -> str:
+        """Add the backend's name for a device fault code (e.g. 'current monitor mismatch'); fault path only."""
+        names = getattr(self.backend, "FAULT_NAMES", None) or getattr(type(self.backend), "FAULT_NAMES", None)
+        if code and names and code in names:
+            return f"{reason}: {names[code]}"
+        return reason
+
     def _handle_command(self, t: float) -> None:
         seq, verb, payload = self.box.take()
         self._cmd_seen = seq
@@ -155,8 +162,8 @@ class RtLoop:
         if box_q[I.CMD_SEQ] != self._cmd_seen:
             self._handle_command(t)
         out = self.core.tick(s)
-        if out.fault and self.mode != Mode.ESTOP:
-            self._fault(out.fault, out.fault_reason, t)
+        if out.fault and self.mode != Mode.ESTOP and self.mode != Mode.FAULT:
+            self._fault(out.fault, self._explain(out.fault_reason, s.code), t)
         mode = self.mode
         cmd = self.cmd
         if mode == Mode.RUNNING:

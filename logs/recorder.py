@@ -192,6 +192,7 @@ class Recorder:
                 if self.file is None:
                     self._open()
             elif kind == "stop":
+                self._drain()  # everything up to the request belongs in the file
                 self.manual = False
                 self._close()
             elif kind == "t0":

@@ -235,7 +235,7 @@ def test_time_jump(cfg):
 STATE_CASES = [
     ("foot high", dict(x_f=0.2225, length=0.3), {}, S.FAULT_RANGE_X_F, "x_f"),
     ("hip high", dict(length=0.4), {"safety.x_h_max": 0.3}, S.FAULT_RANGE_X_H, "x_h"),
-    ("knee", dict(length=0.47), {}, S.FAULT_RANGE_PHI, "phi"),
+    ("knee", dict(length=0.485), {}, S.FAULT_RANGE_PHI, "phi"),
     ("carriage", dict(x_bs=0.5), {}, S.FAULT_RANGE_X_BS, "x_bs"),
     ("cable force", dict(f_dt=1600.0), {}, S.FAULT_CABLE_FORCE, "f_dt"),
     ("current", dict(i=13.0), {}, S.FAULT_CURRENT, "i_meas"),
