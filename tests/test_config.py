@@ -146,7 +146,7 @@ def _cli(*args):
     return subprocess.run([sys.executable, "-m", "hopperd", *args], capture_output=True, text=True, timeout=60)
 
 
-@pytest.mark.parametrize("name", ["below_min", "unknown_key", "switch_order", "syntax", "negative_mass", "wrong_type"])
+@pytest.mark.parametrize("name", sorted(BAD))
 def test_config_check_exits_nonzero_with_message(tmp_path, name):
     text, message = BAD[name]
     path = tmp_path / "c.yaml"
