@@ -76,6 +76,60 @@ class Rig:
         self.d.close()
 
 
+class ConsoleWatcher:
+    """The operator console (the real Textual app, headless under its pilot) attached to the daemon
+    for the length of a scenario, in a thread of its own; records what the operator would have seen."""
+
+    def __init__(self, socket_path: str):
+        import threading
+
+        self.socket_path = socket_path
+        self.stop = threading.Event()
+        self.modes: set[str] = set()
+        self.phases: set[int] = set()
+        self.n_rx = self.n0 = 0
+        self.t_first: float | None = None
+        self.t_last = 0.0
+        self.error = ""
+        self.thread = threading.Thread(target=self._run, name="selftest-console", daemon=True)
+
+    def _run(self) -> None:
+        import asyncio
+
+        try:
+            asyncio.run(self._session())
+        except Exception as exc:  # noqa: BLE001 - reported in the scenario's verdict
+            self.error = f"{type(exc).__name__}: {exc}"
+
+    async def _session(self) -> None:
+        from hopperd.tui.app import HopperConsole
+
+        app = HopperConsole(self.socket_path)
+        async with app.run_test(size=(80, 24)) as pilot:
+            while not self.stop.is_set():
+                await pilot.pause(0.05)
+                st = app.state
+                self.modes.add(st.mode)
+                self.phases |= set(st.phases_seen)
+                if st.n_rx and self.t_first is None:
+                    self.t_first, self.n0 = time.monotonic(), st.n_rx
+                self.n_rx, self.t_last = st.n_rx, time.monotonic()
+
+    def __enter__(self) -> "ConsoleWatcher":
+        self.thread.start()
+        return self
+
+    def __exit__(self, *exc) -> None:
+        self.stop.set()
+        self.thread.join(10)
+
+    def rate(self) -> float:
+        """Telemetry lines per second the console received."""
+        if self.t_first is None or self.t_last <= self.t_first:
+            return 0.0
+        return (self.n_rx - self.n0) / (self.t_last - self.t_first)
+
+
 def _state(rec: Recording) -> dict:
     return rec.state()
 
@@ -95,11 +149,13 @@ def _running(st: dict) -> dict:
 def hopping_30s(work: Path) -> Result:
     rig = Rig(work)
     try:
-        rig.begin("selftest: 30 s hopping")
-        rig.hop_for(30.0)
-        rec = rig.finish()
+        with ConsoleWatcher(rig.d.socket) as console:
+            rig.begin("selftest: 30 s hopping")
+            rig.hop_for(30.0)
+            rec = rig.finish()
     finally:
         rig.close()
+    tui_ok = not console.error and "RUNNING" in console.modes and console.phases == {0, 1} and console.rate() >= 20
     st = _state(rec)
     ok_seq, gaps = _consecutive(st)
     run = _running(st)
@@ -113,9 +169,11 @@ def hopping_30s(work: Path) -> Result:
     # in a stand-alone loop, not yet explained), so here the loop must stay within its overrun budget
     # (no FAULT) and the count is reported.
     faulted = bool((st["mode"] == MODE_FAULT).any())
-    ok = ok_seq and not faulted and len(hops) >= 8 and spread < 0.05
+    ok = ok_seq and not faulted and len(hops) >= 8 and spread < 0.05 and tui_ok
     return Result("hopping_30s", ok, f"{len(hops)} hops, apex {late.mean() if len(late) else 0:.4f} m "
-                  f"(spread {100 * spread:.2f} % after the 2nd), overruns {overruns}, lost rows {gaps}",
+                  f"(spread {100 * spread:.2f} % after the 2nd), overruns {overruns}, lost rows {gaps}; console "
+                  f"attached: saw {'/'.join(sorted(console.modes - {'?'}))} at {console.rate():.0f} Hz"
+                  + (f" ({console.error})" if console.error else ""),
                   {"hops": len(hops), "apex_spread": spread, "overruns": overruns, "lost_rows": gaps})
 
 
