@@ -70,8 +70,16 @@ def test_estop_zero_current_within_two_ticks_and_latched(daemon):
     assert d.wait_mode("IDLE", 5)["mode"] == "IDLE"
 
 
-def test_sigkill_rt_loop_faults_within_50ms_and_drive_watchdog_cuts_current(daemon):
-    d = daemon
+def test_sigkill_rt_loop_faults_within_50ms_and_drive_watchdog_cuts_current(tmp_path):
+    # the rig's 20 ms heartbeat limit: detection must not rest on the tolerant test setting
+    d = Daemon(tmp_path, "recording.enabled=false", "loop.heartbeat_timeout=0.02")
+    try:
+        _sigkill_rt(d)
+    finally:
+        d.close()
+
+
+def _sigkill_rt(d):
     d.home()
     d.call("start")
     _run_until(d, d.status()["telemetry"]["t"] + 1.0)
