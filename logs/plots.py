@@ -16,6 +16,20 @@ def _plt():
     return plt
 
 
+def _finish(plt, fig, ax, path: Path, xlabel: str, ylabel: str, title: str, legend: bool = True) -> Path:
+    """Labels, grid, legend, save, close: the part every figure shares."""
+    ax.set_xlabel(xlabel)
+    ax.set_ylabel(ylabel)
+    ax.set_title(title)
+    ax.grid(alpha=0.3)
+    if legend:
+        ax.legend(loc="upper right")
+    fig.tight_layout()
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
+    return path
+
+
 def plot_run(state: dict[str, np.ndarray], out_dir: str | Path, l_max: float, title: str = "") -> list[Path]:
     """Hip/foot height with the stretched-leg line; current set vs measured; GRF over leg length."""
     plt = _plt()
@@ -28,16 +42,8 @@ def plot_run(state: dict[str, np.ndarray], out_dir: str | Path, l_max: float, ti
     ax.plot(t, state["x_h"], label="hip $x_h$", color="tab:blue")
     ax.plot(t, state["x_f"], label="foot $x_f$", color="tab:orange")
     ax.plot(t, state["x_f"] + l_max, "--", color="gray", lw=0.8, label="stretched leg $x_f + L_{max}$")
-    ax.set_xlabel("time [s]")
-    ax.set_ylabel("height [m]")
-    ax.set_title(title or "hip and foot height")
-    ax.grid(alpha=0.3)
-    ax.legend(loc="upper right")
-    p = out_dir / "heights.png"
-    fig.tight_layout()
-    fig.savefig(p, dpi=110)
-    plt.close(fig)
-    paths.append(p)
+    paths.append(_finish(plt, fig, ax, out_dir / "heights.png", "time [s]", "height [m]",
+                         title or "hip and foot height"))
 
     if "i_cmd" in state:
         fig, ax = plt.subplots(figsize=(10, 4.5))
@@ -45,28 +51,12 @@ def plot_run(state: dict[str, np.ndarray], out_dir: str | Path, l_max: float, ti
         meas = state.get("i_meas", state.get("i_act"))
         if meas is not None:
             ax.plot(t, meas, label="actual current", color="black", lw=0.7, alpha=0.8)
-        ax.set_xlabel("time [s]")
-        ax.set_ylabel("motor current [A]")
-        ax.set_title("current: set value vs actual")
-        ax.grid(alpha=0.3)
-        ax.legend(loc="upper right")
-        p = out_dir / "current.png"
-        fig.tight_layout()
-        fig.savefig(p, dpi=110)
-        plt.close(fig)
-        paths.append(p)
+        paths.append(_finish(plt, fig, ax, out_dir / "current.png", "time [s]", "motor current [A]",
+                             "current: set value vs actual"))
 
     if "f_grf" in state:
         fig, ax = plt.subplots(figsize=(6, 5))
-        leg = state["x_h"] - state["x_f"]
-        ax.plot(leg, state["f_grf"], ".", ms=1.5, color="tab:green")
-        ax.set_xlabel("leg length $x_h - x_f$ [m]")
-        ax.set_ylabel("ground reaction force [N]")
-        ax.set_title("GRF over leg length")
-        ax.grid(alpha=0.3)
-        p = out_dir / "grf_leg_length.png"
-        fig.tight_layout()
-        fig.savefig(p, dpi=110)
-        plt.close(fig)
-        paths.append(p)
+        ax.plot(state["x_h"] - state["x_f"], state["f_grf"], ".", ms=1.5, color="tab:green")
+        paths.append(_finish(plt, fig, ax, out_dir / "grf_leg_length.png", "leg length $x_h - x_f$ [m]",
+                             "ground reaction force [N]", "GRF over leg length", legend=False))
     return paths

@@ -107,3 +107,14 @@ def test_replay_serves_the_recording_as_telemetry(recorded_run, tmp_path):
     ts = [m["telemetry"]["t"] for m in seen]
     assert ts == sorted(ts) and ts[-1] > ts[0]
     assert {m["mode"] for m in seen} <= {"IDLE", "HOMING", "READY", "RUNNING", "ESTOP"}
+
+
+def test_plots_are_written(tmp_path):
+    from logs.plots import plot_run
+
+    t = np.linspace(0, 2, 2001)
+    state = {"t": t, "x_h": 0.3 + 0.1 * np.sin(6 * t), "x_f": np.maximum(0, 0.02 * np.sin(6 * t)),
+             "i_cmd": 5 * np.sign(np.sin(6 * t)), "i_meas": 4.8 * np.sign(np.sin(6 * t)), "f_grf": 20 + t}
+    paths = plot_run(state, tmp_path, l_max=0.433)
+    assert [p.name for p in paths] == ["heights.png", "current.png", "grf_leg_length.png"]
+    assert all(p.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n" and p.stat().st_size > 10000 for p in paths)
