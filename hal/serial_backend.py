@@ -30,9 +30,12 @@ the one unpack tuple per frame that Python itself makes (nothing is retained).
 
 from __future__ import annotations
 
+import array
+import fcntl
 import math
 import os
 import struct
+import termios
 import time
 
 from hal import escon
@@ -96,6 +99,7 @@ class SerialBackend(Backend):
         self._fd = -1
         self._rx = bytearray(_RX_SIZE)
         self._rx_list = [self._rx]
+        self._inq = array.array("i", [0])  # TIOCINQ result: bytes the tty holds for us
         self._ring = bytearray(self._window)  # 1 = that sequence number never arrived intact
         self._dec = P.FrameDecoder(self._on_frame)
         self._enc = P.FrameEncoder(P.COMMAND)
@@ -295,6 +299,12 @@ class SerialBackend(Backend):
         try:
             for _ in range(_RX_READS):
                 if fd >= 0:
+                    # Ask first, read only what is there: a read() that finds the tty empty waits for
+                    # the kernel's flip-buffer worker to finish (n_tty_read -> tty_buffer_flush_work),
+                    # which stalled the tick 1-3 ms whenever that worker was not scheduled at once.
+                    fcntl.ioctl(fd, termios.TIOCINQ, self._inq, True)
+                    if not self._inq[0]:
+                        break
                     try:
                         n = os.readv(fd, self._rx_list)
                     except BlockingIOError:

@@ -35,6 +35,7 @@ class Result:
     ok: bool
     summary: str
     figures: dict = field(default_factory=dict)
+    detail: str = ""  # why a scenario broke: the full error with the daemon's log tail
 
     def line(self) -> str:
         return f"{'PASS' if self.ok else 'FAIL'} {self.name}: {self.summary}"
@@ -164,17 +165,21 @@ def hopping_30s(work: Path) -> Result:
     late = apex[2:] if len(apex) > 3 else apex
     spread = float((late.max() - late.min()) / late.mean()) if len(late) else float("inf")
     overruns = int(st["overruns"][-1] - st["overruns"][0])
-    # Zero overruns is the goal and what the shared-memory path achieves; through the pty that emulates
-    # the bridge's USB link this VM shows a few 1-3 ms stalls inside the serial read per minute (not seen
-    # in a stand-alone loop, not yet explained), so here the loop must stay within its overrun budget
-    # (no FAULT) and the count is reported.
+    compute = st["compute_us"][st["mode"] == MODE_RUNNING]
     faulted = bool((st["mode"] == MODE_FAULT).any())
-    ok = ok_seq and not faulted and len(hops) >= 8 and spread < 0.05 and tui_ok
+    ok = ok_seq and not faulted and overruns == 0 and len(hops) >= 8 and spread < 0.05 and tui_ok
     return Result("hopping_30s", ok, f"{len(hops)} hops, apex {late.mean() if len(late) else 0:.4f} m "
-                  f"(spread {100 * spread:.2f} % after the 2nd), overruns {overruns}, lost rows {gaps}; console "
-                  f"attached: saw {'/'.join(sorted(console.modes - {'?'}))} at {console.rate():.0f} Hz"
-                  + (f" ({console.error})" if console.error else ""),
+                  f"(spread {100 * spread:.2f} % after the 2nd), overruns {overruns}, lost rows {gaps}, compute "
+                  f"p99 {np.percentile(compute, 99):.0f} us max {compute.max():.0f} us; console attached: saw "
+                  f"{'/'.join(sorted(console.modes - {'?'}))} at {console.rate():.0f} Hz"
+                  + (f" ({console.error})" if console.error else "") + _faults(rec),
                   {"hops": len(hops), "apex_spread": spread, "overruns": overruns, "lost_rows": gaps})
+
+
+def _faults(rec: Recording) -> str:
+    """The recorded fault reasons, for a summary line (empty when there were none)."""
+    faults = [e["message"] for e in rec.events() if e["kind"] == "fault"]
+    return f"; FAULT: {' | '.join(faults)}" if faults else ""
 
 
 def _estop_when(work: Path, name: str, cond, what: str) -> Result:
@@ -301,7 +306,7 @@ def ground_step(work: Path, step: float) -> Result:
     recov = (f"back within 10 % of the undisturbed apex at hop {within + 1} after the step" if within is not None
              and within < 5 else f"not back within 10 % in 5 hops: apex deviations "
              f"{', '.join(f'{100 * r:+.1f} %' for r in rel[:5])}")
-    return Result(name, ok, f"{len(before)} hops before, {len(after)} after; {recov}",
+    return Result(name, ok, f"{len(before)} hops before, {len(after)} after; {recov}; mode at the end {mode}" + _faults(rec),
                   {"recovered_at_hop": within, "deviations": rel[:5]})
 
 
@@ -364,7 +369,8 @@ def run(name: str, work: Path) -> Result:
     try:
         return SCENARIOS[name](work)
     except Exception as exc:  # noqa: BLE001 - a scenario that breaks is a failed scenario, with the reason
-        return Result(name, False, f"{type(exc).__name__}: {str(exc).splitlines()[0] if str(exc) else ''}")
+        text = str(exc)
+        return Result(name, False, f"{type(exc).__name__}: {text.splitlines()[0] if text else ''}", detail=text)
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -381,6 +387,8 @@ def main(argv: list[str] | None = None) -> int:
     results = [run(n, base / n) for n in names]
     for r in results:
         print(r.line(), flush=True)
+        if r.detail:
+            print("    " + r.detail.replace("\n", "\n    "), file=sys.stderr, flush=True)
     passed = sum(r.ok for r in results)
     print(f"{passed} passed, {len(results) - passed} failed")
     return 0 if passed == len(results) else 1

@@ -36,9 +36,12 @@ USB cable; the device keeps running, so its watchdog can be watched dropping the
 
 from __future__ import annotations
 
+import array
 import collections
+import fcntl
 import os
 import random
+import termios
 import threading
 import time
 import tty
@@ -146,6 +149,7 @@ class DaqBridgeEmulator:
         self._slave = -1
         self.port = ""
         self._dec = P.FrameDecoder(self._on_frame)
+        self._inq = array.array("i", [0])  # TIOCINQ result
         self._thread: threading.Thread | None = None
         self._stop = threading.Event()
         self._unplug_req = False
@@ -346,8 +350,13 @@ class DaqBridgeEmulator:
     def _receive(self) -> None:
         if self.master < 0:
             return
+        inq = self._inq
         while True:
             try:
+                # only read what is there: an empty read waits for the tty's flip-buffer worker
+                fcntl.ioctl(self.master, termios.TIOCINQ, inq, True)
+                if not inq[0]:
+                    return
                 data = os.read(self.master, 4096)
             except BlockingIOError:
                 return

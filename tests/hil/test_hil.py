@@ -11,4 +11,6 @@ from hopperd import selftest
 def test_scenario(name, tmp_path):
     r = selftest.run(name, tmp_path)
     print(r.line())  # one summary line per scenario (pytest -s / -rA shows it)
+    if r.detail:
+        print(r.detail)  # shown with the failure: the error and the daemon's log tail
     assert r.ok, r.line()
