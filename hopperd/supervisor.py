@@ -53,6 +53,37 @@ def _spawn_rt(cfg_dict: dict, backend_spec: dict, box_name: str, ring_name: str,
     process_main(cfg_dict, backend_spec, box_name, ring_name, parent_pid)
 
 
+
+def _threads_of(pid: int) -> list[int]:
+    """Thread ids of a process (Linux /proc); [] when it cannot be read."""
+    try:
+        return [int(t) for t in os.listdir(f"/proc/{pid}/task")]
+    except OSError:
+        return []
+
+
+def device_realtime(pid: int, lp) -> str:
+    """Real devices keep hard time; give the emulated one SCHED_FIFO just below the loop, off its CPU.
+
+    Every thread of it: the bridge samples in a thread of its own, and Linux scheduling and
+    affinity are per thread (threads started later inherit them from the main thread, set first).
+    `lp`: the `loop` config section. Returns the line to log."""
+    cpus = os.sched_getaffinity(0) - ({lp.cpu} if lp.cpu >= 0 else set())
+    tids = [pid] + sorted(t for t in _threads_of(pid) if t != pid)
+    try:
+        for tid in tids:
+            try:
+                if cpus:
+                    os.sched_setaffinity(tid, cpus)
+                if lp.rt_priority > 1:
+                    os.sched_setscheduler(tid, os.SCHED_FIFO, os.sched_param(lp.rt_priority - 10))
+            except ProcessLookupError:
+                continue  # a thread that ended meanwhile
+    except OSError as exc:
+        return f"hopperd: simulated device pid {pid}: real-time scheduling refused ({exc.strerror})"
+    return f"hopperd: simulated device pid {pid} ({len(tids)} threads): SCHED_FIFO {lp.rt_priority - 10} on cpus {sorted(cpus)}"
+
+
 class Supervisor:
     def __init__(self, cfg: cfgmod.Config, *, single_process: bool = False, log: Callable[[str], None] | None = None,
                  recorder_slow_s: float = 0.0):
@@ -121,17 +152,7 @@ class Supervisor:
             self._device_realtime(self.device.pid)
 
     def _device_realtime(self, pid: int) -> None:
-        """Real devices keep hard time; give the emulated one SCHED_FIFO just below the loop, off its CPU."""
-        lp = self.cfg.loop
-        try:
-            cpus = os.sched_getaffinity(0) - ({lp.cpu} if lp.cpu >= 0 else set())
-            if cpus:
-                os.sched_setaffinity(pid, cpus)
-            if lp.rt_priority > 1:
-                os.sched_setscheduler(pid, os.SCHED_FIFO, os.sched_param(lp.rt_priority - 10))
-            self.log(f"hopperd: simulated device pid {pid}: SCHED_FIFO {lp.rt_priority - 10} on cpus {sorted(cpus)}")
-        except OSError as exc:
-            self.log(f"hopperd: simulated device pid {pid}: real-time scheduling refused ({exc.strerror})")
+        self.log(device_realtime(pid, self.cfg.loop))
 
     def start_rt(self) -> None:
         self.box.q[I.EXIT_REQ] = 0
@@ -185,7 +206,7 @@ class Supervisor:
             if time.monotonic() > t_end:
                 raise RuntimeError("RT loop did not start ticking")
             await asyncio.sleep(0.01)
-        self.mode = Mode(self.box.q[I.MODE])
+        self._sync_mode()  # a fault in the first ticks is an event with its reason like any other
 
     def _rt_lost(self, why: str) -> None:
         """Layer 3: the loop is gone or frozen → FAULT and report. No backend here has a second path to the

@@ -24,6 +24,7 @@ def _device_main(cfg, conn, status_path: str, linger: float) -> None:  # pragma:
 
     from sim_backend.backend import SimBackend
     from sim_backend.daq_bridge import DaqBridgeEmulator, LockstepBackendModel
+    from sim_backend.device import drop_realtime
 
     plant = SimBackend(cfg)
     plant.open()
@@ -37,6 +38,7 @@ def _device_main(cfg, conn, status_path: str, linger: float) -> None:  # pragma:
         t["drive_enabled"] = float(emu.enabled)
         t["watchdog_tripped"] = float(bool(emu.trips))
         t["bridge_frames_sent"] = float(emu.frames_sent)
+        t["bridge_resyncs"] = float(emu.resyncs)  # the sampling thread was held up > 50 ms (device time jumped)
         return t
 
     def report(host_alive: bool) -> None:
@@ -80,6 +82,7 @@ def _device_main(cfg, conn, status_path: str, linger: float) -> None:  # pragma:
             except Exception as exc:  # noqa: BLE001 - the handle raises it on its side
                 conn.send(("error", f"{type(exc).__name__}: {exc}"))
     finally:
+        drop_realtime()
         emu.stop()
         plant.close()
 

@@ -84,6 +84,17 @@ def _seq_read(words: np.ndarray, lock: int, n: int, dst: np.ndarray) -> bool:
 ORPHAN_LINGER = 5.0  # [s] a device whose host died keeps running (watchdog and all) this long, then ends
 
 
+def drop_realtime() -> None:
+    """Normal scheduling again for every thread of this process, as a device process ends.
+
+    Its teardown (interpreter exit, ~150 ms of CPU) at SCHED_FIFO would starve the next device
+    started at the same priority on the same CPU: its samples would stop for that long."""
+    for tid in os.listdir("/proc/self/task"):
+        try:
+            os.sched_setscheduler(int(tid), os.SCHED_OTHER, os.sched_param(0))
+        except OSError:
+            pass  # not real-time, or the thread is gone
+
 def _device_main(shm_name: str, cfg, seed, parent_pid: int = 0) -> None:  # pragma: no cover - runs in the child
     """The device: step the plant at loop.rate_hz on absolute deadlines, publish, watch the commands.
 
@@ -168,6 +179,7 @@ def _device_main(shm_name: str, cfg, seed, parent_pid: int = 0) -> None:  # prag
         w[ctrl + C_ERROR] = 1.0
         raise
     finally:
+        drop_realtime()
         w[ctrl + C_STATE] = STATE_STOPPED
         del w
         shm.close()

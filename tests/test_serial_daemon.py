@@ -53,3 +53,16 @@ def test_unplugging_the_bridge_faults_and_its_watchdog_cuts_the_current(bridge_d
     dev = d.wait_for(lambda: (x := d.status()["device"])["watchdog_tripped"] and x, 2, "bridge watchdog")
     assert not dev["drive_enabled"]
     d.wait_for(lambda: abs(d.status()["device"]["i_act"]) < 0.05, 2, "current to decay")
+
+
+def test_every_thread_of_the_emulated_bridge_runs_real_time_off_the_loop_cpu(bridge_daemon):
+    """The bridge samples in a thread of its own: scheduling is per thread, so each one must get it."""
+    import os
+
+    pid = bridge_daemon.status()["device_pid"]
+    cpu = bridge_daemon.call("config")["config"]["loop"]["cpu"]
+    tids = [int(t) for t in os.listdir(f"/proc/{pid}/task")]
+    assert len(tids) >= 2, tids  # the main thread and the sampling thread
+    for tid in tids:
+        assert os.sched_getscheduler(tid) == os.SCHED_FIFO, f"thread {tid} of the bridge is not SCHED_FIFO"
+        assert cpu not in os.sched_getaffinity(tid), f"thread {tid} of the bridge may run on the loop's CPU {cpu}"
