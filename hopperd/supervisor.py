@@ -83,12 +83,31 @@ def device_realtime(pid: int, lp) -> str:
         return f"hopperd: simulated device pid {pid}: real-time scheduling refused ({exc.strerror})"
     return f"hopperd: simulated device pid {pid} ({len(tids)} threads): SCHED_FIFO {lp.rt_priority - 10} on cpus {sorted(cpus)}"
 
+def keep_off_cpu(cpu: int) -> str:
+    """Move every thread of this process off `cpu` (the RT loop's), if another CPU is left.
+
+    The loop preempts ordinary processes, but not the kernel while it serves their system calls
+    (a kernel without full preemption), so the daemon's own non-RT work (supervisor, recorder,
+    their children) stays on the other CPUs. Returns the line to log."""
+    given = os.sched_getaffinity(0)
+    rest = given - {cpu}
+    if cpu < 0 or cpu not in given or not rest:
+        return ""
+    for tid in _threads_of(os.getpid()):
+        try:
+            os.sched_setaffinity(tid, rest)
+        except OSError:
+            pass
+    return f"hopperd: supervisor and recorder on cpus {sorted(rest)}; cpu {cpu} is kept for the RT loop"
+
+
 
 class Supervisor:
     def __init__(self, cfg: cfgmod.Config, *, single_process: bool = False, log: Callable[[str], None] | None = None,
                  recorder_slow_s: float = 0.0):
         self.cfg = cfg
         self.single_process = single_process
+        self._cpus_given = os.sched_getaffinity(0)  # before keep_off_cpu(): the RT process's choice
         self.log = log or (lambda line: print(line, file=sys.stderr, flush=True))
         self.box = Mailbox(create=True)
         self.ring = TickRing(None, ROW_COLUMNS, capacity=cfg.loop.ring_rows, create=True)
@@ -170,7 +189,12 @@ class Supervisor:
             ctx = mp.get_context("spawn")
             self.rt_proc = ctx.Process(target=_spawn_rt, args=(cfg_dict, spec, self.box.name, self.ring.name, os.getpid()),
                                        name="hopperd-rt", daemon=True)
-            self.rt_proc.start()
+            mine = os.sched_getaffinity(0)
+            os.sched_setaffinity(0, self._cpus_given)  # the RT process picks its CPU from what the daemon was given
+            try:
+                self.rt_proc.start()
+            finally:
+                os.sched_setaffinity(0, mine)
 
     def start_recorder(self) -> None:
         from hopperd.mailbox import F
@@ -567,6 +591,10 @@ class Supervisor:
 
     # ----------------------------------------------------------------- whole life
     async def start(self) -> None:
+        if not self.single_process:  # a single-process loop is a thread of ours: it needs our mask
+            line = keep_off_cpu(self.cfg.loop.cpu)
+            if line:
+                self.log(line)
         self.start_device()
         self.start_rt()
         await self.wait_rt_up()
