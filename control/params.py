@@ -249,4 +249,4 @@ class Safety(Params):
     i_meas_max: num("[A] measured current limit (ESCON monitor)", gt=0, le=100)
     stale_ticks: num("[ticks] same sample sequence number this many ticks in a row = stale sensor", ge=1, kind=int)
     max_seq_gap: num("[samples] a jump in the sample sequence bigger than this is a fault", ge=1, kind=int)
-    max_sample_age: num("[s] device timestamp older than this relative to the loop = stale", gt=0, le=10)
+    max_sample_age: num("[s] largest device-time step between two samples the loop uses (bigger = implausible timestamp)", gt=0, le=10)

@@ -139,7 +139,7 @@ safety:
   i_meas_max: 12.5  # [A] measured current limit (ESCON monitor)
   stale_ticks: 5  # [ticks] same sample sequence number this many ticks in a row = stale sensor
   max_seq_gap: 10  # [samples] a jump in the sample sequence bigger than this is a fault
-  max_sample_age: 0.02  # [s] device timestamp older than this relative to the loop = stale
+  max_sample_age: 0.02  # [s] largest device-time step between two samples the loop uses (bigger = implausible timestamp)
 
 loop:
   rate_hz: 1000.0  # [Hz] control loop rate

@@ -15,9 +15,10 @@ from hopperd.client import Client, DaemonError
 # This shared 2-core VM stalls whole processes for several ms now and then (cyclictest max 1.7 ms
 # under load; 9 ms seen): the rig's 5 ms freshness limits would turn those into FAULTs that have
 # nothing to do with what a test checks. The fault logic itself is the same at any threshold.
-# A stall of N ticks ends in a burst of N samples, so the sequence-gap limit follows the stale limit.
-TOLERANT = ("safety.stale_ticks=50", "safety.max_seq_gap=50", "sim.device.link_timeout=0.05",
-            "sim.watchdog_timeout=0.05", "loop.heartbeat_timeout=0.25")
+# A stall of N ticks ends in a burst of N samples: the sequence-gap and device-time-step limits
+# follow the stale limit (50 ticks = 50 ms) together.
+TOLERANT = ("safety.stale_ticks=50", "safety.max_seq_gap=50", "safety.max_sample_age=0.05",
+            "sim.device.link_timeout=0.05", "sim.watchdog_timeout=0.05", "loop.heartbeat_timeout=0.25")
 
 
 class Daemon:
