@@ -46,6 +46,7 @@ class ReplayServer:
         self.rate, self.loop, self.hz = rate, loop, telemetry_hz
         self.k = 0
         self.subscribers: set[asyncio.Queue] = set()
+        self.writers: set[asyncio.StreamWriter] = set()  # closed at the end: a viewer sees EOF, never hangs
         self.done = asyncio.Event()
 
     def row(self):
@@ -83,6 +84,7 @@ class ReplayServer:
             self.k = 0
 
     async def _client(self, reader: asyncio.StreamReader, writer: asyncio.StreamWriter) -> None:
+        self.writers.add(writer)
         try:
             while True:
                 try:
@@ -124,6 +126,7 @@ class ReplayServer:
         except (ConnectionError, BrokenPipeError):
             return
         finally:
+            self.writers.discard(writer)
             writer.close()
 
     async def serve(self) -> None:
@@ -138,6 +141,8 @@ class ReplayServer:
         finally:
             player.cancel()
             server.close()
+            for w in list(self.writers):
+                w.close()
             try:
                 os.unlink(self.socket_path)
             except FileNotFoundError:

@@ -87,7 +87,8 @@ def test_replay_serves_the_recording_as_telemetry(recorded_run, tmp_path):
     sock = str(tmp_path / "replay.sock")
 
     async def scenario():
-        srv = ReplayServer(recorded_run, sock, rate=0.0)
+        # 4x real time: the ~8 s run plays for ~2 s, long enough to subscribe before it ends
+        srv = ReplayServer(recorded_run, sock, rate=4.0)
         task = asyncio.create_task(srv.serve())
         for _ in range(200):
             if __import__("os").path.exists(sock):
@@ -98,11 +99,12 @@ def test_replay_serves_the_recording_as_telemetry(recorded_run, tmp_path):
         refused = json.loads(await reader.readline())
         assert json.loads(await reader.readline())["subscribed"]
         seen = [json.loads(await reader.readline()) for _ in range(40)]
+        await asyncio.wait_for(reader.read(), 30)  # when the replay ends the viewer gets EOF, not silence
         writer.close()
         await task
         return refused, seen
 
-    refused, seen = asyncio.run(scenario())
+    refused, seen = asyncio.run(asyncio.wait_for(scenario(), 60))
     assert refused["ok"] is False and refused["error"]["code"] == "replay"
     ts = [m["telemetry"]["t"] for m in seen]
     assert ts == sorted(ts) and ts[-1] > ts[0]
