@@ -79,6 +79,14 @@ class Rig:
         files = sorted(self.rec_dir.glob("*.mcap"))
         return Recording(files[-1])
 
+    def end(self) -> tuple[str, Recording]:
+        """The mode the run ended in, and its recording (a latched FAULT is reset first to close it)."""
+        mode = self.d.status()["mode"]
+        if mode == "FAULT":
+            self.d.call("reset")
+            self.d.wait_mode("IDLE", 5)
+        return mode, self.finish()
+
     def close(self) -> None:
         self.d.close()
 
@@ -245,8 +253,7 @@ def supply_sag(work: Path) -> Result:
         rig.d.call("inject", name="sag", value=0.5)
         rig.hop_for(3.0)  # the loop keeps ticking (and the recording running) even if it faults
         rig.d.call("inject", name="sag", value=1.0)
-        status = rig.d.status()
-        rec = rig.finish() if status["mode"] != "FAULT" else _finish_fault(rig)
+        _, rec = rig.end()
     finally:
         rig.close()
     st = _state(rec)
@@ -262,12 +269,6 @@ def supply_sag(work: Path) -> Result:
                   {"ratio": ratio, "faulted": faulted})
 
 
-def _finish_fault(rig: Rig) -> Recording:
-    rig.d.call("reset")
-    rig.d.wait_mode("IDLE", 5)
-    return rig.finish()
-
-
 def imu_spike_storm(work: Path) -> Result:
     rig = Rig(work)
     try:
@@ -277,8 +278,7 @@ def imu_spike_storm(work: Path) -> Result:
         rig.hop_for(3.0)
         rig.d.call("inject", name="spike_storm", value=False)
         rig.hop_for(1.0)
-        mode = rig.d.status()["mode"]
-        rec = rig.finish() if mode != "FAULT" else _finish_fault(rig)
+        mode, rec = rig.end()
     finally:
         rig.close()
     st = _state(rec)
@@ -302,8 +302,7 @@ def ground_step(work: Path, step: float) -> Result:
         t_step = rig.t()
         rig.d.call("inject", name="ground_height", value=step)
         rig.hop_for(16.0)
-        mode = rig.d.status()["mode"]
-        rec = rig.finish() if mode != "FAULT" else _finish_fault(rig)
+        mode, rec = rig.end()
     finally:
         rig.close()
     st = _running(_state(rec))
