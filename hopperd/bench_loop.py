@@ -1,8 +1,11 @@
-"""`hopperd bench loop`: the whole daemon hopping on the wall-clock simulated test bed; loop timing figures.
+"""`hopperd bench loop`: the whole daemon hopping on the wall-clock simulated test bed; loop timing figures next to cyclictest's.
 
 The plant steps in its own device process (not counted as the loop's compute), a telemetry
 subscriber is attached over the socket and the recorder writes MCAP, as at the rig. Every
 tick's row is read from the ring, so the figures cover all ticks, not a sample of them.
+Right before, cyclictest runs as long on the same CPU at the same priority (hopperd.hostjitter):
+the platform's own jitter, which the loop's wake-up figures are judged against (ratios in the
+JSON line).
 """
 
 from __future__ import annotations
@@ -18,6 +21,7 @@ import time
 import numpy as np
 
 from hopperd import config as cfgmod
+from hopperd import hostjitter
 from hopperd.lifecycle import Mode
 from hopperd.mailbox import I
 from hopperd.ring import TickRing
@@ -112,8 +116,13 @@ def main(argv: list[str]) -> int:
     ap.add_argument("--seconds", type=float, default=60.0, help="seconds of hopping to measure (default 60)")
     ap.add_argument("--hog", action="store_true", help="run a CPU hog pinned to the core the loop is not on")
     ap.add_argument("--set", action="append", default=[], metavar="KEY=VALUE", help="config override")
+    ap.add_argument("--cyclictest-seconds", type=float, default=None,
+                    help="seconds of cyclictest on the loop's CPU first (default: as long as the loop; 0 = skip)")
     args = ap.parse_args(argv)
     over = cfgmod.assignments(args.set)
+    lp = cfgmod.load(overrides=over or None).loop
+    host, host_why = None, ""
+    ct_seconds = args.seconds if args.cyclictest_seconds is None else args.cyclictest_seconds
     stop = mp.get_context("spawn").Event()
     hog = None
     if args.hog:
@@ -122,6 +131,11 @@ def main(argv: list[str]) -> int:
         hog = mp.get_context("spawn").Process(target=_hog, args=(other[0] if other else 0, stop), daemon=True)
         hog.start()
     try:
+        if ct_seconds > 0:
+            try:
+                host = hostjitter.measure(ct_seconds, lp.cpu, lp.rt_priority, round(1e6 / lp.rate_hz))
+            except (RuntimeError, OSError) as exc:
+                host_why = str(exc)
         with tempfile.TemporaryDirectory(prefix="hopperd-bench-") as d:
             fig = asyncio.run(_bench(args.seconds, over, d))
     finally:
@@ -129,11 +143,21 @@ def main(argv: list[str]) -> int:
             stop.set()
             hog.join(5)
     fig["hog"] = bool(args.hog)
+    fig["cyclictest"] = host.as_dict() if host else {"unavailable": host_why or "skipped"}
+    if host:
+        fig["wake_p99_vs_cyclictest"] = round(fig["wake_p99_us"] / max(host.p99_us, 1.0), 3)
+        fig["wake_max_vs_cyclictest"] = round(fig["wake_max_us"] / max(host.max_us, 1.0), 3)
     print(f"loop bench: {fig['ticks']} ticks hopping ({args.seconds:g} s){' with a CPU hog on the other core' if args.hog else ''}")
     print(f"  missed ticks {fig['missed_ticks']}, overruns {fig['overruns']}")
     print(f"  wake-up latency: p50 {fig['wake_p50_us']} us, p99 {fig['wake_p99_us']} us, "
           f"p99.9 {fig['wake_p999_us']} us, max {fig['wake_max_us']} us")
     print(f"  compute: p50 {fig['compute_p50_us']} us, p99 {fig['compute_p99_us']} us, max {fig['compute_max_us']} us")
+    if host:
+        print(f"  host reference: {host.line()}")
+        print(f"  loop / cyclictest: wake p99 x{fig['wake_p99_vs_cyclictest']}, max x{fig['wake_max_vs_cyclictest']}; "
+              f"missed ticks {fig['missed_ticks']} vs {host.over_1ms} cyclictest wake-ups over 1 ms")
+    else:
+        print(f"  host reference: cyclictest {fig['cyclictest']['unavailable']}")
     print(f"  telemetry messages {fig['telemetry_messages']}, recorder rows {fig['recorder_rows']} "
           f"(lost {fig['recorder_rows_lost']}); real-time: {fig['realtime']}")
     print(json.dumps(fig))

@@ -47,14 +47,19 @@ def _cmd_run(args) -> int:
 
     from hopperd.daemon import run_daemon
 
+    from hopperd.client import default_sim_socket
+
     extra: dict = {}
+    if (args.bridge or args.wallclock) and not args.sim:
+        print("hopperd run: --bridge and --wallclock go with --sim", file=sys.stderr)
+        return 2
     if args.sim and args.bridge:
         extra["hal"] = {"backend": "serial", "serial": {"port": "sim"}}
     elif args.sim:
         extra["hal"] = {"backend": "sim"}
-        extra["sim"] = {"clock": "wallclock"}
-    if args.socket:
-        extra["api"] = {"socket_path": args.socket}
+        extra["sim"] = {"clock": "wallclock" if args.wallclock else "lockstep"}
+    if args.socket or (args.sim and not args.config):
+        extra["api"] = {"socket_path": args.socket or default_sim_socket()}
     return asyncio.run(run_daemon(_load_with_sets(args, extra), single_process=args.single_process,
                                   recorder_slow_s=args.recorder_slow))
 
@@ -62,9 +67,10 @@ def _cmd_run(args) -> int:
 def _cmd_sim(args) -> int:
     import asyncio
 
-    from hopperd.daemon import default_sim_socket, run_sim
+    from hopperd.client import default_sim_socket
+    from hopperd.daemon import run_sim
 
-    extra: dict = {"hal": {"backend": "sim"}, "sim": {"clock": "wallclock"},
+    extra: dict = {"hal": {"backend": "sim"}, "sim": {"clock": "wallclock" if args.wallclock else "lockstep"},
                    "api": {"socket_path": args.socket or default_sim_socket()}}
     if args.record:
         extra["recording"] = {"enabled": True, "directory": args.record}
@@ -72,9 +78,9 @@ def _cmd_sim(args) -> int:
 
 
 def _socket_of(args) -> str:
-    if args.socket:
-        return args.socket
-    return cfgmod.load(args.config).api.socket_path
+    from hopperd.client import find_socket
+
+    return find_socket(args.socket, args.config)
 
 
 def _cmd_client(args) -> int:
@@ -138,7 +144,7 @@ def _cmd_replay(args) -> int:
     if args.serve:
         import asyncio
 
-        from hopperd.daemon import default_sim_socket
+        from hopperd.client import default_sim_socket
         from hopperd.replay_server import ReplayServer
 
         path = args.socket or default_sim_socket().replace("sim", "replay")
@@ -187,10 +193,15 @@ def build_parser() -> argparse.ArgumentParser:
 
     pr = sub.add_parser("run", help="run the daemon in the foreground")
     pr.add_argument("--config", help="YAML configuration file")
-    pr.add_argument("--sim", action="store_true", help="use the simulated test bed (wall-clock)")
+    pr.add_argument("--sim", action="store_true",
+                    help="use the simulated test bed, in virtual time (the plant advances with the loop's ticks)")
+    pr.add_argument("--wallclock", action="store_true",
+                    help="with --sim: the plant in its own device process in real time, like hardware (HIL)")
     pr.add_argument("--bridge", action="store_true",
-                    help="with --sim: reach the simulated test bed through the emulated DAQ bridge (serial path)")
-    pr.add_argument("--socket", help="control socket path (default: api.socket_path)")
+                    help="with --sim: reach the simulated test bed through the emulated DAQ bridge (serial path, "
+                         "real time)")
+    pr.add_argument("--socket", help="control socket path (default: api.socket_path; with --sim and no --config: "
+                                     "the per-user simulator socket, where `hopperd status` and `hopperd tui` look)")
     pr.add_argument("--single-process", action="store_true", help="RT loop in a thread instead of its own process")
     pr.add_argument("--set", action="append", metavar="KEY=VALUE", help="override a config key")
     pr.add_argument("--recorder-slow", type=float, default=0.0, help=argparse.SUPPRESS)  # tests: a lagging recorder
@@ -200,7 +211,10 @@ def build_parser() -> argparse.ArgumentParser:
     ps.add_argument("--config", help="YAML configuration file")
     ps.add_argument("--duration", type=float, default=10.0, help="seconds of hopping (default 10)")
     ps.add_argument("--record", metavar="DIR", help="write the recording to DIR")
-    ps.add_argument("--socket", help="control socket path (default: a per-user temporary path)")
+    ps.add_argument("--socket", help="control socket path (default: the per-user simulator socket, where "
+                                     "`hopperd status` and `hopperd tui` look)")
+    ps.add_argument("--wallclock", action="store_true",
+                    help="the plant in its own device process in real time (rig timing limits) instead of virtual time")
     ps.add_argument("--single-process", action="store_true", help="RT loop in a thread instead of its own process")
     ps.add_argument("--set", action="append", metavar="KEY=VALUE", help="override a config key, e.g. controller.delta_w=3")
     ps.set_defaults(func=_cmd_sim)
@@ -210,7 +224,8 @@ def build_parser() -> argparse.ArgumentParser:
                        ("reset", "clear a latched e-stop or fault"), ("home", "home the carriage and tare the load cells"),
                        ("set", "change controller parameters: KEY=VALUE ...")):
         pcl = sub.add_parser(name, help=text)
-        pcl.add_argument("--socket", help="control socket path (default: api.socket_path of --config)")
+        pcl.add_argument("--socket", help="control socket path (default: api.socket_path of --config; without "
+                                          "--config the rig's socket, else a running `hopperd sim`'s)")
         pcl.add_argument("--config", help="YAML configuration file (for the socket path)")
         if name == "set":
             pcl.add_argument("assignments", nargs="+", metavar="KEY=VALUE")

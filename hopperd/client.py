@@ -3,7 +3,10 @@
 from __future__ import annotations
 
 import json
+import os
 import socket
+import stat
+import tempfile
 
 
 class DaemonError(Exception):
@@ -61,3 +64,31 @@ class Client:
 def call(path: str, cmd: str, timeout: float = 5.0, **args) -> dict:
     with Client(path, timeout) as c:
         return c.call(cmd, **args)
+
+
+def default_sim_socket() -> str:
+    """The per-user socket of `hopperd sim` and `hopperd run --sim` (so the CLI and the TUI find them)."""
+    base = os.environ.get("XDG_RUNTIME_DIR") or tempfile.gettempdir()
+    return os.path.join(base, f"hopperd-sim-{os.getuid()}.sock")
+
+
+def _is_socket(path: str) -> bool:
+    try:
+        return stat.S_ISSOCK(os.stat(path).st_mode)
+    except OSError:
+        return False
+
+
+def find_socket(explicit: str | None = None, config_file: str | None = None) -> str:
+    """The control socket to talk to: `--socket`; else `--config`'s api.socket_path; else the rig's configured
+    socket if it exists, else this user's simulator socket if it exists, else the rig's (so the error names it).
+    The rig's comes first: an e-stop must never go to a simulation when the rig's daemon is up."""
+    if explicit:
+        return explicit
+    from hopperd import config as cfgmod
+
+    configured = cfgmod.load(config_file).api.socket_path
+    if config_file or _is_socket(configured):
+        return configured
+    sim = default_sim_socket()
+    return sim if _is_socket(sim) else configured

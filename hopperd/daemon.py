@@ -3,20 +3,14 @@
 from __future__ import annotations
 
 import asyncio
-import os
 import signal
 import sys
-import tempfile
 import time
 
 from hopperd import config as cfgmod
 from hopperd.lifecycle import Mode
-from hopperd.supervisor import Supervisor
-
-
-def default_sim_socket() -> str:
-    base = os.environ.get("XDG_RUNTIME_DIR") or tempfile.gettempdir()
-    return os.path.join(base, f"hopperd-sim-{os.getuid()}.sock")
+from hopperd.mailbox import I
+from hopperd.supervisor import ApiError, Supervisor
 
 
 async def _until_signal(stop: asyncio.Event) -> None:
@@ -74,40 +68,62 @@ async def _wait_mode(sup: Supervisor, modes: set[Mode], timeout: float) -> bool:
 def _status_line(sup: Supervisor) -> str:
     s = sup.status()
     t = s["telemetry"] or {}
+    phase = f"phase={'PUSH' if t.get('phase') else 'FALL'} " if s["mode"] == "RUNNING" else ""
     return (f"{s['mode']:<8} t={t.get('t', 0):7.2f}s x_h={t.get('x_h', 0):.3f} x_f={t.get('x_f', 0):.3f} "
-            f"phase={'PUSH' if t.get('phase') else 'FALL'} i_cmd={t.get('i_cmd', 0):+5.2f}A "
-            f"overruns={s['overruns']} wake={t.get('wake_us', 0):.0f}us")
+            f"{phase}i_cmd={t.get('i_cmd', 0):+5.2f}A overruns={s['overruns']} wake={t.get('wake_us', 0):.0f}us")
+
+
+# The operator script of `hopperd sim`, in loop time (ticks), so that the same seed and config give the
+# same run: home at 1 s, start 0.5 s after READY, stop `duration` after the start.
+SCRIPT_HOME_AT = 1.0  # [s]
+SCRIPT_SETTLE = 0.5  # [s]
+_STOP_LEAD = 0.2  # [s] the stop is handed to the loop this long before its tick (the mailbox is free until then)
 
 
 async def run_sim(cfg: cfgmod.Config, duration: float, single_process: bool = False) -> int:
-    """Home, hop for `duration` seconds with a status line a second, stop, exit."""
+    """Home, hop for `duration` seconds of loop time with a status line a second, stop, exit.
+
+    Exit 0 only if the run ended READY and no FAULT happened at any point (the stop included); every
+    fault's reason is printed."""
     sup = Supervisor(cfg, single_process=single_process)
+    faults: list[str] = []
+    sup.event_hooks.append(lambda ev: faults.append(ev["message"]) if ev["kind"] == "fault" else None)
     stop = asyncio.Event()
     await _until_signal(stop)
-    rc = 0
+    rate = cfg.loop.rate_hz
+    problem = ""
     try:
         await sup.start()
         print(f"hopperd sim: socket {cfg.api.socket_path}", flush=True)
         try:
-            await sup.home_and_start()
-        except RuntimeError as exc:
-            print(f"hopperd sim: {exc}", file=sys.stderr)
-            return 1
-        t_end = time.monotonic() + duration
-        while time.monotonic() < t_end and not stop.is_set():
-            try:
-                await asyncio.wait_for(stop.wait(), timeout=min(1.0, max(0.0, t_end - time.monotonic())))
-            except asyncio.TimeoutError:
-                pass
-            print(_status_line(sup), flush=True)
-            if sup.mode in (Mode.FAULT, Mode.ESTOP):
-                print(f"hopperd sim: {sup.mode.name}: {sup.fault_reason}", file=sys.stderr)
-                rc = 1
-                break
-        if sup.mode == Mode.RUNNING:
-            await sup.dispatch({"cmd": "stop"})
-            await _wait_mode(sup, {Mode.READY}, 10.0)
+            t_run = await sup.home_and_start(home_tick=round(SCRIPT_HOME_AT * rate),
+                                             settle_ticks=round(SCRIPT_SETTLE * rate))
+            stop_tick = t_run + round(duration * rate)
+            while sup.mode == Mode.RUNNING and not stop.is_set():
+                left = (stop_tick - sup.box.q[I.TICK]) / rate
+                if left <= _STOP_LEAD:
+                    break
+                try:
+                    await asyncio.wait_for(stop.wait(), timeout=min(1.0, left - _STOP_LEAD))
+                except asyncio.TimeoutError:
+                    pass
+                print(_status_line(sup), flush=True)
+            if sup.mode == Mode.RUNNING:
+                await sup.dispatch({"cmd": "stop"}, at_tick=0 if stop.is_set() else stop_tick)
+                lp = cfg.loop
+                await _wait_mode(sup, {Mode.READY}, 5.0 + lp.stop_timeout + cfg.controller.i_max / lp.stop_ramp)
+        except (RuntimeError, ApiError) as exc:
+            problem = str(exc)
         print(_status_line(sup), flush=True)
     finally:
         await sup.shutdown()
-    return rc
+    for reason in faults:
+        print(f"hopperd sim: FAULT: {reason}", file=sys.stderr)
+    if problem:
+        print(f"hopperd sim: {problem}", file=sys.stderr)
+    elif not faults and sup.mode != Mode.READY and not stop.is_set():
+        problem = f"the run ended {sup.mode.name}, not READY"
+        print(f"hopperd sim: {problem}", file=sys.stderr)
+    for late in sup.late_requests:
+        print(f"hopperd sim: warning: {late}: this run will not repeat exactly", file=sys.stderr)
+    return 1 if faults or problem else 0

@@ -150,6 +150,7 @@ loop:
   overrun_budget: 10  # [ticks] overruns within overrun_window that raise FAULT
   overrun_window: 1.0  # [s] window over which overruns are counted
   heartbeat_timeout: 0.02  # [s] supervisor faults when the RT heartbeat is older than this
+  heartbeat_timeout_virtual: 1.0  # [s] the same in virtual time (sim.clock: lockstep), where a stalled host only delays the run: a loop that is alive but has not ticked for this long is hung
   ring_rows: 16384  # [rows] shared-memory tick ring size (the recorder may lag this many ticks)
   tare_time: 0.5  # [s] homing: drive off, sensors averaged for the tare
   slack_current: 0.5  # [A] homing: current that takes up the cable slack
@@ -205,7 +206,7 @@ sim:
   integrator: "sync"  # euler: semi-implicit Euler, velocity forces at the stored half-step velocity (first order; the 10 us reference); sync: the same with velocity forces at the synchronised velocity v + h/2 a (second order in them)
   drivetrain_substeps: 5  # [-] leg steps per step of the drive-train carriage's own forces (friction, damping, travel stops; multi-rate r-RESPA, 5 x 20 us = 100 us; coupling forces and the ESCON lag stay at the leg step; 1 = single rate); must divide the substeps per tick
   seed: 0  # [-] random seed for noise and spikes
-  clock: "lockstep"  # plant advances per write, or with real time
+  clock: "lockstep"  # lockstep: virtual time, the plant advances one control period per loop tick (in the RT process; host stalls delay the run, never the physics); wallclock: the plant in its own device process in real time, like hardware (HIL, loop benchmark)
   watchdog_timeout: 0.005  # [s] simulated device disables the drive after this long without a command
   friction:
     enabled: true  # bearing, drive-train and screw friction on (off: the frictionless model rung)

@@ -12,22 +12,47 @@ from pathlib import Path
 from hopperd.client import Client, DaemonError
 
 
-# This shared 2-core VM stalls whole processes for several ms now and then (cyclictest max 1.7 ms
-# under load; 9 ms seen): the rig's 5 ms freshness limits would turn those into FAULTs that have
-# nothing to do with what a test checks. The fault logic itself is the same at any threshold.
-# A stall of N ticks ends in a burst of N samples: the sequence-gap and device-time-step limits
-# follow the stale limit (50 ticks = 50 ms) together.
-TOLERANT = ("safety.stale_ticks=50", "safety.max_seq_gap=50", "safety.max_sample_age=0.05",
-            "sim.device.link_timeout=0.05", "sim.watchdog_timeout=0.05", "loop.heartbeat_timeout=0.25")
+HOST_PROBE_S = 10.0  # [s] cyclictest on the loop's CPU, once per process, before the first wall-clock daemon
+
+
+def wallclock_limits(log=None) -> list[str]:
+    """--set overrides for a wall-clock run on this host: the rig's limits where the host holds them, widened
+    to its own measured jitter where not (timing.host_adapted); said once through `log`."""
+    from hopperd import config as cfgmod
+    from hopperd import hostjitter, timing
+
+    cfg = cfgmod.load()
+    host = hostjitter.once(HOST_PROBE_S, cfg.loop.cpu, cfg.loop.rt_priority)
+    if isinstance(host, str):
+        line, sets = f"host: cyclictest unavailable ({host}); the rig's timing limits apply", {}
+    else:
+        sets = timing.host_adapted(cfg, host)
+        line = timing.host_adapted_line(host, sets)
+    if log is not None and line not in _said:
+        _said.add(line)
+        log(line)
+    return [f"{k}={v}" for k, v in sets.items()]
+
+
+_said: set[str] = set()
 
 
 class Daemon:
-    def __init__(self, tmp_path, *sets: str, extra_args: tuple[str, ...] = (), socket_dir=None, tolerant: bool = True):
+    """`hopperd run --sim` as a subprocess: in virtual time by default, exactly as users run it; `wallclock=True`
+    (the plant in its own device process, as HIL needs) or `--bridge` in extra_args run in real time with the
+    limits wallclock_limits() gives."""
+
+    def __init__(self, tmp_path, *sets: str, extra_args: tuple[str, ...] = (), socket_dir=None,
+                 wallclock: bool = False):
         tmp_path = Path(tmp_path)
         self.socket = str(Path(socket_dir or tmp_path) / "hopperd.sock")
         self.log_path = tmp_path / "daemon.log"
+        realtime = wallclock or "--bridge" in extra_args
         args = [sys.executable, "-m", "hopperd", "run", "--sim", "--socket", self.socket, *extra_args]
-        for s in (TOLERANT if tolerant else ()) + sets:
+        if wallclock:
+            args.append("--wallclock")
+        limits = wallclock_limits(lambda line: print(f"hopperd harness: {line}", file=sys.stderr)) if realtime else []
+        for s in (*limits, *sets):
             args += ["--set", s]
         self._log = open(self.log_path, "wb")
         self.proc = subprocess.Popen(args, stdout=self._log, stderr=subprocess.STDOUT)

@@ -58,6 +58,11 @@ def render_unit(user: str, group: str, exec_cmd: str | None = None) -> str:
     return text
 
 
+def render_rule(group: str) -> str:
+    """The shipped udev rule with this installation's socket group on /dev/cpu_dma_latency."""
+    return shipped(RULE_NAME).replace('GROUP="hopperd"', f'GROUP="{group}"')
+
+
 def lab_config(group: str) -> cfgmod.Config:
     """The shipped defaults with what the service needs: the serial backend, the socket, the recordings, the group."""
     return cfgmod.load(None, {
@@ -125,7 +130,7 @@ def main(args) -> int:
               f"(on the target: groupadd --system {args.group}; useradd --system --gid {args.group} {args.user})")
 
     # 2. files
-    for path, text, keep in ((unit_path, unit, False), (config_path, config_text, True), (rule_path, shipped(RULE_NAME), False)):
+    for path, text, keep in ((unit_path, unit, False), (config_path, config_text, True), (rule_path, render_rule(args.group), False)):
         if keep and path.exists():
             print(f"kept existing {path} (not overwritten; compare with `hopperd config show`)")
             continue

@@ -42,6 +42,11 @@ class I(enum.IntEnum):
     ESTOP_TICK = 19  # tick at which the last e-stop was applied
     STATS_LEN = 20  # backend link statistics (JSON), refreshed once a second by the loop
     STATS_SEQ = 21
+    CMD_AT_TICK = 22  # the loop holds the posted command until its tick count reaches this (0: at once)
+    CMD_APPLIED_TICK = 23  # tick at which the loop applied the last command
+    MODE_TICK = 24  # tick at which the current mode was entered
+    LATE_WORST_US = 25  # [us] the worst lateness of a tick so far (overruns, in virtual time a warning)
+    LATE_WORST_TICK = 26  # tick at which it happened
 
 
 class F(enum.IntEnum):
@@ -99,12 +104,15 @@ class Mailbox:
         return bytes(self.shm.buf[off:off + n])
 
     # ------------------------------------------------------------ supervisor side
-    def post(self, verb: Verb, payload: bytes = b"") -> int:
-        """Post a command; returns its sequence number. The previous one must be acknowledged."""
+    def post(self, verb: Verb, payload: bytes = b"", at_tick: int = 0) -> int:
+        """Post a command, applied once the loop's tick count reaches `at_tick` (scripted runs apply their
+        requests at fixed ticks, so they repeat exactly); returns its sequence number. The previous one
+        must be acknowledged."""
         if self.q[I.CMD_ACK] != self.q[I.CMD_SEQ]:
             raise RuntimeError("previous command not yet acknowledged by the loop")
         self.q[I.CMD_LEN] = self._put(_CMD_OFF, CMD_MAX, payload)
         self.q[I.CMD_VERB] = int(verb)
+        self.q[I.CMD_AT_TICK] = int(at_tick)
         seq = self.q[I.CMD_SEQ] + 1
         self.q[I.CMD_SEQ] = seq  # last: the loop reads the command only after this
         return seq

@@ -4,6 +4,11 @@ Runs in its own process (or a thread with `--single-process`). It owns the appli
 lifecycle mode: requests arrive through the mailbox and take effect between ticks, an
 e-stop in the tick it is seen. Nothing here allocates on the normal path, logs, locks or
 makes a syscall other than the backend's and the clock's.
+
+Two clocks (hopperd.timing): on hardware the loop's time is the wall clock and too many
+overruns are a FAULT; on a lock-step backend (the simulated test bed in virtual time) the
+loop's time is its tick count, so a late tick delays the run but never changes the physics,
+and overruns are counted for the supervisor to report as warnings.
 """
 
 from __future__ import annotations
@@ -59,6 +64,7 @@ class RtLoop:
         self.dt = self.period_ns * 1e-9
         self.core = core or ControlCore(cfg.testbed, cfg.drivetrain, cfg.calibration, cfg.estimator,
                                         cfg.controller, cfg.safety, self.dt)
+        self.virtual = backend.capabilities.lockstep  # the plant advances with our ticks: time is n * dt
         self.cmd = Command()
         self.mode = Mode.IDLE
         self.n = 0
@@ -99,6 +105,7 @@ class RtLoop:
             self._i_stop = self.cmd.i_set
         self.mode = mode
         self._mode_t = t
+        self.box.q[I.MODE_TICK] = self.n
         self.box.q[I.MODE] = int(mode)
 
     def _fault(self, code: int, reason: str, t: float) -> None:
@@ -119,6 +126,7 @@ class RtLoop:
     def _handle_command(self, t: float) -> None:
         seq, verb, payload = self.box.take()
         self._cmd_seen = seq
+        self.box.q[I.CMD_APPLIED_TICK] = self.n
         try:
             if verb == Verb.SET_PARAMS:
                 self.core.set_controller(msgspec.json.decode(payload, type=Controller))
@@ -149,7 +157,7 @@ class RtLoop:
     # ----------------------------------------------------------------- the tick
     def tick(self, t_wake_ns: int, deadline_ns: int) -> None:
         box_q = self.box.q
-        t = (t_wake_ns - self.t0_ns) * 1e-9
+        t = self.n * self.dt if self.virtual else (t_wake_ns - self.t0_ns) * 1e-9
         self.wake_us = (t_wake_ns - deadline_ns) * 1e-3
         s = self.backend.read()
         estop_req = box_q[I.ESTOP_REQ]
@@ -159,7 +167,7 @@ class RtLoop:
             box_q[I.ESTOP_SEEN] = estop_req
             box_q[I.ESTOP_TICK] = self.n
             self._estop_applied = estop_req
-        if box_q[I.CMD_SEQ] != self._cmd_seen:
+        if box_q[I.CMD_SEQ] != self._cmd_seen and box_q[I.CMD_AT_TICK] <= self.n:
             self._handle_command(t)
         out = self.core.tick(s)
         if out.fault and self.mode != Mode.ESTOP and self.mode != Mode.FAULT:
@@ -237,9 +245,18 @@ class RtLoop:
             return 0.0
         return lp.slack_current
 
-    def _overrun(self, t: float) -> None:
+    def _overrun(self, t: float, late_ns: int) -> None:
+        """A tick so late that its successor's deadline had passed: count it, keep the worst; on the wall
+        clock, more than overrun_budget within overrun_window is a FAULT. In virtual time it is only counted
+        (the supervisor reports it as a warning with its figures): the plant waited for the tick."""
         self.overruns += 1
-        self.box.q[I.OVERRUNS] = self.overruns
+        q = self.box.q
+        q[I.OVERRUNS] = self.overruns
+        if late_ns // 1000 > q[I.LATE_WORST_US]:
+            q[I.LATE_WORST_US] = late_ns // 1000
+            q[I.LATE_WORST_TICK] = self.n
+        if self.virtual:
+            return
         times = self._overrun_times
         times[self._ov_i] = t
         self._ov_i = (self._ov_i + 1) % len(times)
@@ -276,11 +293,12 @@ class RtLoop:
                 deadline += period
                 now = clock()
                 if now >= deadline + period:  # the next tick would start after its successor's deadline:
-                    skipped = (now - deadline) // period  # skip to the next deadline, no catch-up burst
+                    late = now - deadline  # [ns] behind the next tick's deadline
+                    skipped = late // period  # skip to the next deadline, no catch-up burst
                     deadline += skipped * period
                     self.missed += skipped
                     box_q[I.MISSED] = self.missed
-                    self._overrun((now - self.t0_ns) * 1e-9)
+                    self._overrun((now - self.t0_ns) * 1e-9, late)
         finally:
             self.safe_off()
             gc.enable()
@@ -299,6 +317,10 @@ class RtLoop:
 def make_backend(cfg: Config, spec: dict) -> Backend:
     """The configured backend, built inside the RT process."""
     kind = spec["kind"]
+    if kind == "sim_virtual":
+        from sim_backend.virtual_device import SimLockstepLink
+
+        return SimLockstepLink(spec["name"], cfg)
     if kind == "sim_link":
         from sim_backend.device import SimLinkBackend
 

@@ -1,4 +1,4 @@
-"""Real-time process set-up and the absolute-deadline sleep: timer slack, SCHED_FIFO, mlockall, affinity.
+"""Real-time process set-up and the absolute-deadline sleep: timer slack, SCHED_FIFO, mlockall, affinity, PM QoS.
 
 Each request is tried and its outcome reported; none is required (a laptop without root
 still runs, and says plainly what it did not get).
@@ -15,8 +15,11 @@ GRANT_TIMERSLACK = 1
 GRANT_FIFO = 2
 GRANT_MLOCK = 4
 GRANT_AFFINITY = 8
+GRANT_PMQOS = 16
 GRANT_NAMES = {GRANT_TIMERSLACK: "timer_slack_1ns", GRANT_FIFO: "sched_fifo", GRANT_MLOCK: "mlockall",
-               GRANT_AFFINITY: "cpu_affinity"}
+               GRANT_AFFINITY: "cpu_affinity", GRANT_PMQOS: "cpu_dma_latency_0"}
+PM_QOS_DEVICE = "/dev/cpu_dma_latency"
+_pm_qos_fd: int | None = None  # held open for the life of the process: closing it drops the request
 
 _PR_SET_TIMERSLACK = 29
 _MCL_CURRENT, _MCL_FUTURE, _MCL_ONFAULT = 1, 2, 4
@@ -50,9 +53,38 @@ class AbsoluteSleeper:
         _clock_nanosleep(self._clock, _TIMER_ABSTIME, self._ref, None)
 
 
-def setup_realtime(priority: int, cpu: int, lock_memory: bool) -> tuple[int, list[str]]:
+def hold_cpu_dma_latency(path: str = PM_QOS_DEVICE) -> str:
+    """PM QoS: ask for 0 us CPU wake-up latency (no deep idle states) for as long as this process lives.
+
+    cyclictest does the same; on a VM with halt-polling it alone halves the average wake-up. The
+    request lasts while the file stays open, so the descriptor is kept (and closes with the
+    process). Returns "" when granted, else why not."""
+    global _pm_qos_fd
+    if _pm_qos_fd is not None:
+        return ""
+    try:
+        fd = os.open(path, os.O_WRONLY | os.O_CLOEXEC)
+    except OSError as exc:
+        return exc.strerror or str(exc)
+    try:
+        os.write(fd, (0).to_bytes(4, "little", signed=True))
+    except OSError as exc:
+        os.close(fd)
+        return exc.strerror or str(exc)
+    _pm_qos_fd = fd
+    return ""
+
+
+def setup_realtime(priority: int, cpu: int, lock_memory: bool, pm_qos: bool = True) -> tuple[int, list[str]]:
     """Ask for each real-time feature; return (granted bit mask, one line per feature saying what happened)."""
     granted, report = 0, []
+    if pm_qos:
+        why = hold_cpu_dma_latency()
+        if why:
+            report.append(f"PM QoS {PM_QOS_DEVICE} = 0 us: refused ({why})")
+        else:
+            granted |= GRANT_PMQOS
+            report.append(f"PM QoS {PM_QOS_DEVICE} = 0 us: granted")
     if _libc.prctl(_PR_SET_TIMERSLACK, 1, 0, 0, 0) == 0:
         granted |= GRANT_TIMERSLACK
         report.append("timer slack 1 ns: granted")

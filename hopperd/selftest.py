@@ -3,7 +3,9 @@
 Each scenario starts the real daemon with the serial backend against the emulated DAQ bridge
 (which runs the plant in real time in its own process), the recorder on, and drives it over
 the socket as an operator would. The verdict comes from the recording, not from internal
-state. `tests/hil/` runs the same scenarios under pytest.
+state. `tests/hil/` runs the same scenarios under pytest. This is real time: the limits are the
+rig's where this host holds them, else widened to its own measured jitter, said at the start
+(harness.wallclock_limits); loop overruns are judged against cyclictest run beside the scenario.
 """
 
 from __future__ import annotations
@@ -20,12 +22,13 @@ from pathlib import Path
 
 import numpy as np
 
-from hopperd.harness import Daemon
+from hopperd import config as cfgmod
+from hopperd import hostjitter
+from hopperd.harness import Daemon, wallclock_limits
 from hopperd.lifecycle import Mode
 from logs import analysis
 from logs.reader import Recording
 
-BRIDGE_SETS = ("hal.serial.watchdog_timeout=0.05", "hal.serial.link_timeout=0.05")
 PUSH, FALL = 1, 0
 MODE_RUNNING, MODE_ESTOP, MODE_FAULT = 3, 5, 6
 # With the thesis' defaults the full machine rarely reaches x_h+ (above the stretched leg), so PUSH
@@ -54,7 +57,7 @@ class Rig:
         self.dir = Path(workdir)
         self.dir.mkdir(parents=True, exist_ok=True)
         self.rec_dir = self.dir / "rec"
-        self.d = Daemon(self.dir, *BRIDGE_SETS, "recording.enabled=true", f"recording.directory={self.rec_dir}", *sets,
+        self.d = Daemon(self.dir, "recording.enabled=true", f"recording.directory={self.rec_dir}", *sets,
                         extra_args=("--bridge",), socket_dir=socket_dir)
 
     def t(self) -> float:
@@ -163,8 +166,9 @@ def _running(st: dict) -> dict:
 # ----------------------------------------------------------------------------- scenarios
 def hopping_30s(work: Path) -> Result:
     rig = Rig(work)
+    lp = cfgmod.load().loop
     try:
-        with ConsoleWatcher(rig.d.socket) as console:
+        with ConsoleWatcher(rig.d.socket) as console, hostjitter.Alongside(lp.cpu, lp.rt_priority) as host:
             rig.begin("selftest: 30 s hopping")
             rig.hop_for(30.0)
             rec = rig.finish()
@@ -187,10 +191,11 @@ def hopping_30s(work: Path) -> Result:
     wake = st["wake_us"][st["mode"] == MODE_RUNNING]
     compute = st["compute_us"][st["mode"] == MODE_RUNNING]
     faulted = bool((st["mode"] == MODE_FAULT).any())
-    ok = ok_seq and not faulted and overruns == 0 and len(hops) >= 8 and spread < APEX_SPREAD and tui_ok
+    ok_overruns, overrun_verdict = hostjitter.judge_overruns(overruns, host.result)
+    ok = ok_seq and not faulted and ok_overruns and len(hops) >= 8 and spread < APEX_SPREAD and tui_ok
     others = f" (outside the run: {', '.join(f'{n} in {m}' for m, n in other.items())})" if other else ""
     return Result("hopping_30s", ok, f"{len(hops)} hops, apex {late.mean() if len(late) else 0:.4f} m "
-                  f"(spread {100 * spread:.2f} % after the 2nd), overruns {overruns}{others}, lost rows {gaps}; "
+                  f"(spread {100 * spread:.2f} % after the 2nd), {overrun_verdict}{others}, lost rows {gaps}; "
                   f"wake p99 {np.percentile(wake, 99):.0f} us max {wake.max():.0f} us, compute p99 "
                   f"{np.percentile(compute, 99):.0f} us max {compute.max():.0f} us; console attached: saw "
                   f"{'/'.join(sorted(console.modes - {'?'}))} at {console.rate():.0f} Hz"
@@ -397,6 +402,7 @@ def main(argv: list[str] | None = None) -> int:
         print(f"hopperd selftest: unknown scenario {', '.join(unknown)}", file=sys.stderr)
         return 2
     base = Path(args.keep) if args.keep else Path(tempfile.mkdtemp(prefix="hopperd-selftest-"))
+    wallclock_limits(lambda line: print(f"hopperd selftest: {line}", flush=True))
     results = [run(n, base / n) for n in names]
     for r in results:
         print(r.line(), flush=True)

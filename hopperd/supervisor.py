@@ -21,7 +21,8 @@ from typing import Any, Callable
 import msgspec
 
 from hopperd import config as cfgmod
-from hopperd.lifecycle import LATCHED, Mode, TransitionError, next_mode
+from hopperd import timing
+from hopperd.lifecycle import LATCHED, POWERED, Mode, TransitionError, next_mode
 from hopperd.mailbox import I, Mailbox, Verb
 from hopperd.ring import TickRing
 from hopperd.rt_loop import ROW_COLUMNS
@@ -130,6 +131,7 @@ class Supervisor:
         self.last_estop: dict | None = None  # the last e-stop request: counter, loop tick when it was seen
         self.recorder = None  # hopperd.recording.RecorderHandle when recording is enabled
         self.recorder_slow_s = recorder_slow_s  # test hook: an artificially slow recorder
+        self.late_requests: list[str] = []  # scripted requests the loop applied after their tick (not reproducible)
 
     # ----------------------------------------------------------------- events
     def event(self, kind: str, message: str, **extra: Any) -> None:
@@ -149,15 +151,21 @@ class Supervisor:
 
     def _backend_spec(self) -> dict:
         if self.cfg.hal.backend == "sim":
-            return {"kind": "sim_link", "name": self.device.name}
+            kind = "sim_virtual" if timing.profile(self.cfg) == timing.VIRTUAL else "sim_link"
+            return {"kind": kind, "name": self.device.name}
         if self.cfg.hal.backend == "serial":
             return {"kind": "serial", "port": self.device.port if self._emulated_bridge() else self.cfg.hal.serial.port}
         return {"kind": self.cfg.hal.backend}
 
     def start_device(self) -> None:
-        """The simulated test bed runs in its own process, like the real hardware: behind shared memory
-        (hal.backend: sim) or behind the emulated DAQ bridge on a pty (hal.backend: serial, port: sim)."""
-        if self.cfg.hal.backend == "sim":
+        """The simulated test bed: in virtual time inside the RT process (hal.backend: sim, sim.clock: lockstep),
+        or in its own process in real time like the hardware, behind shared memory (sim.clock: wallclock) or
+        behind the emulated DAQ bridge on a pty (hal.backend: serial, port: sim)."""
+        if self.cfg.hal.backend == "sim" and timing.profile(self.cfg) == timing.VIRTUAL:
+            from sim_backend.virtual_device import VirtualDevice
+
+            self.device = VirtualDevice(self.cfg)
+        elif self.cfg.hal.backend == "sim":
             from sim_backend.device import SimDevice
 
             self.device = SimDevice(self.cfg)
@@ -168,7 +176,8 @@ class Supervisor:
             self.device = BridgeDevice(self.cfg, status_path=status)
         if self.device is not None:
             self.device.start()
-            self._device_realtime(self.device.pid)
+            if self.device.pid is not None:
+                self._device_realtime(self.device.pid)
 
     def _device_realtime(self, pid: int) -> None:
         self.log(device_realtime(pid, self.cfg.loop))
@@ -243,7 +252,7 @@ class Supervisor:
     async def _watch(self) -> None:
         """Heartbeat and mode watch, every 2 ms."""
         last_tick, last_change = -1, time.monotonic()
-        timeout = self.cfg.loop.heartbeat_timeout
+        timeout = timing.heartbeat_timeout(self.cfg)
         while True:
             await asyncio.sleep(0.002)
             if self.fault_code == FAULT_RT_LOST:
@@ -290,15 +299,32 @@ class Supervisor:
             else:
                 self.event("transition", f"{old.name} -> {mode.name}", previous=old.name, mode=mode.name)
 
+    def _report_late_ticks(self, seen: int) -> int:
+        """A warning event when the loop overran since the last look (its figures: how many, the worst, when);
+        returns the overrun count seen now. On the rig's clock the loop itself faults over its budget."""
+        q = self.box.q
+        n = int(q[I.OVERRUNS])
+        if n > seen:
+            virtual = timing.profile(self.cfg) == timing.VIRTUAL
+            worst_ms, at = q[I.LATE_WORST_US] * 1e-3, q[I.LATE_WORST_TICK] / self.cfg.loop.rate_hz
+            self.event("warning", f"{n - seen} late tick(s) (overruns) in the last second, {n} in all, {int(q[I.MISSED])} "
+                                  f"deadlines skipped; worst {worst_ms:.1f} ms late at t = {at:.3f} s"
+                       + ("; virtual time: the run was delayed, its physics was not" if virtual else
+                          f"; FAULT at {self.cfg.loop.overrun_budget} within {self.cfg.loop.overrun_window:g} s"),
+                       overruns=n, missed=int(q[I.MISSED]), worst_late_ms=worst_ms, worst_t=at)
+        return n
+
     async def _loop_stats(self) -> None:
-        """Exact per-second latency/compute percentiles over every tick (the ring has them all)."""
+        """Exact per-second latency/compute percentiles over every tick (the ring has them all); late-tick warnings."""
         import numpy as np
 
         reader = TickRing(self.ring.name, ROW_COLUMNS)
         iw, ic = _COL["wake_us"], _COL["compute_us"]
+        overruns = 0
         try:
             while True:
                 await asyncio.sleep(1.0)
+                overruns = self._report_late_ticks(overruns)
                 rows, _, _ = reader.read_new()
                 if len(rows):
                     w, c = rows[:, iw], rows[:, ic]
@@ -325,12 +351,14 @@ class Supervisor:
                 _offer(q, msg)
 
     # ----------------------------------------------------------------- requests
-    async def _loop_request(self, verb: Verb, payload: bytes = b"", timeout: float = 1.0) -> str:
+    async def _loop_request(self, verb: Verb, payload: bytes = b"", timeout: float = 1.0, at_tick: int = 0) -> str:
+        """Hand a request to the loop and wait for its answer; `at_tick`: the loop holds it until that tick."""
         if self.fault_code == FAULT_RT_LOST and verb != Verb.RESET:
             raise ApiError("rt_lost", f"the RT loop is gone ({self.fault_reason}); reset restarts it")
         async with self._lock:
-            seq = self.box.post(verb, payload)
-            t_end = time.monotonic() + timeout
+            wait = max(0, at_tick - int(self.box.q[I.TICK])) / self.cfg.loop.rate_hz
+            seq = self.box.post(verb, payload, at_tick)
+            t_end = time.monotonic() + timeout + 2.0 * wait
             while not self.box.answered(seq):
                 if time.monotonic() > t_end:
                     raise ApiError("timeout", f"the RT loop did not answer {verb.name.lower()} within {timeout} s")
@@ -405,6 +433,7 @@ class Supervisor:
             "link": json.loads(self.box.stats()) if self.box.q[I.STATS_LEN] else None,
             "rt_alive": self.rt_alive(),
             "backend": self.cfg.hal.backend,
+            "timing": timing.profile(self.cfg),
             "recording": self.recorder.status() if self.recorder is not None else {"active": False, "alive": False},
             "telemetry": telemetry_of(row) if row is not None else None,
         }
@@ -431,8 +460,9 @@ class Supervisor:
         self.event("inject", f"{name} = {value!r}")
         return {"injected": name}
 
-    async def dispatch(self, req: Any) -> dict:
-        """One API request (already parsed JSON) → the response object."""
+    async def dispatch(self, req: Any, at_tick: int = 0) -> dict:
+        """One API request (already parsed JSON) → the response object. `at_tick` (scripted runs, not the
+        socket): start, stop and home take effect at that loop tick, so a script repeats exactly."""
         if not isinstance(req, dict):
             raise ApiError("bad_request", "a request is a JSON object like {\"cmd\": \"status\"}")
         cmd = req.get("cmd")
@@ -453,7 +483,11 @@ class Supervisor:
                 raise ApiError("invalid_state", str(exc)) from None
             self.event("operator", cmd)
             verb = {"start": Verb.START, "stop": Verb.STOP, "home": Verb.HOME}[cmd]
-            return {"mode": await self._loop_request(verb)}
+            mode = await self._loop_request(verb, at_tick=at_tick)
+            applied = int(self.box.q[I.CMD_APPLIED_TICK])
+            if at_tick and applied > at_tick:
+                self.late_requests.append(f"{cmd} for tick {at_tick} applied at tick {applied}")
+            return {"mode": mode}
         if cmd == "reset":
             if self.mode not in LATCHED:
                 raise ApiError("invalid_state", f"cannot reset in {self.mode.name}: nothing to reset")
@@ -487,15 +521,19 @@ class Supervisor:
         self.event("operator", f"record {action}" + (f" ({note})" if note else ""))
         return result
 
-    async def home_and_start(self, timeout: float = 10.0) -> None:
-        """Home, wait for READY, start (for scripted runs: `hopperd sim`, the benchmarks)."""
-        await self.dispatch({"cmd": "home"})
+    async def home_and_start(self, timeout: float = 10.0, home_tick: int = 0, settle_ticks: int = 0) -> int:
+        """Home (at loop tick `home_tick`, 0: now), wait for READY, start `settle_ticks` after READY was entered
+        (0: now); returns the tick at which RUNNING began. For scripted runs (`hopperd sim`, the benchmarks):
+        with fixed ticks on the virtual-time test bed the run repeats exactly."""
+        await self.dispatch({"cmd": "home"}, at_tick=home_tick)
         t_end = time.monotonic() + timeout
         while self.mode != Mode.READY:
             if self.mode in LATCHED or time.monotonic() > t_end:
                 raise RuntimeError(f"homing did not finish: {self.mode.name} {self.fault_reason}")
-            await asyncio.sleep(0.01)
-        await self.dispatch({"cmd": "start"})
+            await asyncio.sleep(0.002)
+        at = int(self.box.q[I.MODE_TICK]) + settle_ticks if settle_ticks else 0
+        await self.dispatch({"cmd": "start"}, at_tick=at)
+        return int(self.box.q[I.CMD_APPLIED_TICK])
 
     # ----------------------------------------------------------------- socket server
     async def serve(self) -> None:
@@ -604,17 +642,23 @@ class Supervisor:
         self._tasks = [asyncio.create_task(self._watch()), asyncio.create_task(self._telemetry()),
                        asyncio.create_task(self._watch_recorder()), asyncio.create_task(self._loop_stats())]
         await self.serve()
-        self.event("daemon", f"up: backend {self.cfg.hal.backend}, socket {self.cfg.api.socket_path}")
+        self.event("daemon", f"up: backend {self.cfg.hal.backend}, socket {self.cfg.api.socket_path}; "
+                             f"{timing.banner(self.cfg)}")
 
     async def shutdown(self) -> None:
         """Motor off, loop ended, processes reaped, shared memory released."""
         if self._stopping:
             return
         self._stopping = True
-        if self.mode not in LATCHED:
-            self.box.request_estop()  # motor off first, whatever the loop was doing
-            await asyncio.sleep(0.01)
-        self.box.q[I.EXIT_REQ] = 1
+        if self.fault_code != FAULT_RT_LOST:
+            self._sync_mode()  # decide on the loop's mode, not on our last copy of it
+        if self.mode in POWERED:  # motor off first, said as what it is
+            self.event("shutdown", f"e-stop: the daemon is ending while {self.mode.name}")
+            self.box.request_estop()
+            t_end = time.monotonic() + 0.1
+            while self.box.q[I.ESTOP_SEEN] != self.box.q[I.ESTOP_REQ] and self.rt_alive() and time.monotonic() < t_end:
+                await asyncio.sleep(0.001)
+        self.box.q[I.EXIT_REQ] = 1  # the loop's way out commands 0 A with the drive disabled (RtLoop.safe_off)
         if self._server is not None:
             self._server.close()
             try:

@@ -12,11 +12,11 @@ from __future__ import annotations
 import math
 
 from hal.backend import Backend
-from hal.types import Capabilities, Command, Sample
+from hal.types import STATUS_LINK_LOST, Capabilities, Command, Sample
 from sim_backend import layout as L
 from sim_backend.machine import PLANT_FAULTS, SimMachine, Watchdog
 
-DEVICE_FAULTS = ("freeze", "nan")
+DEVICE_FAULTS = ("freeze", "nan", "link_drop")
 
 
 class SimBackend(Backend):
@@ -33,6 +33,9 @@ class SimBackend(Backend):
         self._out = Sample()  # what read() hands out (frozen / NaN faults act on this copy)
         self._freeze = False
         self._nan = ""
+        self._link_drop = False
+        self._heard = Command()  # the last command that reached the device (a dropped link hears none)
+        self.enabled = False  # the drive's enable after the watchdog, as of the last write
         self._open = False
 
     def open(self) -> None:
@@ -47,10 +50,16 @@ class SimBackend(Backend):
 
     def write(self, cmd: Command) -> None:
         m = self.machine
-        enable = self.watchdog.update(cmd.seq, cmd.enable, m.mv[L.B_T])
-        m.command(cmd.i_set if enable else 0.0, enable)
+        heard = self._heard
+        if not self._link_drop:
+            heard.seq, heard.i_set, heard.enable = cmd.seq, cmd.i_set, cmd.enable
+        enable = self.watchdog.update(heard.seq, heard.enable, m.mv[L.B_T])
+        self.enabled = enable
+        m.command(heard.i_set if enable else 0.0, enable)
         s = m.tick()
-        if not self._freeze:
+        if self._link_drop:
+            self._out.status |= STATUS_LINK_LOST  # nothing arrives: the host keeps its last sample, flagged
+        elif not self._freeze:
             self._out.copy_from(s)
             if self._nan:
                 setattr(self._out, self._nan, math.nan)
@@ -73,9 +82,11 @@ class SimBackend(Backend):
 
     def inject(self, name: str, value) -> None:
         """Fault injection: plant faults (machine.PLANT_FAULTS) and device faults: freeze (bool),
-        nan (a Sample field name, '' to clear)."""
+        nan (a Sample field name, '' to clear), link_drop (bool: no samples arrive, no commands are heard)."""
         if name == "freeze":
             self._freeze = bool(value)
+        elif name == "link_drop":
+            self._link_drop = bool(value)
         elif name == "nan":
             if value and value not in Sample.__slots__:
                 raise ValueError(f"nan: {value!r} is not a Sample field")

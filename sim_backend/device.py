@@ -69,6 +69,31 @@ def _attach(name: str) -> shared_memory.SharedMemory:
         resource_tracker.register = register
 
 
+TRUE_IDX = tuple(L.B_NAMES.index(n) for n in L.TRUE_FIELDS)  # where each TRUE field sits in the plant's state
+
+
+def publish_true(w: np.ndarray, b, enabled: bool, tripped: bool) -> None:
+    """Write the TRUE block (the plant's state `b`, drive enable, watchdog) under its seqlock."""
+    lk = OFF_TRUE
+    w[lk] += 1.0
+    for j in range(len(TRUE_IDX)):
+        w[lk + 1 + j] = b[TRUE_IDX[j]]
+    w[lk + 1 + len(TRUE_IDX)] = 1.0 if enabled else 0.0
+    w[lk + 2 + len(TRUE_IDX)] = 1.0 if tripped else 0.0
+    w[lk] += 1.0
+
+
+def decode_injection(w: np.ndarray) -> tuple[str, object]:
+    """The handle's pending injection as (name, value) in the form `SimBackend.inject` takes."""
+    name = FAULT_NAMES[int(w[OFF_CTRL + C_INJ_CODE])]
+    value = float(w[OFF_CTRL + C_INJ_VALUE])
+    if name == "nan":
+        return name, SAMPLE_NAMES[int(value)] if value >= 0 else ""
+    if name in ("freeze", "link_drop", "drive_fault", "spike_storm"):
+        return name, value != 0.0
+    return name, value
+
+
 def _seq_read(words: np.ndarray, lock: int, n: int, dst: np.ndarray) -> bool:
     """Copy words[lock+1 : lock+1+n] into dst if a consistent (untorn) snapshot was seen."""
     for _ in range(_READ_TRIES):
@@ -116,7 +141,6 @@ def _device_main(shm_name: str, cfg, seed, parent_pid: int = 0) -> None:  # prag
         cmd_seq, cmd_i, cmd_en = 0, 0.0, False
         freeze = link_drop = False
         nan_field = ""
-        true_idx = [L.B_NAMES.index(n) for n in L.TRUE_FIELDS]
         max_catch_up = cfg.sim.device.max_catch_up
         inj_seen = w[ctrl + C_INJ_SEQ]
         w[ctrl + C_STATE] = STATE_RUNNING
@@ -144,26 +168,19 @@ def _device_main(shm_name: str, cfg, seed, parent_pid: int = 0) -> None:  # prag
                     if nan_field:
                         w[lk + 1 + SAMPLE_NAMES.index(nan_field)] = math.nan
                     w[lk] += 1.0
-                lk = OFF_TRUE
-                w[lk] += 1.0
-                for j, k in enumerate(true_idx):
-                    w[lk + 1 + j] = m.b[k]
-                w[lk + 1 + len(true_idx)] = 1.0 if enable else 0.0
-                w[lk + 2 + len(true_idx)] = 1.0 if wd.tripped else 0.0
-                w[lk] += 1.0
+                publish_true(w, m.mv, enable, wd.tripped)
                 w[ctrl + C_HEARTBEAT] += 1.0
             w[ctrl + C_TICKS] += 1.0
             # runtime fault injection from the handle
             if w[ctrl + C_INJ_SEQ] != inj_seen:
                 inj_seen = w[ctrl + C_INJ_SEQ]
-                name = FAULT_NAMES[int(w[ctrl + C_INJ_CODE])]
-                value = float(w[ctrl + C_INJ_VALUE])
+                name, value = decode_injection(w)
                 if name == "freeze":
-                    freeze = value != 0.0
+                    freeze = value
                 elif name == "link_drop":
-                    link_drop = value != 0.0
+                    link_drop = value
                 elif name == "nan":
-                    nan_field = SAMPLE_NAMES[int(value)] if value >= 0 else ""
+                    nan_field = value
                 else:
                     m.inject(name, value)
                 w[ctrl + C_INJ_ACK] = inj_seen
@@ -265,7 +282,7 @@ class SimDevice:
         w[c + C_INJ_SEQ] = seq
         deadline = time.monotonic() + timeout
         while w[c + C_INJ_ACK] != seq:
-            if time.monotonic() > deadline or not self._proc.is_alive():
+            if time.monotonic() > deadline or (self._proc is not None and not self._proc.is_alive()):
                 raise RuntimeError(f"device did not apply {name}")
             time.sleep(0.001)
 

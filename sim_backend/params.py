@@ -110,7 +110,7 @@ class Sim(Params):
                              "lag stay at the leg step; 1 = single rate); must divide the substeps per tick",
                              ge=1, le=50, kind=int)
     seed: num("[-] random seed for noise and spikes", ge=0, kind=int)
-    clock: Annotated[Literal["lockstep", "wallclock"], Meta(description="plant advances per write, or with real time")]
+    clock: Annotated[Literal["lockstep", "wallclock"], Meta(description="lockstep: virtual time, the plant advances one control period per loop tick (in the RT process; host stalls delay the run, never the physics); wallclock: the plant in its own device process in real time, like hardware (HIL, loop benchmark)")]
     watchdog_timeout: num("[s] simulated device disables the drive after this long without a command", gt=0, le=10)
     friction: Friction
     contacts: Contacts

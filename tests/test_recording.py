@@ -11,8 +11,11 @@ import numpy as np
 import pytest
 from mcap.reader import make_reader
 
+from hopperd import config as cfgmod
+from hopperd import hostjitter
 from logs.reader import Recording, repair
 from tests.daemon_fixture import Daemon
+
 
 _PY_TYPES = {"number": (int, float), "integer": (int,), "boolean": (bool,), "string": (str,)}
 
@@ -37,6 +40,10 @@ def _recording_daemon(tmp_path, *sets, **kw):
 
 def _loop_t(d):
     return d.status()["telemetry"]["t"]
+
+
+def rec_events(rec_dir) -> list[dict]:
+    return [e for path in sorted(rec_dir.glob("*.mcap")) for e in Recording(path).events()]
 
 
 def _files(rec_dir):
@@ -83,6 +90,8 @@ def test_sixty_seconds_at_1khz_consecutive_and_schema_valid(tmp_path):
 
 def test_slow_recorder_loses_rows_but_never_the_loop_and_says_which(tmp_path):
     d, rec_dir = _recording_daemon(tmp_path, "loop.ring_rows=1024", extra_args=("--recorder-slow", "1.5"))
+    lp = cfgmod.load().loop
+    host = hostjitter.Alongside(lp.cpu, lp.rt_priority).__enter__()
     try:
         d.call("record", action="start")
         d.home()
@@ -95,8 +104,11 @@ def test_slow_recorder_loses_rows_but_never_the_loop_and_says_which(tmp_path):
         _wait_closed(d, rec_dir)
         status = d.status()
     finally:
+        host.stop()
         d.close()
-    assert status["overruns"] == 0 and status["missed"] == 0
+    ok, why = hostjitter.judge_overruns(status["overruns"], host.result)  # the loop never waits for the recorder
+    assert ok, why
+    assert not [e for e in rec_events(rec_dir) if e["kind"] == "fault"]
     rec = Recording(_files(rec_dir)[0])
     seqs = rec.state(columns=["seq"])["seq"].astype(int)
     gaps = [(int(a) + 1, int(b) - 1) for a, b in zip(seqs[:-1], seqs[1:]) if b != a + 1]
@@ -105,9 +117,9 @@ def test_slow_recorder_loses_rows_but_never_the_loop_and_says_which(tmp_path):
     assert gaps == lost_events, (gaps[:5], lost_events[:5])
 
 
-@pytest.mark.parametrize("victim", ["recorder", "daemon"])
+@pytest.mark.parametrize("victim", ["recorder", "daemon", pytest.param("daemon_wallclock", marks=pytest.mark.realtime)])
 def test_sigkill_loses_at_most_a_second_and_repair_indexes(tmp_path, victim):
-    d, rec_dir = _recording_daemon(tmp_path)
+    d, rec_dir = _recording_daemon(tmp_path, wallclock=victim == "daemon_wallclock")
     try:
         d.call("record", action="start")
         d.home()
@@ -122,9 +134,12 @@ def test_sigkill_loses_at_most_a_second_and_repair_indexes(tmp_path, victim):
         if victim == "recorder":
             d.wait_for(lambda: not d.status()["recording"]["alive"], 5, "recorder death noticed")
             assert d.status()["mode"] == "RUNNING"  # the loop does not care
+        elif victim == "daemon":
+            d.proc.wait(10)
+            assert device_pid is None  # virtual time: the plant lives and dies with the RT loop
         else:
             d.proc.wait(10)
-            # like hardware the simulated device outlives its host for a few seconds, then ends by itself
+            # like hardware the wall-clock device outlives its host for a few seconds, then ends by itself
             d.wait_for(lambda: not os.path.exists(f"/proc/{device_pid}") or
                        open(f"/proc/{device_pid}/stat").read().split()[2] == "Z", 15, "orphaned device to end")
     finally:

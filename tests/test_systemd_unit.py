@@ -66,6 +66,7 @@ def test_unit_hardening_keeps_device_access():
     allowed = " ".join(SVC["DeviceAllow"])
     assert "char-ttyACM rw" in allowed  # the DAQ bridge (USB CDC)
     assert "char-pts rw" in allowed  # the emulated bridge's pty
+    assert "/dev/cpu_dma_latency rw" in allowed  # PM QoS request of the RT loop
     assert "AF_CAN" in one("RestrictAddressFamilies").split()  # SocketCAN: a socket, not a device node
     assert "AF_UNIX" in one("RestrictAddressFamilies").split()  # control socket, notify socket
     assert "/var/lib/hopperd" in one("ReadWritePaths").split()
@@ -105,7 +106,9 @@ def test_install_into_prefix(tmp_path, capsys):
     assert cfg.recording.directory == "/var/lib/hopperd/recordings"
     # everything else is the shipped default
     assert cfgmod.to_dict(cfg)["controller"] == cfgmod.to_dict(cfgmod.load())["controller"]
-    assert rule_path.read_text() == install.shipped(install.RULE_NAME)
+    rule = rule_path.read_text()
+    assert rule == install.shipped(install.RULE_NAME).replace('GROUP="hopperd"', 'GROUP="hoplab"')
+    assert 'KERNEL=="cpu_dma_latency", GROUP="hoplab", MODE="0660"' in rule  # the loop's PM QoS request
 
 
 def test_install_keeps_an_edited_config_and_rewrites_the_unit(tmp_path, capsys):

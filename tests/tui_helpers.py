@@ -4,11 +4,9 @@ from __future__ import annotations
 
 import asyncio
 
-# The console tests check the console, not the fault logic: on this shared VM whole processes stall
-# for tens of ms now and then, so the daemon under test gets wide freshness and overrun limits.
-CALM = ("recording.enabled=false", "safety.max_seq_gap=1000", "safety.stale_ticks=500", "safety.max_sample_age=1.0",
-        "loop.heartbeat_timeout=1.0", "loop.overrun_budget=100000", "sim.device.link_timeout=0.5",
-        "sim.watchdog_timeout=0.5")
+# The console's daemon: the simulated test bed in virtual time, as users run it (a stalled host delays it,
+# nothing goes stale); recording off unless a test turns it on.
+CALM = ("recording.enabled=false",)
 
 
 async def until(pilot, cond, timeout: float, what: str, step: float = 0.02):

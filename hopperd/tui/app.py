@@ -349,11 +349,9 @@ def snapshot(socket_path: str, path: str, size: tuple[int, int]) -> str:
 
 def main(args) -> int:
     """`hopperd tui [--socket PATH] [--config F] [--snapshot SVG] [--size COLSxROWS]`."""
-    socket_path = getattr(args, "socket", None)
-    if not socket_path:
-        from hopperd import config as cfgmod
+    from hopperd.client import find_socket
 
-        socket_path = cfgmod.load(getattr(args, "config", None)).api.socket_path
+    socket_path = find_socket(getattr(args, "socket", None), getattr(args, "config", None))
     if getattr(args, "snapshot", None):
         try:
             size = parse_size(getattr(args, "size", None) or "80x24")

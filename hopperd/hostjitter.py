@@ -1,0 +1,163 @@
+"""The host's own real-time jitter, measured by cyclictest: the yardstick the loop's timing is judged against.
+
+A virtual machine or a laptop stalls now and then for milliseconds whatever runs on it, so a
+real-time figure means something only next to what the platform itself achieves on the same CPU
+at the same priority in the same run. cyclictest (Debian package rt-tests) is that reference: it
+holds /dev/cpu_dma_latency at 0 as the loop does, wakes every `interval_us` on absolute
+deadlines and histograms its wake-up latency.
+"""
+
+from __future__ import annotations
+
+import re
+import shutil
+import subprocess
+from dataclasses import asdict, dataclass
+
+HIST_MAX_US = 100_000  # histogram range; longer wake-ups are counted as overflows (and set the max)
+
+
+@dataclass(frozen=True)
+class HostJitter:
+    seconds: float
+    cpu: int
+    priority: int
+    samples: int
+    p50_us: float
+    p99_us: float
+    p999_us: float
+    max_us: float
+    avg_us: float
+    over_1ms: int  # wake-ups later than one 1 kHz period
+
+    def as_dict(self) -> dict:
+        return asdict(self)
+
+    def line(self) -> str:
+        return (f"cyclictest cpu {self.cpu} prio {self.priority}, {self.seconds:g} s: p50 {self.p50_us:g} us, "
+                f"p99 {self.p99_us:g} us, p99.9 {self.p999_us:g} us, max {self.max_us:g} us, "
+                f"{self.over_1ms} wake-ups over 1 ms")
+
+
+def available() -> bool:
+    return shutil.which("cyclictest") is not None
+
+
+def _percentile(buckets: list[tuple[int, int]], total: int, q: float) -> float:
+    """The q-th percentile [us] of a histogram of (latency_us, count), smallest bucket reaching it."""
+    need = q / 100.0 * total
+    seen = 0
+    for us, n in buckets:
+        seen += n
+        if seen >= need:
+            return float(us)
+    return float(buckets[-1][0]) if buckets else 0.0
+
+
+def parse(text: str, seconds: float, cpu: int, priority: int) -> HostJitter:
+    """cyclictest -q -h N output → the figures (overflows count at the reported maximum)."""
+    buckets = [(int(a), int(b)) for a, b in re.findall(r"^(\d{6,}) (\d{6,})\s*$", text, re.M) if int(b)]
+    field = {k: int(v) for k, v in re.findall(r"^# (Total|Min Latencies|Avg Latencies|Max Latencies|Histogram "
+                                             r"Overflows): *(\d+)", text, re.M)}
+    if "Max Latencies" not in field:
+        raise ValueError(f"not cyclictest histogram output: {text[-300:]!r}")
+    overflow = field.get("Histogram Overflows", 0)
+    max_us = field["Max Latencies"]
+    if overflow:
+        buckets.append((max_us, overflow))
+    total = sum(n for _, n in buckets)
+    over = sum(n for us, n in buckets if us > 1000)
+    return HostJitter(seconds=seconds, cpu=cpu, priority=priority, samples=total,
+                      p50_us=_percentile(buckets, total, 50), p99_us=_percentile(buckets, total, 99),
+                      p999_us=_percentile(buckets, total, 99.9), max_us=float(max_us),
+                      avg_us=float(field.get("Avg Latencies", 0)), over_1ms=over)
+
+
+def measure(seconds: float, cpu: int, priority: int = 80, interval_us: int = 1000) -> HostJitter:
+    """Run cyclictest on `cpu` at SCHED_FIFO `priority` for `seconds` (raises RuntimeError if it cannot run)."""
+    exe = shutil.which("cyclictest")
+    if exe is None:
+        raise RuntimeError("cyclictest is not installed (Debian package rt-tests)")
+    args = [exe, "-q", "-m", "-t", "1", "-i", str(interval_us), "-D", f"{max(1, round(seconds))}",
+            "-h", str(HIST_MAX_US)]
+    if priority > 0:
+        args += ["-p", str(priority)]
+    if cpu >= 0:
+        args += ["-a", str(cpu)]
+    r = subprocess.run(args, capture_output=True, text=True, timeout=seconds + 30)
+    if r.returncode != 0:
+        raise RuntimeError(f"cyclictest failed (exit {r.returncode}): {(r.stderr or r.stdout).strip()[-300:]}")
+    return parse(r.stdout, seconds, cpu, priority)
+
+
+_measured: dict[tuple, HostJitter | str] = {}
+
+
+def once(seconds: float, cpu: int, priority: int = 80) -> HostJitter | str:
+    """measure() once per process for these arguments (a test session, a selftest run); the reason as a
+    string when cyclictest cannot run."""
+    key = (seconds, cpu, priority)
+    if key not in _measured:
+        try:
+            _measured[key] = measure(seconds, cpu, priority)
+        except (RuntimeError, OSError, subprocess.TimeoutExpired) as exc:
+            _measured[key] = str(exc)
+    return _measured[key]
+
+
+class Alongside:
+    """cyclictest beside a run, on the loop's CPU just below the loop's priority (so it never delays the
+    loop): the host's jitter over exactly that run. `with Alongside(cpu, prio) as ref: ...`, then
+    `ref.result` (a HostJitter, or the reason it could not run)."""
+
+    def __init__(self, cpu: int, loop_priority: int, interval_us: int = 1000):
+        self.cpu, self.priority, self.interval_us = cpu, max(1, loop_priority - 1), interval_us
+        self.result: HostJitter | str = "not run"
+        self._proc: subprocess.Popen | None = None
+        self._t0 = 0.0
+
+    def __enter__(self) -> "Alongside":
+        import time
+
+        exe = shutil.which("cyclictest")
+        if exe is None:
+            self.result = "cyclictest is not installed (Debian package rt-tests)"
+            return self
+        args = [exe, "-q", "-m", "-t", "1", "-i", str(self.interval_us), "-h", str(HIST_MAX_US), "-p", str(self.priority)]
+        if self.cpu >= 0:
+            args += ["-a", str(self.cpu)]
+        self._proc = subprocess.Popen(args, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
+        self._t0 = time.monotonic()
+        return self
+
+    def stop(self) -> HostJitter | str:
+        import signal
+        import time
+
+        if self._proc is None:
+            return self.result
+        proc, self._proc = self._proc, None
+        seconds = time.monotonic() - self._t0
+        proc.send_signal(signal.SIGINT)  # cyclictest prints its histogram on SIGINT
+        try:
+            out, _ = proc.communicate(timeout=10)
+            self.result = parse(out, round(seconds, 1), self.cpu, self.priority)
+        except (subprocess.TimeoutExpired, ValueError) as exc:
+            proc.kill()
+            proc.communicate()
+            self.result = f"cyclictest gave no figures: {exc}"
+        return self.result
+
+    def __exit__(self, *exc) -> None:
+        self.stop()
+
+
+def judge_overruns(overruns: int, host: HostJitter | str) -> tuple[bool, str]:
+    """A run's loop overruns against the host's own late wake-ups over the same run: each host stall longer
+    than a period costs cyclictest at least one wake-up over 1 ms and the loop at most one overrun, so the
+    loop may not overrun more often than the host stalled (plus one). Without a reference, none allowed."""
+    if isinstance(host, str):
+        return overruns == 0, f"loop overruns {overruns} (no host reference: {host}; none allowed)"
+    allowed = host.over_1ms + 1
+    return overruns <= allowed, (f"loop overruns {overruns}, allowed {allowed} by the host's own jitter over the "
+                                 f"same run ({host.line()})")

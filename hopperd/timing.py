@@ -1,0 +1,75 @@
+"""Timing profiles: which clock the loop keeps and which timing limits are in force, said in one banner line.
+
+- `realtime` (hardware, and the simulator's wall-clock device for HIL): the wall clock is the
+  truth. The rig's limits protect the machine: a sample older than `safety.stale_ticks` ticks,
+  more than `loop.overrun_budget` overruns within `loop.overrun_window`, or no RT heartbeat for
+  `loop.heartbeat_timeout` is a FAULT.
+- `virtual` (the simulated test bed with `sim.clock: lockstep`, the default of `hopperd sim`
+  and `hopperd run --sim`): the plant advances one control period per tick inside the RT
+  process. A stalled host delays the run but cannot make data stale or change the physics, so
+  late ticks and overruns are warnings with their figures; only a dead loop, or one alive but
+  without a tick for `loop.heartbeat_timeout_virtual`, is a FAULT.
+
+The profile follows from the configuration alone; nothing else loosens a limit.
+"""
+
+from __future__ import annotations
+
+VIRTUAL = "virtual"
+REALTIME = "realtime"
+
+
+def profile(cfg) -> str:
+    return VIRTUAL if cfg.hal.backend == "sim" and cfg.sim.clock == "lockstep" else REALTIME
+
+
+def heartbeat_timeout(cfg) -> float:
+    """[s] how long the supervisor waits for an RT tick before it declares the loop lost."""
+    return cfg.loop.heartbeat_timeout_virtual if profile(cfg) == VIRTUAL else cfg.loop.heartbeat_timeout
+
+
+def banner(cfg) -> str:
+    """The start banner's timing line: the profile and the limits in force."""
+    lp, sf = cfg.loop, cfg.safety
+    period_ms = 1e3 / lp.rate_hz
+    if profile(cfg) == VIRTUAL:
+        return (f"timing: virtual time ({lp.rate_hz:g} Hz; the plant advances one {period_ms:g} ms step per tick, "
+                f"so a stalled host delays the run but never the physics): late ticks and overruns are warnings; "
+                f"FAULT if the RT loop dies or does not tick for {heartbeat_timeout(cfg):g} s")
+    return (f"timing: real time, the rig's limits ({lp.rate_hz:g} Hz): FAULT on a sample unchanged for "
+            f"{sf.stale_ticks} ticks ({sf.stale_ticks * period_ms:g} ms), on {lp.overrun_budget} overruns within "
+            f"{lp.overrun_window:g} s, on no RT heartbeat for {lp.heartbeat_timeout * 1e3:g} ms")
+
+
+# --------------------------------------------------------------------------- wall-clock runs on an ordinary host
+HOST_MARGIN = 4.0  # wall-clock freshness limits on a host that stalls: this many times its worst measured wake-up
+
+
+def host_adapted(cfg, host) -> dict[str, float | int]:
+    """The wall-clock timing limits widened to what this host can hold: each freshness limit becomes the
+    larger of the rig's value and HOST_MARGIN x the host's own worst wake-up (`host`: a
+    hostjitter.HostJitter measured on the loop's CPU). On a PREEMPT_RT lab PC that is the rig's set; on
+    a VM or a laptop it is wider, and `hopperd selftest` says so, with the figures, before it starts.
+    Returns dotted config overrides (only those that change)."""
+    stall = min(1.0, HOST_MARGIN * host.max_us * 1e-6)  # [s]; a host stalling longer holds nothing anyway
+    period = 1.0 / cfg.loop.rate_hz
+    sf, lp, ser, sim = cfg.safety, cfg.loop, cfg.hal.serial, cfg.sim
+    wanted = {
+        "safety.stale_ticks": (sf.stale_ticks, int(stall / period) + 1),
+        "safety.max_seq_gap": (sf.max_seq_gap, int(stall / period) + 1),  # a stall ends in a burst of samples
+        "safety.max_sample_age": (sf.max_sample_age, round(stall, 4)),
+        "loop.heartbeat_timeout": (lp.heartbeat_timeout, round(stall, 4)),
+        "sim.watchdog_timeout": (sim.watchdog_timeout, round(stall, 4)),
+        "sim.device.link_timeout": (sim.device.link_timeout, round(stall, 4)),
+        "hal.serial.watchdog_timeout": (ser.watchdog_timeout, round(stall, 4)),
+        "hal.serial.link_timeout": (ser.link_timeout, round(stall, 4)),
+    }
+    return {key: want for key, (rig, want) in wanted.items() if want > rig}
+
+
+def host_adapted_line(host, sets: dict) -> str:
+    """What host_adapted() did, in one line for the banner of a wall-clock test run."""
+    if not sets:
+        return f"host: {host.line()}; the rig's timing limits hold here"
+    return (f"host: {host.line()}; the rig's limits cannot hold on this host: wall-clock limits widened to "
+            f"{HOST_MARGIN:g} x its worst wake-up: " + ", ".join(f"{k}={v}" for k, v in sets.items()))
