@@ -153,11 +153,12 @@ class Alongside:
 
 
 def judge_overruns(overruns: int, host: HostJitter | str) -> tuple[bool, str]:
-    """A run's loop overruns against the host's own late wake-ups over the same run: each host stall longer
-    than a period costs cyclictest at least one wake-up over 1 ms and the loop at most one overrun, so the
-    loop may not overrun more often than the host stalled (plus one). Without a reference, none allowed."""
+    """A run's loop overruns against the host's own late wake-ups over the same run. A loop overrun means a
+    tick ended two periods after its deadline; a host stall that long shows in cyclictest as a wake-up over
+    1 ms. The loop does more per tick than cyclictest (and is awake twenty times as long), so it may
+    overrun at most twice as often as the host stalled, plus one. Without a reference, none allowed."""
     if isinstance(host, str):
         return overruns == 0, f"loop overruns {overruns} (no host reference: {host}; none allowed)"
-    allowed = host.over_1ms + 1
+    allowed = 2 * host.over_1ms + 1
     return overruns <= allowed, (f"loop overruns {overruns}, allowed {allowed} by the host's own jitter over the "
                                  f"same run ({host.line()})")

@@ -46,6 +46,13 @@ class SimBackend(Backend):
         self._open = True
 
     def read(self) -> Sample:
+        """The sample of the last step, copied now: the loop records what it used even after write() steps on."""
+        if self._link_drop:
+            self._out.status |= STATUS_LINK_LOST  # nothing arrives: the host keeps its last sample, flagged
+        elif not self._freeze:
+            self._out.copy_from(self.machine.sample)
+            if self._nan:
+                setattr(self._out, self._nan, math.nan)
         return self._out
 
     def write(self, cmd: Command) -> None:
@@ -56,13 +63,7 @@ class SimBackend(Backend):
         enable = self.watchdog.update(heard.seq, heard.enable, m.mv[L.B_T])
         self.enabled = enable
         m.command(heard.i_set if enable else 0.0, enable)
-        s = m.tick()
-        if self._link_drop:
-            self._out.status |= STATUS_LINK_LOST  # nothing arrives: the host keeps its last sample, flagged
-        elif not self._freeze:
-            self._out.copy_from(s)
-            if self._nan:
-                setattr(self._out, self._nan, math.nan)
+        m.tick()
 
     def close(self) -> None:
         if self._open:

@@ -1,0 +1,101 @@
+"""`hopperd sim` as users run it: the same seed gives the same run, any FAULT means a non-zero exit with its reason, and the CLI finds it."""
+
+from __future__ import annotations
+
+import json
+import os
+import subprocess
+import sys
+import time
+
+import numpy as np
+
+from logs.reader import Recording
+
+# Wall-clock timing columns: the only ones two runs of the virtual-time test bed may differ in.
+TIMING_COLUMNS = {"wake_us", "compute_us", "overruns", "missed"}
+
+
+def _env(tmp_path) -> dict:
+    return dict(os.environ, XDG_RUNTIME_DIR=str(tmp_path))  # this test's own per-user simulator socket
+
+
+def _sim(tmp_path, *sets: str, duration: float = 2.0, record: bool = True):
+    rec = tmp_path / "rec"
+    args = [sys.executable, "-m", "hopperd", "sim", "--duration", str(duration)]
+    if record:
+        args += ["--record", str(rec)]
+    for s in sets:
+        args += ["--set", s]
+    r = subprocess.run(args, capture_output=True, text=True, timeout=240, env=_env(tmp_path))
+    return r, rec
+
+
+def _state(rec_dir) -> dict:
+    parts = [Recording(p).state() for p in sorted(rec_dir.glob("*.mcap"))]
+    assert parts, f"no recording in {rec_dir}"
+    return {k: np.concatenate([p[k] for p in parts]) for k in parts[0]}
+
+
+def test_two_runs_with_the_same_seed_record_identical_state(tmp_path):
+    runs = []
+    for k in range(2):
+        r, rec = _sim(tmp_path / f"run{k}", "sim.seed=7")
+        assert r.returncode == 0, r.stdout[-2000:] + r.stderr[-2000:]
+        runs.append(_state(rec))
+    a, b = runs
+    assert set(a) == set(b)
+    ticks = np.intersect1d(a["tick"], b["tick"])
+    assert len(ticks) > 4000, f"the recordings overlap in only {len(ticks)} ticks"
+    assert np.array_equal(a["tick"], b["tick"]), "the two recordings cover different ticks"
+    assert set(np.unique(a["mode"]).astype(int)) >= {1, 2, 3, 4}  # homing, ready, running, stopping: the script
+    differ = [c for c in a if c not in TIMING_COLUMNS and not np.array_equal(a[c], b[c], equal_nan=True)]
+    assert not differ, {c: int(np.argmax(a[c] != b[c])) for c in differ}
+    # and they are not identical by accident: another seed changes the noisy sensors
+    r, rec = _sim(tmp_path / "other", "sim.seed=8")
+    c = _state(rec)
+    n = min(len(c["tick"]), len(a["tick"]))
+    assert not np.array_equal(a["raw_u_pot"][:n], c["raw_u_pot"][:n])
+
+
+def test_a_fault_exits_non_zero_and_names_the_reason(tmp_path):
+    # the hip rises above this during the hops: the range check faults the run
+    r, _ = _sim(tmp_path, "safety.x_h_max=0.3", duration=3.0, record=False)
+    out = r.stdout + r.stderr
+    assert r.returncode == 1, out[-2000:]
+    assert "hopperd sim: FAULT:" in r.stderr and "x_h" in r.stderr, r.stderr[-2000:]
+    assert "Traceback" not in out
+    assert "ESTOP" not in out  # nobody asked for one: no unexplained e-stop at the shutdown
+
+
+def test_a_clean_run_exits_zero_without_an_unexplained_estop(tmp_path):
+    r, rec = _sim(tmp_path, duration=3.0)
+    out = r.stdout + r.stderr
+    assert r.returncode == 0, out[-2000:]
+    assert "ESTOP" not in out and "Traceback" not in out
+    lines = [ln for ln in r.stdout.splitlines() if ln.startswith(("RUNNING", "READY", "STOPPING"))]
+    assert lines and all(("phase=" in ln) == ln.startswith("RUNNING") for ln in lines), lines
+    st = _state(rec)
+    assert np.all(np.diff(st["seq"]) == 1)  # a complete recording
+
+
+def test_status_finds_a_running_sim_daemon_without_flags(tmp_path):
+    env = _env(tmp_path)
+    log = open(tmp_path / "daemon.log", "wb")
+    proc = subprocess.Popen([sys.executable, "-m", "hopperd", "run", "--sim", "--set", "recording.enabled=false"],
+                            stdout=log, stderr=subprocess.STDOUT, env=env)
+    try:
+        sock = tmp_path / f"hopperd-sim-{os.getuid()}.sock"
+        deadline = time.monotonic() + 60
+        while not sock.exists():
+            assert proc.poll() is None and time.monotonic() < deadline, (tmp_path / "daemon.log").read_text()
+            time.sleep(0.05)
+        r = subprocess.run([sys.executable, "-m", "hopperd", "status"], capture_output=True, text=True, env=env,
+                           timeout=30)
+        assert r.returncode == 0, r.stderr
+        status = json.loads(r.stdout)
+        assert status["mode"] == "IDLE" and status["timing"] == "virtual"
+    finally:
+        proc.terminate()
+        proc.wait(20)
+        log.close()

@@ -1,0 +1,159 @@
+"""Virtual time and timing profiles: the lock-step test bed in the RT loop, tick-scheduled requests, late ticks as warnings."""
+
+from __future__ import annotations
+
+import asyncio
+import time
+
+import pytest
+
+from hopperd import config as cfgmod
+from hopperd import timing
+from hopperd.lifecycle import Mode
+from hopperd.mailbox import I, Mailbox, Verb
+from hopperd.ring import TickRing
+from hopperd.rt_loop import FAULT_OVERRUN, ROW_COLUMNS, RtLoop
+from sim_backend.device import SimLinkBackend
+from sim_backend.virtual_device import SimLockstepLink, VirtualDevice
+
+VIRTUAL = {"hal": {"backend": "sim"}, "sim": {"clock": "lockstep"}}
+
+
+@pytest.fixture
+def virtual_loop():
+    """An RtLoop on the virtual-time test bed, ticked by hand (no clock)."""
+    cfg = cfgmod.load(overrides=VIRTUAL)
+    dev = VirtualDevice(cfg)
+    dev.start()
+    box = Mailbox(create=True)
+    ring = TickRing(None, ROW_COLUMNS, capacity=4096, create=True)
+    link = SimLockstepLink(dev.name, cfg)
+    link.open()
+    loop = RtLoop(cfg, link, box, ring)
+    yield loop, dev
+    link.close()
+    ring.close()
+    box.close()
+    dev.stop()
+
+
+def _tick(loop: RtLoop, n: int, stall_ns: int = 0) -> None:
+    """n ticks; `stall_ns` between two of them as a stalled host would (the wake-up time jumps)."""
+    for _ in range(n):
+        now = time.monotonic_ns() + stall_ns
+        loop.tick(now, now)
+
+
+def test_loop_time_is_the_tick_count_and_a_host_stall_makes_nothing_stale(virtual_loop):
+    loop, dev = virtual_loop
+    _tick(loop, 20)
+    _tick(loop, 20, stall_ns=50_000_000)  # 50 ms "stalls": ten times the rig's freshness limit
+    assert loop.mode == Mode.IDLE and loop.box.q[I.FAULT] == 0, loop.box.fault_reason()
+    row = loop.ring.latest()
+    assert row[ROW_COLUMNS.index("t")] == pytest.approx(39 * loop.dt)  # the 40th tick: t = n dt
+    assert dev.truth()["t"] == pytest.approx(40 * loop.dt)  # the plant advanced exactly one period per tick
+
+
+def test_a_request_for_a_tick_waits_for_that_tick(virtual_loop):
+    loop, _ = virtual_loop
+    box = loop.box
+    _tick(loop, 10)
+    seq = box.post(Verb.HOME, at_tick=50)
+    _tick(loop, 40)
+    assert loop.mode == Mode.IDLE and not box.answered(seq)
+    _tick(loop, 1)
+    assert loop.mode == Mode.HOMING and box.answered(seq)
+    assert box.q[I.CMD_APPLIED_TICK] == 50 and box.q[I.MODE_TICK] == 50
+
+
+def test_overruns_are_warnings_in_virtual_time_and_faults_on_the_wall_clock(virtual_loop):
+    loop, _ = virtual_loop
+    budget = loop.cfg.loop.overrun_budget
+    for k in range(3 * budget):
+        loop._overrun(k * 1e-3, 14_000_000)  # a burst of 14 ms stalls
+    assert loop.mode == Mode.IDLE and loop.overruns == 3 * budget
+    assert loop.box.q[I.LATE_WORST_US] == 14_000
+    # the same loop on a wall-clock backend keeps the rig's budget
+    loop.virtual = False
+    for k in range(budget):
+        loop._overrun(1.0 + k * 1e-3, 14_000_000)
+    assert loop.mode == Mode.FAULT and loop.box.q[I.FAULT] == FAULT_OVERRUN
+
+
+def test_injection_reaches_the_plant_through_the_virtual_device(virtual_loop):
+    loop, dev = virtual_loop
+    import threading
+
+    stop = threading.Event()
+
+    def ticker():
+        while not stop.is_set():
+            _tick(loop, 1)
+            time.sleep(0.0005)
+
+    th = threading.Thread(target=ticker)
+    th.start()
+    try:
+        dev.inject("nan", "u_pot")  # returns once the loop's backend applied it
+        deadline = time.monotonic() + 5
+        while loop.mode != Mode.FAULT and time.monotonic() < deadline:
+            time.sleep(0.001)
+    finally:
+        stop.set()
+        th.join()
+    assert loop.mode == Mode.FAULT and "u_pot = nan" in loop.box.fault_reason()
+
+
+def test_the_profile_follows_the_configuration_and_the_banner_names_the_limits():
+    virtual = cfgmod.load(overrides=VIRTUAL)
+    wall = cfgmod.load(overrides={"hal": {"backend": "sim"}, "sim": {"clock": "wallclock"}})
+    rig = cfgmod.load(overrides={"hal": {"backend": "serial"}})
+    assert timing.profile(virtual) == timing.VIRTUAL
+    assert timing.profile(wall) == timing.profile(rig) == timing.REALTIME
+    assert timing.heartbeat_timeout(virtual) == virtual.loop.heartbeat_timeout_virtual
+    assert timing.heartbeat_timeout(rig) == rig.loop.heartbeat_timeout
+    assert "virtual time" in timing.banner(virtual) and "warnings" in timing.banner(virtual)
+    line = timing.banner(rig)
+    assert f"{rig.safety.stale_ticks} ticks" in line and f"{rig.loop.overrun_budget} overruns" in line
+    assert f"{rig.loop.heartbeat_timeout * 1e3:g} ms" in line
+
+
+def test_a_wall_clock_sim_config_gets_the_wall_clock_link():
+    from hopperd.supervisor import Supervisor
+
+    for clock, kind in (("lockstep", "sim_virtual"), ("wallclock", "sim_link")):
+        cfg = cfgmod.load(overrides={"hal": {"backend": "sim"}, "sim": {"clock": clock}})
+        sup = Supervisor.__new__(Supervisor)
+        sup.cfg = cfg
+        sup.device = type("D", (), {"name": "x"})()
+        assert sup._backend_spec()["kind"] == kind
+    assert SimLinkBackend("x", cfg).capabilities.lockstep is False
+
+
+@pytest.mark.process
+def test_shutdown_decides_on_the_loops_mode_not_a_stale_copy(tmp_path):
+    """Root cause of the 'spontaneous' IDLE/FAULT -> ESTOP of `hopperd sim`: the shutdown requested an
+    e-stop, silently, whenever its last copy of the mode was not latched, even when the loop had faulted
+    meanwhile (a failed home). Reproduced: the loop faults while the supervisor still believes IDLE."""
+    cfg = cfgmod.load(overrides=cfgmod.merge(VIRTUAL, {"api": {"socket_path": str(tmp_path / "s.sock")},
+                                                       "recording": {"enabled": False}}))
+
+    async def scenario():
+        from hopperd.supervisor import Supervisor
+
+        sup = Supervisor(cfg, log=lambda line: None)
+        await sup.start()
+        try:
+            sup.device.inject("nan", "u_pot")  # blocking: no supervisor task runs until the shutdown
+            deadline = time.monotonic() + 5
+            while sup.box.q[I.MODE] != Mode.FAULT and time.monotonic() < deadline:
+                time.sleep(0.001)
+            assert sup.mode == Mode.IDLE  # the stale copy the old shutdown decided on
+        finally:
+            await sup.shutdown()
+        return sup
+
+    sup = asyncio.run(scenario())
+    kinds = [(e["kind"], e["message"]) for e in sup.events]
+    assert not [k for k in kinds if "ESTOP" in k[1]], kinds
+    assert [k for k in kinds if k[0] == "fault" and "u_pot = nan" in k[1]], kinds
