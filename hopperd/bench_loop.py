@@ -68,8 +68,12 @@ async def _bench(seconds: float, overrides: dict, record_dir: str) -> dict:
     reader = TickRing(sup.ring.name, ROW_COLUMNS)
     telemetry = [0]
     sub = asyncio.create_task(_subscriber(cfg.api.socket_path, telemetry))
+    start_problem = ""
     try:
-        await sup.home_and_start()
+        try:
+            await sup.home_and_start()
+        except RuntimeError as exc:  # the loop keeps ticking (in FAULT): its timing is still measured
+            start_problem = str(exc)
         reader.read_new()  # measure from the start of hopping
         chunks, lost = [], 0
         t_end = time.monotonic() + seconds
@@ -105,6 +109,7 @@ async def _bench(seconds: float, overrides: dict, record_dir: str) -> dict:
         "wake_max_us": round(float(wake.max()), 2),
         "compute_p50_us": pct(comp, 50), "compute_p99_us": pct(comp, 99), "compute_max_us": round(float(comp.max()), 2),
         "running_fraction": round(float(running.mean()), 4), "end_mode": mode_end, "fault_reason": fault,
+        "start_problem": start_problem,
         "telemetry_messages": telemetry[0], "recorder_rows": rec.get("rows_written", 0),
         "recorder_rows_lost": rec.get("rows_lost", 0),
         "realtime": granted_dict(granted),

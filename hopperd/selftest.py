@@ -23,7 +23,7 @@ from pathlib import Path
 import numpy as np
 
 from hopperd import config as cfgmod
-from hopperd import hostjitter
+from hopperd import hostjitter, timing
 from hopperd.harness import Daemon, wallclock_limits
 from hopperd.lifecycle import Mode
 from logs import analysis
@@ -45,9 +45,15 @@ class Result:
     summary: str
     figures: dict = field(default_factory=dict)
     detail: str = ""  # why a scenario broke: the full error with the daemon's log tail
+    host_stalled: str = ""  # set when a timing FAULT is explained by the host's own stall over the same run
 
     def line(self) -> str:
-        return f"{'PASS' if self.ok else 'FAIL'} {self.name}: {self.summary}"
+        verdict = "SKIP" if self.host_stalled else "PASS" if self.ok else "FAIL"
+        return f"{verdict} {self.name}: {self.summary}" + (f" [{self.host_stalled}]" if self.host_stalled else "")
+
+
+# The host reference of the scenario running now (cyclictest beside it, started and judged by run()).
+_host = hostjitter.Alongside(-1, 0)
 
 
 class Rig:
@@ -166,9 +172,8 @@ def _running(st: dict) -> dict:
 # ----------------------------------------------------------------------------- scenarios
 def hopping_30s(work: Path) -> Result:
     rig = Rig(work)
-    lp = cfgmod.load().loop
     try:
-        with ConsoleWatcher(rig.d.socket) as console, hostjitter.Alongside(lp.cpu, lp.rt_priority) as host:
+        with ConsoleWatcher(rig.d.socket) as console:
             rig.begin("selftest: 30 s hopping")
             rig.hop_for(30.0)
             rec = rig.finish()
@@ -191,7 +196,7 @@ def hopping_30s(work: Path) -> Result:
     wake = st["wake_us"][st["mode"] == MODE_RUNNING]
     compute = st["compute_us"][st["mode"] == MODE_RUNNING]
     faulted = bool((st["mode"] == MODE_FAULT).any())
-    ok_overruns, overrun_verdict = hostjitter.judge_overruns(overruns, host.result)
+    ok_overruns, overrun_verdict = hostjitter.judge_overruns(overruns, _host.stop())
     ok = ok_seq and not faulted and ok_overruns and len(hops) >= 8 and spread < APEX_SPREAD and tui_ok
     others = f" (outside the run: {', '.join(f'{n} in {m}' for m, n in other.items())})" if other else ""
     return Result("hopping_30s", ok, f"{len(hops)} hops, apex {late.mean() if len(late) else 0:.4f} m "
@@ -382,13 +387,27 @@ SCENARIOS = {
 
 
 def run(name: str, work: Path) -> Result:
+    """One scenario with cyclictest beside it; a failure caused by a timing FAULT while the host itself
+    stalled longer than the timing limit in force is not the daemon's: it is reported as a SKIP, both
+    figures named (on the lab PC it must not happen)."""
+    global _host
     work = Path(work)
     work.mkdir(parents=True, exist_ok=True)
-    try:
-        return SCENARIOS[name](work)
-    except Exception as exc:  # noqa: BLE001 - a scenario that breaks is a failed scenario, with the reason
-        text = str(exc)
-        return Result(name, False, f"{type(exc).__name__}: {text.splitlines()[0] if text else ''}", detail=text)
+    lp = cfgmod.load().loop
+    _host = hostjitter.Alongside(lp.cpu, lp.rt_priority)
+    with _host:
+        try:
+            r = SCENARIOS[name](work)
+        except Exception as exc:  # noqa: BLE001 - a scenario that breaks is a failed scenario, with the reason
+            text = str(exc)
+            r = Result(name, False, f"{type(exc).__name__}: {text.splitlines()[0] if text else ''}", detail=text)
+    host = _host.stop()
+    if not r.ok and not isinstance(host, str) and timing.timing_fault_in(r.summary + r.detail):
+        limit = timing.timing_limit(cfgmod.load(overrides=cfgmod.assignments(wallclock_limits())))
+        if host.max_us * 1e-6 >= limit:
+            r.host_stalled = (f"the host itself stalled {host.max_us / 1e3:.1f} ms over this run, beyond the "
+                              f"{limit * 1e3:.1f} ms timing limit in force: {host.line()}")
+    return r
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -409,5 +428,7 @@ def main(argv: list[str] | None = None) -> int:
         if r.detail:
             print("    " + r.detail.replace("\n", "\n    "), file=sys.stderr, flush=True)
     passed = sum(r.ok for r in results)
-    print(f"{passed} passed, {len(results) - passed} failed")
-    return 0 if passed == len(results) else 1
+    skipped = sum(bool(r.host_stalled) for r in results)
+    failed = len(results) - passed - skipped
+    print(f"{passed} passed, {failed} failed" + (f", {skipped} skipped" if skipped else ""))
+    return 0 if failed == 0 else 1

@@ -126,6 +126,7 @@ class Supervisor:
         self._lock = asyncio.Lock()
         self._server: asyncio.base_events.Server | None = None
         self._tasks: list[asyncio.Task] = []
+        self._client_tasks: set[asyncio.Task] = set()  # one per connection (ended at shutdown, not left dangling)
         self._stopping = False
         self.loop_stats: dict = {}  # the last second's latency and compute percentiles
         self.last_estop: dict | None = None  # the last e-stop request: counter, loop tick when it was seen
@@ -564,6 +565,8 @@ class Supervisor:
 
     async def _client(self, reader: asyncio.StreamReader, writer: asyncio.StreamWriter) -> None:
         ok, why = self._peer_allowed(writer)
+        task = asyncio.current_task()
+        self._client_tasks.add(task)
         try:
             if not ok:
                 writer.write(_err("forbidden", why))
@@ -587,6 +590,7 @@ class Supervisor:
         except (ConnectionError, BrokenPipeError):
             return
         finally:
+            self._client_tasks.discard(task)
             writer.close()
 
     async def _handle_line(self, line: bytes, writer: asyncio.StreamWriter) -> None:
@@ -665,8 +669,9 @@ class Supervisor:
                 os.unlink(self.cfg.api.socket_path)
             except FileNotFoundError:
                 pass
-        for t in self._tasks:
+        for t in self._tasks + list(self._client_tasks):
             t.cancel()
+        await asyncio.gather(*self._tasks, *self._client_tasks, return_exceptions=True)
         if self.rt_proc is not None:
             self.rt_proc.join(timeout=2.0)
             if self.rt_proc.is_alive():

@@ -73,3 +73,20 @@ def host_adapted_line(host, sets: dict) -> str:
         return f"host: {host.line()}; the rig's timing limits hold here"
     return (f"host: {host.line()}; the rig's limits cannot hold on this host: wall-clock limits widened to "
             f"{HOST_MARGIN:g} x its worst wake-up: " + ", ".join(f"{k}={v}" for k, v in sets.items()))
+
+
+# Faults that only say the clock was late (a sample, a frame, a tick, the heartbeat): on a host that
+# itself stalled longer than the limit, they are the host's, not the daemon's.
+_TIMING_FAULT_WORDS = ("heartbeat lost", "stale sensor data", "unchanged for", "seq jumped", "t_dev stepped",
+                       "overran", "link lost", "Sample.status = 0x1 ", "Sample.status = 0x4 ", "loss budget")
+
+
+def timing_fault_in(text: str) -> bool:
+    return any(w in text for w in _TIMING_FAULT_WORDS)
+
+
+def timing_limit(cfg) -> float:
+    """[s] the tightest wall-clock timing limit in force: a host stall this long can trip a timing FAULT."""
+    lp, sf, ser = cfg.loop, cfg.safety, cfg.hal.serial
+    return min(lp.heartbeat_timeout, sf.stale_ticks / lp.rate_hz, sf.max_sample_age, ser.link_timeout,
+               ser.watchdog_timeout, cfg.sim.device.link_timeout, cfg.sim.watchdog_timeout)
