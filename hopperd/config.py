@@ -118,6 +118,7 @@ class Api(Params):
     allowed_gids: Annotated[list[int], Meta(description="peer gids allowed besides the socket group")]
     max_line: num("[byte] longest request line accepted", ge=256, kind=int)
     telemetry_hz: num("[Hz] telemetry subscription rate", gt=0, le=1000)
+    max_clients: num("[-] connections served at once; one more is refused with the reason", ge=1, le=1024, kind=int)
 
 
 class Config(Params):

@@ -10,7 +10,7 @@ import time
 from hopperd import config as cfgmod
 from hopperd.lifecycle import Mode
 from hopperd.mailbox import I
-from hopperd.supervisor import ApiError, Supervisor
+from hopperd.supervisor import ApiError, StartupError, Supervisor
 
 
 async def _until_signal(stop: asyncio.Event) -> None:
@@ -33,6 +33,10 @@ async def run_daemon(cfg: cfgmod.Config, single_process: bool = False, recorder_
         notifier.status("starting: device, RT loop, recorder")
         try:
             await sup.start()
+        except StartupError as exc:
+            log(f"hopperd: {exc}")
+            notifier.status(f"start-up failed: {exc}")
+            return 1
         except Exception as exc:
             log(f"hopperd: error: start-up failed: {type(exc).__name__}: {exc}")
             notifier.status(f"start-up failed: {exc}")
@@ -93,7 +97,11 @@ async def run_sim(cfg: cfgmod.Config, duration: float, single_process: bool = Fa
     rate = cfg.loop.rate_hz
     problem = ""
     try:
-        await sup.start()
+        try:
+            await sup.start()
+        except StartupError as exc:
+            print(f"hopperd sim: {exc}", file=sys.stderr)
+            return 1
         print(f"hopperd sim: socket {cfg.api.socket_path}", flush=True)
         try:
             t_run = await sup.home_and_start(home_tick=round(SCRIPT_HOME_AT * rate),

@@ -295,3 +295,4 @@ api:
   allowed_gids: []  # peer gids allowed besides the socket group
   max_line: 65536  # [byte] longest request line accepted
   telemetry_hz: 50.0  # [Hz] telemetry subscription rate
+  max_clients: 32  # [-] connections served at once; one more is refused with the reason

@@ -8,7 +8,6 @@ chosen rate (0 = as fast as the socket takes it), optionally looping.
 from __future__ import annotations
 
 import asyncio
-import json
 import os
 import time
 
@@ -16,7 +15,8 @@ import numpy as np
 
 from hopperd.lifecycle import Mode
 from hopperd.rt_loop import ROW_COLUMNS
-from hopperd.supervisor import _err, _json_default, telemetry_of
+from hopperd import wire
+from hopperd.supervisor import _err, telemetry_of
 from logs.reader import Recording
 
 
@@ -92,10 +92,10 @@ class ReplayServer:
                 except (asyncio.IncompleteReadError, asyncio.LimitOverrunError):
                     return
                 try:
-                    req = json.loads(line)
+                    req = wire.parse_request(line)
                     cmd = req.get("cmd") if isinstance(req, dict) else None
-                except (json.JSONDecodeError, UnicodeDecodeError):
-                    writer.write(_err("bad_json", "not JSON"))
+                except wire.WireError as exc:
+                    writer.write(_err(exc.code, exc.message))
                     await writer.drain()
                     continue
                 if cmd == "subscribe":
@@ -104,7 +104,7 @@ class ReplayServer:
                     writer.write(b'{"ok": true, "subscribed": true}\n')
                     try:
                         while True:
-                            writer.write(json.dumps(await q.get(), default=_json_default).encode() + b"\n")
+                            writer.write(wire.dumps(await q.get()))
                             await writer.drain()
                     finally:
                         self.subscribers.discard(q)
@@ -121,7 +121,7 @@ class ReplayServer:
                 else:
                     resp = {"ok": False, "error": {"code": "replay", "message": f"{cmd!r}: this is a replay of "
                                                    f"{os.path.basename(self.path)}; nothing here drives a machine"}}
-                writer.write(json.dumps(resp, default=_json_default).encode() + b"\n")
+                writer.write(wire.dumps(resp))
                 await writer.drain()
         except (ConnectionError, BrokenPipeError):
             return

@@ -21,7 +21,7 @@ from typing import Any, Callable
 import msgspec
 
 from hopperd import config as cfgmod
-from hopperd import timing
+from hopperd import timing, wire
 from hopperd.lifecycle import LATCHED, POWERED, Mode, TransitionError, next_mode
 from hopperd.mailbox import I, Mailbox, Verb
 from hopperd.ring import TickRing
@@ -39,6 +39,10 @@ _INT_FIELDS = {"tick", "mode", "phase", "stall_count", "fault", "overruns", "mis
 _BOOL_FIELDS = {"on_ground", "at_knee_stop", "est_valid"}
 
 FAULT_RT_LOST = 2001
+
+
+class StartupError(RuntimeError):
+    """The daemon cannot start for a reason the operator can fix (said in one line, no traceback)."""
 
 
 class ApiError(Exception):
@@ -126,7 +130,8 @@ class Supervisor:
         self._lock = asyncio.Lock()
         self._server: asyncio.base_events.Server | None = None
         self._tasks: list[asyncio.Task] = []
-        self._client_tasks: set[asyncio.Task] = set()  # one per connection (ended at shutdown, not left dangling)
+        self._client_tasks: set[asyncio.Task] = set()
+        self._rig_lock: int | None = None  # fd of the flock that makes this daemon the rig's only one  # one per connection (ended at shutdown, not left dangling)
         self._stopping = False
         self.loop_stats: dict = {}  # the last second's latency and compute percentiles
         self.last_estop: dict | None = None  # the last e-stop request: counter, loop tick when it was seen
@@ -565,11 +570,16 @@ class Supervisor:
 
     async def _client(self, reader: asyncio.StreamReader, writer: asyncio.StreamWriter) -> None:
         ok, why = self._peer_allowed(writer)
+        if ok and len(self._client_tasks) >= self.cfg.api.max_clients:
+            ok, why = False, f"{len(self._client_tasks)} clients connected already (api.max_clients)"
+            code = "busy"
+        else:
+            code = "forbidden"
         task = asyncio.current_task()
         self._client_tasks.add(task)
         try:
             if not ok:
-                writer.write(_err("forbidden", why))
+                writer.write(_err(code, why))
                 await writer.drain()
                 return
             while True:
@@ -597,9 +607,9 @@ class Supervisor:
         if not line.strip():
             return
         try:
-            req = json.loads(line)
-        except (json.JSONDecodeError, UnicodeDecodeError) as exc:
-            writer.write(_err("bad_json", f"not JSON: {exc}"))
+            req = wire.parse_request(line)
+        except wire.WireError as exc:
+            writer.write(_err(exc.code, exc.message))
             await writer.drain()
             return
         rid = req.get("id") if isinstance(req, dict) else None
@@ -615,7 +625,7 @@ class Supervisor:
             resp = {"ok": False, "error": {"code": "internal", "message": f"{type(exc).__name__}: {exc}"}}
         if rid is not None:
             resp["id"] = rid
-        writer.write(json.dumps(resp, default=_json_default).encode() + b"\n")
+        writer.write(wire.dumps(resp))
         await writer.drain()
 
     async def _subscribe(self, writer: asyncio.StreamWriter, rid) -> None:
@@ -623,16 +633,37 @@ class Supervisor:
         q: asyncio.Queue = asyncio.Queue(maxsize=256)
         self.subscribers.add(q)
         try:
-            writer.write(json.dumps({"ok": True, "subscribed": True, "id": rid}).encode() + b"\n")
+            writer.write(wire.dumps({"ok": True, "subscribed": True, "id": rid}))
             while True:
                 msg = await q.get()
-                writer.write(json.dumps(msg, default=_json_default).encode() + b"\n")
+                writer.write(wire.dumps(msg))
                 await writer.drain()
         finally:
             self.subscribers.discard(q)
 
     # ----------------------------------------------------------------- whole life
+    def take_rig(self) -> None:
+        """Exactly one daemon owns a rig: an exclusive flock on `<socket>.lock`, taken before any hardware is
+        opened and held for the daemon's life. A second daemon on the same socket ends here, naming the
+        first; a lock whose owner died is free again (the kernel drops it), so a stale socket is replaced."""
+        import fcntl
+
+        path = self.cfg.api.socket_path + ".lock"
+        os.makedirs(os.path.dirname(os.path.abspath(path)), exist_ok=True)
+        fd = os.open(path, os.O_RDWR | os.O_CREAT | os.O_CLOEXEC, 0o660)
+        try:
+            fcntl.flock(fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
+        except BlockingIOError:
+            owner = os.pread(fd, 64, 0).decode(errors="replace").strip() or "?"
+            os.close(fd)
+            raise StartupError(f"another hopperd (pid {owner}) is running on {self.cfg.api.socket_path} (lock "
+                               f"{path}); stop it first, or give this one another --socket") from None
+        os.ftruncate(fd, 0)
+        os.pwrite(fd, f"{os.getpid()}\n".encode(), 0)
+        self._rig_lock = fd
+
     async def start(self) -> None:
+        self.take_rig()
         if not self.single_process:  # a single-process loop is a thread of ours: it needs our mask
             line = keep_off_cpu(self.cfg.loop.cpu)
             if line:
@@ -685,6 +716,9 @@ class Supervisor:
             self.device.stop()
         self.ring.close()
         self.box.close()
+        if self._rig_lock is not None:
+            os.close(self._rig_lock)  # after the socket is gone: the next daemon may take the rig
+            self._rig_lock = None
 
 
 def telemetry_of(row) -> dict:
@@ -723,10 +757,4 @@ async def _discard_line(reader: asyncio.StreamReader, consumed: int) -> None:
 
 
 def _err(code: str, message: str) -> bytes:
-    return json.dumps({"ok": False, "error": {"code": code, "message": message}}).encode() + b"\n"
-
-
-def _json_default(o):
-    if hasattr(o, "item"):
-        return o.item()
-    raise TypeError(type(o).__name__)
+    return wire.dumps({"ok": False, "error": {"code": code, "message": message}})

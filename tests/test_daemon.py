@@ -143,7 +143,10 @@ def _hostile_payloads(n: int, rng: random.Random, max_line: int) -> list[bytes]:
              b'{"cmd": "set", "params": {"controller.delta_w": "lots"}}\n', b'{"cmd": "start", "extra": [1,2]}\n',
              b'{"cmd": "record"}\n', b'{"cmd": "reset"}\n', b"\xff\xfe\x00garbage\n", b'{"cmd": null}\n',
              b'{"cmd": "set", "params": {"controller.delta_w": NaN}}\n',
-             b'{"cmd": "set", "params": {"testbed.m1": 1}}\n']
+             b'{"cmd": "set", "params": {"testbed.m1": 1}}\n',
+             b'{"cmd": "set", "params": {"controller.delta_w": ' + b"9" * 5000 + b'}}\n',  # no reply once
+             b"[" * 30000 + b"]" * 30000 + b"\n",  # RecursionError in the server once
+             b'{"cmd": "inject", "name": "ripple", "value": NaN}\n']
     out = []
     for k in range(n):
         kind = k % 4
@@ -244,3 +247,50 @@ def test_disallowed_peer_is_refused(public_daemon):
     refused = _status_as_nobody(d.socket)
     assert refused.startswith("forbidden") and "uid 65534" in refused, refused
     assert d.status()["mode"] == "IDLE"
+
+
+def test_a_second_daemon_on_the_same_socket_exits_naming_the_first(daemon):
+    import subprocess
+    import sys
+
+    d = daemon
+    d.home()
+    d.call("start")
+    t0 = time.monotonic()
+    r = subprocess.run([sys.executable, "-m", "hopperd", "run", "--sim", "--socket", d.socket,
+                        "--set", "recording.enabled=false"], capture_output=True, text=True, timeout=60)
+    took = time.monotonic() - t0
+    assert r.returncode != 0, r.stderr[-2000:]
+    assert took < 5.0, f"the second daemon took {took:.1f} s to give up"
+    assert f"another hopperd (pid {d.proc.pid})" in r.stderr and "Traceback" not in r.stderr, r.stderr[-2000:]
+    # the first still owns its socket and obeys
+    assert d.status()["mode"] == "RUNNING"
+    d.call("estop")
+    assert d.wait_mode("ESTOP", 2)["telemetry"]["i_set"] == 0.0
+
+
+def test_more_clients_than_allowed_are_refused_with_the_reason(tmp_path):
+    d = Daemon(tmp_path, "recording.enabled=false", "api.max_clients=3")
+    held = []
+    try:
+        for _ in range(3):
+            c = Client(d.socket, timeout=10)
+            assert c.call("status")["mode"] == "IDLE"
+            held.append(c)
+        with pytest.raises(DaemonError) as e, Client(d.socket, timeout=10) as extra:
+            extra.call("status")
+        assert e.value.code == "busy" and "api.max_clients" in e.value.message
+        held.pop().close()
+        d.wait_for(lambda: _status_ok(d.socket), 5, "a free connection slot")
+    finally:
+        for c in held:
+            c.close()
+        d.close()
+
+
+def _status_ok(path) -> bool:
+    try:
+        with Client(path, timeout=5) as c:
+            return c.call("status")["mode"] == "IDLE"
+    except DaemonError:
+        return False
