@@ -109,6 +109,8 @@ class Recording(Params):
     split_duration: num("[s] start a new file after this long", gt=0)
     pretrigger: num("[s] a new file starts with this much of what came before it", ge=0, le=10)
     note: Annotated[str, Meta(description="operator note written into the recording metadata")]
+    required: flag("home and start are refused while recording is enabled but cannot work (false: run unrecorded, with a warning)")
+    min_free_mb: num("[MB] free space kept on the recording disk: below it the open file is closed, indexed, and recording stops until there is room", ge=0)
 
 
 class Api(Params):

@@ -287,6 +287,8 @@ recording:
   split_duration: 3600.0  # [s] start a new file after this long
   pretrigger: 2.0  # [s] a new file starts with this much of what came before it
   note: ""  # operator note written into the recording metadata
+  required: true  # home and start are refused while recording is enabled but cannot work (false: run unrecorded, with a warning)
+  min_free_mb: 100.0  # [MB] free space kept on the recording disk: below it the open file is closed, indexed, and recording stops until there is room
 
 api:
   socket_path: "/run/hopperd/hopperd.sock"  # control socket path (Unix domain)

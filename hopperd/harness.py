@@ -46,6 +46,7 @@ class Daemon:
                  wallclock: bool = False):
         tmp_path = Path(tmp_path)
         self.socket = str(Path(socket_dir or tmp_path) / "hopperd.sock")
+        tmp_path.mkdir(parents=True, exist_ok=True)
         self.log_path = tmp_path / "daemon.log"
         realtime = wallclock or "--bridge" in extra_args
         args = [sys.executable, "-m", "hopperd", "run", "--sim", "--socket", self.socket, *extra_args]

@@ -58,7 +58,9 @@ class RecorderHandle:
         self.proc = ctx.Process(target=_recorder_main, args=(ring_name, rec, metadata, their_in, their_out, slow_s, os.getpid()),
                                 name="hopperd-recorder", daemon=True)
         self.proc.start()
-        self._status = {"active": False, "path": "", "rows_written": 0, "rows_lost": 0, "files": []}
+        self._status = {"active": False, "path": "", "rows_written": 0, "rows_durable": 0, "rows_lost": 0,
+                        "files": [], "error": ""}
+        self._kept: list[tuple[str, dict]] = []  # messages read by status(), not yet handed out by poll()
         self.dead_reported = False
         self.up = False
         self.send("t0", {"t0": t0_mono})
@@ -71,14 +73,17 @@ class RecorderHandle:
             return False
 
     def poll(self) -> list[tuple[str, dict]]:
-        """Messages from the recorder (status, opened, closed), without blocking."""
-        out = []
+        """Messages from the recorder (status, opened, closed, error) since the last poll, without blocking;
+        a status() in between keeps them for this call."""
+        out, self._kept = self._kept, []
         try:
             while self._from.poll():
                 kind, payload = self._from.recv()
                 if kind == "status":
                     self._status = payload
                     self.up = True
+                elif kind == "error":
+                    self._status = dict(self._status, error=payload["cause"])
                 out.append((kind, payload))
         except (EOFError, OSError):
             pass
@@ -115,8 +120,13 @@ class RecorderHandle:
         return {"recording": "stopping"}
 
     def status(self) -> dict:
-        self.poll()
+        self._kept = self.poll()
         return dict(self._status, alive=self.alive(), pid=self.proc.pid)
+
+    def retry(self) -> None:
+        """The directory was found usable again: the recorder may open files again."""
+        self.send("retry", {})
+        self._status = dict(self._status, error="")
 
     def close(self, timeout: float = 10.0) -> None:
         self.send("close", {})

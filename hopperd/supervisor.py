@@ -9,12 +9,15 @@ from __future__ import annotations
 
 import asyncio
 import collections
+import errno
 import json
 import multiprocessing as mp
 import os
+import shutil
 import socket
 import struct
 import sys
+import tempfile
 import time
 from typing import Any, Callable
 
@@ -131,7 +134,9 @@ class Supervisor:
         self._server: asyncio.base_events.Server | None = None
         self._tasks: list[asyncio.Task] = []
         self._client_tasks: set[asyncio.Task] = set()
-        self._rig_lock: int | None = None  # fd of the flock that makes this daemon the rig's only one  # one per connection (ended at shutdown, not left dangling)
+        self._rig_lock: int | None = None
+        self.recording_error = ""  # why recording does not work (shown as an alarm until it works again)
+        self._recorder_t0 = 0.0  # monotonic time the current recorder was started  # fd of the flock that makes this daemon the rig's only one  # one per connection (ended at shutdown, not left dangling)
         self._stopping = False
         self.loop_stats: dict = {}  # the last second's latency and compute percentiles
         self.last_estop: dict | None = None  # the last e-stop request: counter, loop tick when it was seen
@@ -215,10 +220,13 @@ class Supervisor:
         from hopperd.mailbox import F
         from hopperd.recording import RecorderHandle
 
+        self._recorder_t0 = time.monotonic()
         self.recorder = RecorderHandle(self.cfg, self.ring.name, self.box.d[F.START_T], slow_s=self.recorder_slow_s)
         self.recorder.params(time.monotonic(), self.cfg.controller)
 
     async def _watch_recorder(self) -> None:
+        """Recorder news as events; a recording failure is an alarm (events, status, the console's banner);
+        a dead recorder is replaced at once, so the next run is recorded (or refused, saying why)."""
         while True:
             await asyncio.sleep(0.2)
             rec = self.recorder
@@ -227,10 +235,55 @@ class Supervisor:
             for kind, payload in rec.poll():
                 if kind in ("opened", "closed"):
                     self.event("recording", f"{kind} {payload['path']}", path=payload["path"])
-            if not rec.alive() and not rec.dead_reported:
-                rec.dead_reported = True
-                self.event("recorder", f"recorder process died (exit code {rec.proc.exitcode}); the loop is unaffected; "
-                                       "'record start' starts a new one")
+                elif kind == "error":
+                    self.recording_error = payload["cause"]
+                    self.event("recording_error", f"recording stopped: {payload['cause']} ({payload['rows_durable']} "
+                                                  f"of {payload['rows_written']} rows written are on disk)",
+                               cause=payload["cause"])
+            if not rec.alive():
+                if not rec.dead_reported:
+                    rec.dead_reported = True
+                    why = f"; its last error: {rec.status()['error']}" if rec.status().get("error") else ""
+                    self.recording_error = self.recording_error or f"recorder process died (exit code {rec.proc.exitcode})"
+                    self.event("recording_error", f"recorder process died (exit code {rec.proc.exitcode}){why}; the "
+                                                  "loop is unaffected; a new recorder starts (at most one per 5 s)")
+                if not self._stopping and time.monotonic() - self._recorder_t0 >= 5.0:
+                    self.start_recorder()
+
+    def recording_problem(self) -> str:
+        """Why recording cannot work now ("" when it can): the directory, the free space, the recorder."""
+        rc = self.cfg.recording
+        directory = os.path.abspath(rc.directory)
+        try:
+            os.makedirs(directory, exist_ok=True)
+            with tempfile.NamedTemporaryFile(dir=directory, prefix=".hopperd-probe-"):
+                pass
+        except OSError as exc:
+            name = errno.errorcode.get(exc.errno or 0, "EIO")
+            return f"recording directory {directory} is not writable: {name} ({exc.strerror or exc})"
+        free = shutil.disk_usage(directory).free / 1e6
+        if free < rc.min_free_mb:
+            return (f"recording disk nearly full: {free:.1f} MB free on {directory}, below recording.min_free_mb = "
+                    f"{rc.min_free_mb:g} MB")
+        if self.recorder is None or not self.recorder.alive():
+            return "the recorder process is not running"
+        return ""
+
+    def _check_recording(self, what: str) -> None:
+        """Before a run: refuse it while recording is enabled and required but cannot work; else warn."""
+        if not self.cfg.recording.enabled or self.recorder is None:
+            return
+        problem = self.recording_problem()
+        if not problem:
+            if self.recording_error:  # it works again: let the recorder open files again
+                self.recording_error = ""
+                self.recorder.retry()
+            return
+        self.recording_error = problem
+        if self.cfg.recording.required:
+            raise ApiError("recording", f"cannot {what}: {problem}; fix it, or set recording.required: false to run "
+                                        "unrecorded")
+        self.event("warning", f"{what} without a recording: {problem}")
 
     def rt_alive(self) -> bool:
         if self.rt_proc is not None:
@@ -352,7 +405,7 @@ class Supervisor:
             if row is None:
                 continue
             msg = {"telemetry": telemetry_of(row), "mode": self.mode.name, "fault_reason": self.fault_reason,
-                   "stale": self.fault_code == FAULT_RT_LOST}
+                   "stale": self.fault_code == FAULT_RT_LOST, "alarm": self.recording_error}
             for q in list(self.subscribers):
                 _offer(q, msg)
 
@@ -441,6 +494,7 @@ class Supervisor:
             "backend": self.cfg.hal.backend,
             "timing": timing.profile(self.cfg),
             "recording": self.recorder.status() if self.recorder is not None else {"active": False, "alive": False},
+            "alarm": self.recording_error,
             "telemetry": telemetry_of(row) if row is not None else None,
         }
 
@@ -487,6 +541,8 @@ class Supervisor:
                 next_mode(cmd, self.mode)  # refuse early with the same message the loop would give
             except TransitionError as exc:
                 raise ApiError("invalid_state", str(exc)) from None
+            if cmd in ("start", "home"):
+                self._check_recording(cmd)
             self.event("operator", cmd)
             verb = {"start": Verb.START, "stop": Verb.STOP, "home": Verb.HOME}[cmd]
             mode = await self._loop_request(verb, at_tick=at_tick)
@@ -516,6 +572,12 @@ class Supervisor:
         if action == "start" and (self.recorder is None or not self.recorder.alive()):
             self.start_recorder()
             await self.recorder.wait_up()
+        if action == "start":
+            problem = self.recording_problem()
+            if problem:
+                self.recording_error = problem
+                raise ApiError("recording", f"cannot record: {problem}")
+            self.recording_error = ""
         if self.recorder is None:
             raise ApiError("unavailable", "recording is off in this daemon (recording.enabled: false)")
         if action not in ("start", "stop"):
@@ -674,6 +736,11 @@ class Supervisor:
         if self.cfg.recording.enabled:
             self.start_recorder()
             await self.recorder.wait_up()
+            problem = self.recording_problem()
+            if problem:
+                self.recording_error = problem
+                self.event("recording_error", f"recording cannot work: {problem}"
+                           + ("; home and start are refused until it can" if self.cfg.recording.required else ""))
         self._tasks = [asyncio.create_task(self._watch()), asyncio.create_task(self._telemetry()),
                        asyncio.create_task(self._watch_recorder()), asyncio.create_task(self._loop_stats())]
         await self.serve()

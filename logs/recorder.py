@@ -5,12 +5,18 @@ recorder writes an event naming exactly which row sequence numbers it lost. It f
 finished chunk at least once a second, so a killed recorder loses at most about a second.
 Runs are recorded automatically (a file opens when the leg is homed or started and closes
 once it has been idle for `linger` seconds) or on operator request (`record start|stop`).
+
+A disk that fills or a directory that cannot be written never kills it silently: below
+`min_free_mb` it closes the open file cleanly (indexed) and stops recording; an I/O error
+(ENOSPC, EROFS, ...) closes what it can. Either way it tells the supervisor the cause ("error"),
+keeps draining the ring, and the next file it opens names the rows that were not recorded.
 """
 
 from __future__ import annotations
 
+import errno
 import os
-import socket
+import shutil
 import time
 from datetime import datetime, timezone
 from pathlib import Path
@@ -62,11 +68,16 @@ class McapFile:
 
     def flush(self) -> None:
         self.writer.flush()  # finishes the open chunk and writes it out
+        self.stream.flush()
         os.fsync(self.stream.fileno())
 
     def close(self) -> None:
-        self.writer.finish()
-        self.stream.close()
+        try:
+            self.writer.finish()
+            self.stream.flush()
+            os.fsync(self.stream.fileno())
+        finally:
+            self.stream.close()
 
 
 class Recorder:
@@ -100,8 +111,11 @@ class Recorder:
         # rows the loop wrote before this process came up are still in the ring: they are pre-trigger too
         ring.cursor = max(0, ring.written - min(self.pre_rows, ring.capacity - 1))
         self.idle_since: float | None = None
-        self.rows_written = 0
+        self.rows_written = 0  # rows handed to the MCAP writer
+        self.rows_durable = 0  # rows of them fsynced to disk (a flushed chunk or a closed file)
         self.rows_lost = 0
+        self.failure = ""  # why recording stopped working (empty while it works)
+        self.unrecorded: list[int] | None = None  # [first, last] seq of rows drained while it did not work
         self.lost_ranges: list[tuple[int, int]] = []
         self.last_flush = time.monotonic()
         self.stats_rows: list[np.ndarray] = []
@@ -111,8 +125,68 @@ class Recorder:
         self.note = rec.get("note", "")
         self.running = True
 
+    # ------------------------------------------------------------------ failures
+    def _fail(self, cause: str) -> None:
+        """Recording stops working: close what can be closed, say why, keep draining."""
+        if self.file is not None:
+            f, self.file = self.file, None
+            try:
+                f.close()
+                self.rows_durable = self.rows_written
+                self._send("closed", {"path": str(f.path), "messages": f.messages})
+            except OSError:
+                pass  # the file stays as far as it got; `hopperd recording repair` indexes it
+        self.failure = cause
+        self._send("error", {"cause": cause, "rows_written": self.rows_written, "rows_durable": self.rows_durable})
+        self._send("status", self.status())
+
+    def _io_failed(self, exc: OSError, what: str) -> None:
+        name = errno.errorcode.get(exc.errno or 0, "EIO")
+        where = exc.filename or self.rec["directory"]
+        self._fail(f"{name} ({exc.strerror or exc}) while {what} {where}")
+
+    def _space_ok(self) -> bool:
+        """Free space on the recording disk above recording.min_free_mb; else fail with the figures."""
+        limit = float(self.rec.get("min_free_mb", 0.0))
+        if limit <= 0:
+            return True
+        directory = self.rec["directory"]
+        try:
+            free = shutil.disk_usage(directory).free / 1e6
+        except OSError:
+            return True  # the directory itself is the problem: opening it will say so
+        if free >= limit:
+            return True
+        self._fail(f"low disk space: {free:.1f} MB free on {directory}, below recording.min_free_mb = {limit:g} MB; "
+                   "the file was closed and indexed")
+        return False
+
+    def _not_recorded(self, rows: np.ndarray) -> None:
+        first, last = int(rows[0, self.i_seq]), int(rows[-1, self.i_seq])
+        if self.unrecorded is None:
+            self.unrecorded = [first, last]
+        else:
+            self.unrecorded[1] = last
+
     # ------------------------------------------------------------------ files
     def _open(self) -> None:
+        if not self._space_ok():
+            return
+        try:
+            self._open_file()
+        except OSError as exc:
+            self.file = None
+            self._io_failed(exc, "opening a recording in")
+            return
+        self.failure = ""
+        if self.unrecorded is not None:
+            lo, hi = self.unrecorded
+            self.unrecorded = None
+            self._write_event({"t": time.monotonic(), "t_wall": time.time(), "kind": "rows_lost",
+                               "message": f"not recorded while recording did not work: rows {lo}..{hi} "
+                                          f"({hi - lo + 1})", "first_lost_seq": lo, "last_lost_seq": hi})
+
+    def _open_file(self) -> None:
         directory = Path(self.rec["directory"])
         directory.mkdir(parents=True, exist_ok=True)
         stamp = datetime.now(timezone.utc).strftime("%Y%m%dT%H%M%S.%fZ")
@@ -136,9 +210,14 @@ class Recorder:
 
     def _close(self) -> None:
         if self.file is not None:
-            self.file.close()
-            self._send("closed", {"path": str(self.file.path), "messages": self.file.messages})
-            self.file = None
+            f, self.file = self.file, None
+            try:
+                f.close()
+            except OSError as exc:
+                self._io_failed(exc, "closing")
+                return
+            self.rows_durable = self.rows_written
+            self._send("closed", {"path": str(f.path), "messages": f.messages})
             self._send("status", self.status())
 
     def _split_due(self) -> bool:
@@ -166,14 +245,21 @@ class Recorder:
         msg["t_wall"] = float(msg["t_wall"])
         import json
 
-        self.file.add(EVENTS, self._wall_ns(msg["t"]), json.dumps(msg).encode())
+        self._add(EVENTS, self._wall_ns(msg["t"]), json.dumps(msg).encode())
+
+    def _add(self, topic: str, log_time_ns: int, data: bytes) -> None:
+        """One message into the open file; an I/O error ends recording with its cause."""
+        try:
+            self.file.add(topic, log_time_ns, data)
+        except OSError as exc:
+            self._io_failed(exc, "writing")
 
     def _write_params(self, p: dict) -> None:
         import json
 
         self.params = p
         if self.file is not None:
-            self.file.add(PARAMS, self._wall_ns(p["t"]), json.dumps(p).encode())
+            self._add(PARAMS, self._wall_ns(p["t"]), json.dumps(p).encode())
 
     def _handle_inbox(self) -> None:
         while self.inbox is not None and self.inbox.poll():
@@ -189,8 +275,11 @@ class Recorder:
             elif kind == "start":
                 self.manual = True
                 self.note = payload.get("note", "") or self.note
+                self.failure = ""  # the operator asks again: try again
                 if self.file is None:
                     self._open()
+            elif kind == "retry":
+                self.failure = ""  # the supervisor found the directory usable again
             elif kind == "stop":
                 self._drain()  # everything up to the request belongs in the file
                 self.manual = False
@@ -222,12 +311,20 @@ class Recorder:
         prev = np.concatenate(([self.last_active], is_active[:-1]))
         begins = bool((is_active & ~prev).any())
         self.last_active = bool(is_active[-1])
-        if self.file is None and ((begins and self.rec.get("enabled", True)) or self.manual):
+        if self.file is None and not self.failure and ((begins and self.rec.get("enabled", True)) or self.manual):
             self._open()
         if self.file is None:
-            self._keep_pretrigger(rows)
+            if self.failure and (active or self.manual):
+                self._not_recorded(rows)
+            else:
+                self._keep_pretrigger(rows)
             return
-        self._write_rows(rows)
+        try:
+            self._write_rows(rows)
+        except OSError as exc:
+            self._io_failed(exc, "writing")
+            self._not_recorded(rows)
+            return
         if self.file is not None:
             if not (active or self.manual) and modes[-1] not in ACTIVE_MODES:
                 self.idle_since = self.idle_since or now
@@ -270,13 +367,14 @@ class Recorder:
         import json
 
         if self.file is not None:
-            self.file.add(LOOP_STATS, self._wall_ns(self.t0_mono + msg["t"]), json.dumps(msg).encode())
+            self._add(LOOP_STATS, self._wall_ns(self.t0_mono + msg["t"]), json.dumps(msg).encode())
         self._send("status", self.status())
 
     def status(self) -> dict:
         return {"active": self.file is not None, "path": str(self.file.path) if self.file else "",
-                "rows_written": self.rows_written, "rows_lost": self.rows_lost, "files": self.files[-5:],
-                "manual": self.manual}
+                "rows_written": self.rows_written, "rows_durable": self.rows_durable, "rows_lost": self.rows_lost,
+                "files": self.files[-5:], "manual": self.manual, "error": self.failure,
+                "unrecorded": list(self.unrecorded) if self.unrecorded else None}
 
     # ------------------------------------------------------------------ main loop
     def step(self) -> None:
@@ -285,9 +383,15 @@ class Recorder:
         if self.slow_s:
             time.sleep(self.slow_s)
         now = time.monotonic()
-        if self.file is not None and now - self.last_flush >= FLUSH_S:
-            self.file.flush()
+        if now - self.last_flush >= FLUSH_S:
             self.last_flush = now
+            if self.file is not None and self._space_ok():  # below the watermark: closed (indexed) before it is full
+                try:
+                    self.file.flush()
+                    self.rows_durable = self.rows_written
+                except OSError as exc:
+                    self._io_failed(exc, "flushing")
+            self._send("status", self.status())
         if self._split_due():
             self._close()
             self._open()
@@ -303,6 +407,3 @@ class Recorder:
             self._maybe_stats(force=True)
             self._close()
 
-
-def host_metadata() -> dict[str, str]:
-    return {"host": socket.gethostname(), "pid": str(os.getpid())}

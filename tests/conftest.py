@@ -23,6 +23,7 @@ _MODULE_TIER = {
     "test_tui_reconnect": "process",
     "test_replay_analysis": "process",
     "test_sim_command": "process",
+    "test_recording_failures": "process",
     "test_serial_daemon": "realtime",
     "test_bridge_device": "realtime",
     "test_canopen_kill": "realtime",

@@ -40,6 +40,7 @@ class ConsoleState:
         self.telemetry: dict | None = None
         self.mode = "?"
         self.fault_reason = ""
+        self.alarm = ""  # the daemon's standing alarm (recording does not work), "" when none
         self.daemon_stale = False  # the daemon itself says the loop is gone
         self.last_rx: float | None = None  # clock() of the last telemetry line
         self.n_rx = 0
@@ -59,6 +60,7 @@ class ConsoleState:
         self.telemetry = tel
         self.mode = msg.get("mode", self.mode)
         self.fault_reason = msg.get("fault_reason", "")
+        self.alarm = msg.get("alarm", "") or ""
         self.daemon_stale = bool(msg.get("stale", False))
         self.last_rx = now
         self.n_rx += 1
@@ -86,6 +88,7 @@ class ConsoleState:
 
     def on_status(self, status: dict) -> None:
         self.status = status
+        self.alarm = status.get("alarm", "") or ""
         if not self.telemetry or self.age() is None or self.age() > self.stale_after:
             self.mode = status.get("mode", self.mode)
             self.fault_reason = status.get("fault_reason", "")

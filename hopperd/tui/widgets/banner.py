@@ -60,6 +60,8 @@ class StateBanner(Static):
         line.append("\n")
         if s.fault_reason and s.mode in ("FAULT", "ESTOP"):
             line.append(f" {s.mode}: {s.fault_reason} ", style="bold red")
+        elif s.alarm:
+            line.append(f" ! RECORDING: {s.alarm} ", style="bold black on yellow")
         line.append_text(self.feedback)
         if line.plain != self._shown:
             self._shown = line.plain
