@@ -15,6 +15,10 @@ class DaemonError(Exception):
         self.code, self.message = code, message
 
 
+def _not_json(name: str):
+    raise DaemonError("not_json", f"the daemon sent {name}, which is not JSON")
+
+
 class Client:
     def __init__(self, path: str, timeout: float = 5.0):
         self.sock = socket.socket(socket.AF_UNIX, socket.SOCK_STREAM)
@@ -30,10 +34,11 @@ class Client:
         self.sock.sendall(data)
 
     def read(self) -> dict:
+        """The next line, parsed as strict JSON (NaN or Infinity from the daemon is a bug, and an error here)."""
         line = self.file.readline()
         if not line:
             raise DaemonError("disconnected", "the daemon closed the connection")
-        return json.loads(line)
+        return json.loads(line, parse_constant=_not_json)
 
     def call(self, cmd: str, **args) -> dict:
         """Send one request; return the response, raise DaemonError on a structured error."""

@@ -99,7 +99,16 @@ class Daemon:
         self.wait_mode("READY")
 
     def close(self) -> None:
+        """A last status (through the strict client: the test fails if it is not standard JSON), then SIGTERM."""
         if self.proc.poll() is None:
+            try:
+                self.status()
+            except DaemonError as exc:
+                if exc.code == "not_json":
+                    self.proc.kill()
+                    self.proc.wait()
+                    self._log.close()
+                    raise AssertionError(f"status is not strict JSON: {exc.message}") from None
             self.proc.send_signal(signal.SIGTERM)
             try:
                 self.proc.wait(timeout=15)

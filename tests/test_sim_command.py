@@ -43,12 +43,15 @@ def test_two_runs_with_the_same_seed_record_identical_state(tmp_path):
         r, rec = _sim(tmp_path / f"run{k}", "sim.seed=7")
         assert r.returncode == 0, r.stdout[-2000:] + r.stderr[-2000:]
         runs.append(_state(rec))
-    a, b = runs
-    assert set(a) == set(b)
-    ticks = np.intersect1d(a["tick"], b["tick"])
-    assert len(ticks) > 4000, f"the recordings overlap in only {len(ticks)} ticks"
-    assert np.array_equal(a["tick"], b["tick"]), "the two recordings cover different ticks"
-    assert set(np.unique(a["mode"]).astype(int)) >= {1, 2, 3, 4}  # homing, ready, running, stopping: the script
+    assert set(runs[0]) == set(runs[1])
+    assert runs[0]["tick"][0] == runs[1]["tick"][0], "the recordings start at different ticks"
+    # a file ends when the daemon does (wall-clock): compare the ticks both hold, which must span the script
+    n = min(len(r["tick"]) for r in runs)
+    a, b = ({k: v[:n] for k, v in r.items()} for r in runs)
+    assert np.array_equal(a["tick"], b["tick"]) and np.all(np.diff(a["tick"]) == 1)
+    modes = a["mode"].astype(int)
+    assert {1, 2, 3, 4} <= set(np.unique(modes)), "homing, ready, running, stopping: the whole script"
+    assert modes[-1] == 2 and 4 in modes[np.flatnonzero(modes == 3)[-1]:], "both end READY after the stop"
     differ = [c for c in a if c not in TIMING_COLUMNS and not np.array_equal(a[c], b[c], equal_nan=True)]
     assert not differ, {c: int(np.argmax(a[c] != b[c])) for c in differ}
     # and they are not identical by accident: another seed changes the noisy sensors
