@@ -94,6 +94,17 @@ def decode_injection(w: np.ndarray) -> tuple[str, object]:
     return name, value
 
 
+def attach_segment(name: str) -> tuple[shared_memory.SharedMemory, np.ndarray]:
+    """Attach to a simulated device's shared memory and check that it is one: (segment, its words)."""
+    shm = _attach(name)
+    w = np.ndarray((N_WORDS,), dtype=np.float64, buffer=shm.buf)
+    if w[0] != MAGIC or w[1] != VERSION:
+        del w
+        shm.close()
+        raise RuntimeError(f"{name}: not a simulated-device segment")
+    return shm, w
+
+
 def _seq_read(words: np.ndarray, lock: int, n: int, dst: np.ndarray) -> bool:
     """Copy words[lock+1 : lock+1+n] into dst if a consistent (untorn) snapshot was seen."""
     for _ in range(_READ_TRIES):
@@ -319,11 +330,7 @@ class SimLinkBackend(Backend):
 
     def open(self) -> None:
         if self._shm is None:
-            self._shm = _attach(self._name)
-            self._w = np.ndarray((N_WORDS,), dtype=np.float64, buffer=self._shm.buf)
-            if self._w[0] != MAGIC or self._w[1] != VERSION:
-                self.close()
-                raise RuntimeError(f"{self._name}: not a simulated-device segment")
+            self._shm, self._w = attach_segment(self._name)
             self._t_hb = time.monotonic()
 
     def read(self) -> Sample:

@@ -21,7 +21,7 @@ from hal.backend import Backend
 from hal.types import Command, Sample
 from sim_backend.backend import SimBackend
 from sim_backend.device import (C_HEARTBEAT, C_INJ_ACK, C_INJ_SEQ, C_STATE, C_TICKS, MAGIC, N_WORDS, OFF_CTRL,
-                                STATE_RUNNING, STATE_STOPPED, VERSION, SimDevice, _attach, decode_injection,
+                                STATE_RUNNING, STATE_STOPPED, VERSION, SimDevice, attach_segment, decode_injection,
                                 publish_true)
 
 
@@ -59,11 +59,7 @@ class SimLockstepLink(Backend):
 
     def open(self) -> None:
         if self._shm is None:
-            self._shm = _attach(self._name)
-            self._w = np.ndarray((N_WORDS,), dtype=np.float64, buffer=self._shm.buf)
-            if self._w[0] != MAGIC or self._w[1] != VERSION:
-                self.close()
-                raise RuntimeError(f"{self._name}: not a simulated-device segment")
+            self._shm, self._w = attach_segment(self._name)
             self._inj_seen = self._w[OFF_CTRL + C_INJ_SEQ]
         self.sim.open()
         self._publish()
