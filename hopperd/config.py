@@ -1,16 +1,15 @@
 """The whole configuration: typed frozen structs, YAML loading with per-key errors, YAML output.
 
 Load = shipped defaults (`default_config.yaml`) deep-merged with the user's file, then every
-key checked against its struct: one error per problem, naming the key path, the value given
-and what is allowed. Unknown keys are errors with a did-you-mean. Nothing is built from an
-invalid configuration. `dump_yaml` writes the effective configuration with each key's unit.
+key checked against its struct (`config_check`): one error per problem, naming the key path,
+the value given and what is allowed. Unknown and duplicate keys are errors; a file above
+MAX_CONFIG_BYTES is refused unread. Nothing is built from an invalid configuration.
+`dump_yaml` writes the effective configuration with each key's unit.
 """
 
 from __future__ import annotations
 
-import difflib
 import json
-import math
 import re
 from importlib import resources
 from pathlib import Path
@@ -21,6 +20,7 @@ import msgspec.inspect as mi
 import yaml
 from msgspec import Meta
 
+from hopperd.config_check import Problems, check_struct, cross_checks, describe, host_checks, unwrap
 from control.params import Calibration, Controller, DriveTrain, Estimator, Params, Safety, TestBed, flag, num
 from sim_backend.params import Sim
 
@@ -137,17 +137,49 @@ class Config(Params):
 
 # --------------------------------------------------------------------------- errors
 class ConfigError(ValueError):
-    """An invalid configuration; `problems` lists one message per problem."""
+    """An invalid configuration; `problems` lists one message per problem (capped, see config_check)."""
 
-    def __init__(self, problems: list[str], source: str = "config"):
+    def __init__(self, problems: list[str], source: str = "config", total: int | None = None):
         self.problems = problems
         self.source = source
-        super().__init__(f"{source}: {len(problems)} problem(s)\n" + "\n".join(f"  {p}" for p in problems))
+        n = len(problems) if total is None else total
+        super().__init__(f"{source}: {n} problem(s)\n" + "\n".join(f"  {p}" for p in problems))
+
+
+def _raise(problems: Problems, source: str) -> None:
+    if problems:
+        raise ConfigError(problems.as_list(), source, problems.total)
 
 
 # --------------------------------------------------------------------------- YAML
-class _Loader(yaml.SafeLoader):
-    """SafeLoader that also reads `1e6`-style floats (YAML 1.2), which YAML 1.1 takes as strings."""
+MAX_CONFIG_BYTES = 1 << 20  # a configuration file larger than this is refused unread (it is copied into every recording)
+
+
+class _Loader(getattr(yaml, "CSafeLoader", yaml.SafeLoader)):  # libyaml parses ~10x faster
+    """SafeLoader that also reads `1e6`-style floats (YAML 1.2), which YAML 1.1 takes as strings,
+    and collects duplicate keys in a mapping (`duplicates`) instead of letting the last one win."""
+
+    def __init__(self, stream):
+        super().__init__(stream)
+        self.duplicates = Problems()
+
+    def construct_mapping(self, node, deep=False):
+        if isinstance(node, yaml.MappingNode):
+            seen: dict = {}
+            for key_node, _ in node.value:
+                if key_node.tag == "tag:yaml.org,2002:merge":
+                    continue
+                key = self.construct_object(key_node, deep=True)
+                line = key_node.start_mark.line + 1
+                n = len(seen)
+                try:
+                    first = seen.setdefault(key, line)
+                except TypeError:
+                    continue  # an unhashable key: the base class reports it
+                if len(seen) == n:  # the key was there already
+                    self.duplicates.add(f"line {line}: duplicate key {describe(key)} "
+                                        f"(first given at line {first}; each key may appear once per mapping)")
+        return super().construct_mapping(node, deep)
 
 
 _Loader.add_implicit_resolver(
@@ -165,15 +197,43 @@ _Loader.add_implicit_resolver(
 
 
 def _parse_yaml(text: str, source: str) -> dict:
+    loader = _Loader(text)
     try:
-        data = yaml.load(text, Loader=_Loader)
+        data = loader.get_single_data()
     except yaml.YAMLError as exc:
         raise ConfigError([f"YAML syntax error: {exc}"], source) from None
+    except RecursionError:
+        raise ConfigError(["YAML nested too deeply (a configuration is a few levels of mappings)"], source) from None
+    finally:
+        loader.dispose()
+    _raise(loader.duplicates, source)
     if data is None:
         return {}
     if not isinstance(data, dict):
         raise ConfigError([f"the top level must be a mapping of sections, got {type(data).__name__}"], source)
     return data
+
+
+def _read_text(path: str | Path, source: str) -> str:
+    """The file's text, refused when it is larger than MAX_CONFIG_BYTES (read no further than that) or not UTF-8."""
+    try:
+        with open(path, "rb") as f:
+            raw = f.read(MAX_CONFIG_BYTES + 1)
+    except FileNotFoundError:
+        raise ConfigError([f"file not found: {path}"], source) from None
+    except OSError as exc:
+        raise ConfigError([f"cannot read {path}: {exc.strerror or exc}"], source) from None
+    if len(raw) > MAX_CONFIG_BYTES:
+        try:
+            size = f"{Path(path).stat().st_size} bytes"
+        except OSError:
+            size = "more bytes"
+        raise ConfigError([f"file size: {size} is above the limit of {MAX_CONFIG_BYTES} bytes (1 MiB; "
+                           "a configuration lists only the keys it changes)"], source)
+    try:
+        return raw.decode("utf-8")
+    except UnicodeDecodeError as exc:
+        raise ConfigError([f"not UTF-8 text: byte {exc.start} is 0x{raw[exc.start]:02x}"], source) from None
 
 
 def default_text() -> str:
@@ -195,163 +255,33 @@ def merge(base: dict, over: dict) -> dict:
     return out
 
 
-# --------------------------------------------------------------------------- checking
-def _describe(value: Any) -> str:
-    if isinstance(value, str):
-        return json.dumps(value)
-    if isinstance(value, (dict, list)):
-        return f"a {type(value).__name__}"
-    return repr(value) if not isinstance(value, bool) else str(value).lower()
-
-
-def _unwrap(t):
-    """Strip Metadata wrappers; return (inner type info, description)."""
-    desc = ""
-    while isinstance(t, mi.Metadata):
-        desc = (t.extra_json_schema or {}).get("description", desc)
-        t = t.type
-    return t, desc
-
-
-def _fmt(x) -> str:
-    return f"{x:g}" if isinstance(x, float) else str(x)
-
-
-def _check_number(path: str, value: Any, t, unit: str) -> list[str]:
-    kind = "an integer" if isinstance(t, mi.IntType) else "a number"
-    if isinstance(value, bool) or not isinstance(value, (int, float)):
-        return [f"{path}: {_describe(value)} is not {kind}{unit}"]
-    if isinstance(t, mi.IntType) and not isinstance(value, int):
-        return [f"{path}: {_describe(value)} is not {kind}{unit}"]
-    if isinstance(value, float) and not math.isfinite(value):
-        return [f"{path}: {_describe(value)} is not a finite number{unit}"]
-    if t.ge is not None and value < t.ge:
-        return [f"{path}: {_fmt(value)} is below the minimum {_fmt(t.ge)}{unit}"]
-    if t.gt is not None and value <= t.gt:
-        return [f"{path}: {_fmt(value)} must be greater than {_fmt(t.gt)}{unit}"]
-    if t.le is not None and value > t.le:
-        return [f"{path}: {_fmt(value)} is above the maximum {_fmt(t.le)}{unit}"]
-    if t.lt is not None and value >= t.lt:
-        return [f"{path}: {_fmt(value)} must be less than {_fmt(t.lt)}{unit}"]
-    return []
-
-
-def _check_value(path: str, value: Any, t, desc: str) -> list[str]:
-    m = re.match(r"\[([^\]]+)\]", desc)
-    unit = f" [{m.group(1)}]" if m else ""
-    if isinstance(t, mi.StructType):
-        return _check_struct(path, value, t)
-    if isinstance(t, (mi.FloatType, mi.IntType)):
-        return _check_number(path, value, t, unit)
-    if isinstance(t, mi.BoolType):
-        return [] if isinstance(value, bool) else [f"{path}: {_describe(value)} is not true or false"]
-    if isinstance(t, mi.StrType):
-        if not isinstance(value, str):
-            return [f"{path}: {_describe(value)} is not a string"]
-        if t.min_length and len(value) < t.min_length:
-            return [f"{path}: must not be empty"]
-        return []
-    if isinstance(t, mi.LiteralType):
-        if value in t.values and type(value) is type(t.values[0]):
-            return []
-        allowed = ", ".join(_describe(v) for v in t.values)
-        return [f"{path}: {_describe(value)} is not one of {allowed}"]
-    if isinstance(t, mi.ListType):
-        if not isinstance(value, list):
-            return [f"{path}: {_describe(value)} is not a list"]
-        item, _ = _unwrap(t.item_type)
-        out: list[str] = []
-        for i, v in enumerate(value):
-            out += _check_value(f"{path}[{i}]", v, item, desc)
-        return out
-    raise TypeError(f"config checker does not know type {t!r} at {path}")  # a programming error
-
-
-def _check_struct(path: str, data: Any, t: mi.StructType) -> list[str]:
-    where = path or "the top level"
-    if not isinstance(data, dict):
-        return [f"{where}: {_describe(data)} is not a mapping"]
-    names = [f.name for f in t.fields]
-    problems = []
-    for key in data:
-        if key not in names:
-            close = difflib.get_close_matches(str(key), names, n=1)
-            hint = f" (did you mean '{close[0]}'?)" if close else f" (allowed: {', '.join(names)})"
-            problems.append(f"{path + '.' if path else ''}{key}: unknown key{hint}")
-    for f in t.fields:
-        sub = f"{path}.{f.name}" if path else f.name
-        if f.name not in data:
-            problems.append(f"{sub}: missing")
-            continue
-        inner, desc = _unwrap(f.type)
-        problems += _check_value(sub, data[f.name], inner, desc)
-    return problems
-
-
-def _cross_checks(c: Config) -> list[str]:
-    """Relations between keys that no single range can express."""
-    p = []
-    ctl, tb, s = c.controller, c.testbed, c.safety
-    if ctl.x_h_minus >= ctl.x_h_plus:
-        p.append(f"controller.x_h_minus: {_fmt(ctl.x_h_minus)} must be below controller.x_h_plus ({_fmt(ctl.x_h_plus)})")
-    if ctl.x0 >= ctl.l0:
-        p.append(f"controller.x0: {_fmt(ctl.x0)} must be below controller.l0 ({_fmt(ctl.l0)})")
-    if ctl.thermal.i_cont >= ctl.thermal.i_peak:
-        p.append(
-            f"controller.thermal.i_cont: {_fmt(ctl.thermal.i_cont)} must be below "
-            f"controller.thermal.i_peak ({_fmt(ctl.thermal.i_peak)})"
-        )
-    if tb.l_min >= tb.l_max:
-        p.append(f"testbed.l_min: {_fmt(tb.l_min)} must be below the knee-stop leg length {tb.l_max:.4f}")
-    if c.drivetrain.alpha_bs <= c.drivetrain.rho_bs:
-        p.append(
-            f"drivetrain.rho_bs: {_fmt(c.drivetrain.rho_bs)} must be below drivetrain.alpha_bs "
-            f"({_fmt(c.drivetrain.alpha_bs)}): the screw would self-lock"
-        )
-    if c.drivetrain.carriage_length >= c.drivetrain.l_bs:
-        p.append(f"drivetrain.carriage_length: {_fmt(c.drivetrain.carriage_length)} must be below drivetrain.l_bs")
-    for lo, hi, sec in (
-        ("x_h_min", "x_h_max", s),
-        ("x_f_min", "x_f_max", s),
-        ("phi_min", "phi_max", s),
-        ("x_bs_min", "x_bs_max", s),
-    ):
-        if getattr(sec, lo) >= getattr(sec, hi):
-            p.append(f"safety.{lo}: {_fmt(getattr(sec, lo))} must be below safety.{hi} ({_fmt(getattr(sec, hi))})")
-    for sec_name, sec in (("calibration.pot", c.calibration.pot), ("calibration.current_monitor", c.calibration.current_monitor)):
-        if sec.u_min >= sec.u_max:
-            p.append(f"{sec_name}.u_min: {_fmt(sec.u_min)} must be below {sec_name}.u_max ({_fmt(sec.u_max)})")
-    return p
-
-
 def from_dict(data: dict, source: str = "config") -> Config:
     """Validate a complete configuration mapping and build the structs; raise ConfigError listing every problem."""
-    problems = _check_struct("", data, mi.type_info(Config))
-    if problems:
-        raise ConfigError(problems, source)
+    problems = Problems()
+    check_struct("", data, mi.type_info(Config), problems)
+    _raise(problems, source)
     cfg = msgspec.convert(data, Config)
-    problems = _cross_checks(cfg)
+    problems = cross_checks(cfg)
     if problems:
         raise ConfigError(problems, source)
     return cfg
 
 
 def load(path: str | Path | None = None, overrides: dict | None = None) -> Config:
-    """Defaults, merged with the YAML file at `path` (if any) and then `overrides`, validated."""
+    """Defaults, merged with the YAML file at `path` (if any) and then `overrides`, validated, including
+    what depends on this machine (`config_check.host_checks`: loop.cpu)."""
     data = default_dict()
     source = DEFAULT_CONFIG_NAME
     if path is not None:
         source = str(path)
-        try:
-            text = Path(path).read_text()
-        except FileNotFoundError:
-            raise ConfigError([f"file not found: {path}"], source) from None
-        except OSError as exc:
-            raise ConfigError([f"cannot read {path}: {exc.strerror}"], source) from None
-        data = merge(data, _parse_yaml(text, source))
+        data = merge(data, _parse_yaml(_read_text(path, source), source))
     if overrides:
         data = merge(data, overrides)
-    return from_dict(data, source)
+    cfg = from_dict(data, source)
+    problems = host_checks(cfg)
+    if problems:
+        raise ConfigError(problems, source)
+    return cfg
 
 
 def nest(changes: dict[str, Any]) -> dict:
@@ -408,7 +338,7 @@ def dump_yaml(cfg: Config | None = None) -> str:
     def walk(obj: Params, depth: int):
         for f in mi.type_info(type(obj)).fields:
             value = getattr(obj, f.name)
-            _, desc = _unwrap(f.type)
+            _, desc = unwrap(f.type)
             pad = "  " * depth
             if isinstance(value, Params):
                 if depth == 0:

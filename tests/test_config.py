@@ -175,3 +175,120 @@ def test_parse_assignment():
     assert C.parse_assignment("controller.schedule=constant") == ("controller.schedule", "constant")
     with pytest.raises(C.ConfigError):
         C.parse_assignment("nonsense")
+
+
+# --------------------------------------------------------------------------- hardening (issue 13)
+def _problems(tmp_path, text):
+    path = tmp_path / "c.yaml"
+    path.write_text(text)
+    with pytest.raises(C.ConfigError) as err:
+        C.load(path)
+    return err.value.problems
+
+
+def test_duplicate_key_is_an_error_naming_key_and_lines(tmp_path):
+    problems = _problems(tmp_path, "loop:\n  cpu: 0\n  rate_hz: 500\n  cpu: -1\n")
+    assert problems == ['line 4: duplicate key "cpu" (first given at line 2; each key may appear once per mapping)']
+
+
+def test_duplicate_key_in_a_flow_mapping_and_a_duplicate_section(tmp_path):
+    problems = _problems(tmp_path, "api: {max_line: 1000, max_line: 2000}\nloop:\n  cpu: 0\nloop:\n  cpu: 0\n")
+    assert any('line 1: duplicate key "max_line"' in p for p in problems), problems
+    assert any('line 4: duplicate key "loop" (first given at line 2' in p for p in problems), problems
+
+
+CROSS = {
+    "safety_x_h": ("safety:\n  x_h_min: 0.5\n  x_h_max: 0.1\n", "safety.x_h_min: 0.5 must be below safety.x_h_max (0.1)"),
+    "pot_c2_range": ("calibration:\n  pot_c2:\n    u_min: 4.0\n    u_max: 1.0\n",
+                     "calibration.pot_c2.u_min: 4 must be below calibration.pot_c2.u_max (1)"),
+    "analog_range": ("hal:\n  serial:\n    analog_v_min: 0.0\n    analog_v_max: 0.0\n",
+                     "hal.serial.analog_v_min: 0 [V] must be below hal.serial.analog_v_max (0 [V])"),
+    "set_value_outside_input": ("hal:\n  serial:\n    analog_v_max: 5.0\n",
+                                "hal.serial.analog_v_at_plus_imax: 10 [V] is outside the ESCON input range"),
+    "pwm_equal": ("hal:\n  serial:\n    pwm_duty_at_minus_imax: 0.5\n    pwm_duty_at_plus_imax: 0.5\n",
+                  "hal.serial.pwm_duty_at_minus_imax: 0.5 must differ from hal.serial.pwm_duty_at_plus_imax"),
+    "node_ids": ("hal:\n  canopen:\n    host_node_id: 1\n", "hal.canopen.host_node_id: 1 must differ from hal.canopen.node_id"),
+    "spin_period": ("loop:\n  rate_hz: 2000\n  spin: 0.0008\n",
+                    "loop.spin: 0.0008 [s] must be below the tick period 1/loop.rate_hz (0.0005 s)"),
+    "heartbeat_period": ("loop:\n  rate_hz: 100\n  heartbeat_timeout: 0.005\n",
+                         "loop.heartbeat_timeout: 0.005 [s] must be longer than the tick period"),
+    "rest_outside_safety": ("testbed:\n  x_hs: 0.1\n", "testbed.x_hs: 0.1 is outside the plausible hip range"),
+}
+
+
+@pytest.mark.parametrize("name", sorted(CROSS))
+def test_cross_field_checks(tmp_path, name):
+    text, message = CROSS[name]
+    problems = _problems(tmp_path, text)
+    assert any(message in p for p in problems), problems
+
+
+def test_loop_cpu_must_be_usable_by_this_process(tmp_path):
+    import os
+
+    bad = max(os.sched_getaffinity(0)) + 1
+    problems = _problems(tmp_path, f"loop:\n  cpu: {bad}\n")
+    assert len(problems) == 1 and problems[0].startswith(f"loop.cpu: {bad} is not a CPU this process may use"), problems
+    assert "-1 = no affinity" in problems[0]
+    from hopperd.config_check import host_checks
+
+    cfg = C.load()
+    assert host_checks(C.replace(cfg, {"loop.cpu": 5}), cpus={0, 1, 2, 5}) == []
+    (msg,) = host_checks(C.replace(cfg, {"loop.cpu": 7}), cpus={0, 1, 2, 5})
+    assert "one of 0-2, 5; 4 usable" in msg
+    # a running daemon narrows its own affinity: rebuilding the config in it (set) is not judged by that
+    assert C.replace(cfg, {"loop.cpu": bad}).loop.cpu == bad
+
+
+def test_file_above_the_size_cap_is_refused_unread(tmp_path):
+    import time
+
+    path = tmp_path / "big.yaml"
+    line = "  unknown_key_{}: 1\n"
+    with open(path, "w") as f:  # 50 MB of unknown keys: before the cap, minutes and gigabytes
+        f.write("controller:\n")
+        f.writelines(line.format(i) for i in range(50_000_000 // len(line.format(0))))
+    t0 = time.monotonic()
+    with pytest.raises(C.ConfigError) as err:
+        C.load(path)
+    elapsed = time.monotonic() - t0
+    assert err.value.problems == [f"file size: {path.stat().st_size} bytes is above the limit of {C.MAX_CONFIG_BYTES} "
+                                  "bytes (1 MiB; a configuration lists only the keys it changes)"]
+    assert elapsed < 10.0, elapsed
+
+
+def test_problems_are_capped_and_did_you_mean_is_computed_only_for_those_listed(tmp_path, monkeypatch):
+    from hopperd import config_check
+
+    calls = []
+    real = config_check.difflib.get_close_matches
+    monkeypatch.setattr(config_check.difflib, "get_close_matches", lambda *a, **k: calls.append(1) or real(*a, **k))
+    n = 3000
+    path = tmp_path / "c.yaml"
+    path.write_text("controller:\n" + "".join(f"  delta_w{i}: 1\n" for i in range(n)))
+    with pytest.raises(C.ConfigError) as err:
+        C.load(path)
+    p = err.value.problems
+    assert len(p) == config_check.MAX_PROBLEMS + 1
+    assert p[0] == "controller.delta_w0: unknown key (did you mean 'delta_w'?)"
+    assert p[-1] == f"... and {n - config_check.MAX_PROBLEMS} more problem(s) not listed"
+    assert str(err.value).startswith(f"{path}: {n} problem(s)")
+    assert len(calls) == config_check.MAX_PROBLEMS
+
+
+def test_not_utf8_and_too_deep_are_config_errors(tmp_path):
+    path = tmp_path / "c.yaml"
+    path.write_bytes(b"loop:\n  cpu: \xff\n")
+    with pytest.raises(C.ConfigError, match="not UTF-8 text"):
+        C.load(path)
+    path.write_text("a: " + "[" * 100_000 + "]" * 100_000 + "\n")
+    with pytest.raises(C.ConfigError, match="YAML"):
+        C.load(path)
+
+
+def test_config_check_cli_reports_a_duplicate_key(tmp_path):
+    path = tmp_path / "c.yaml"
+    path.write_text("controller:\n  delta_w: 3\n  delta_w: 4\n")
+    r = _cli("config", "check", str(path))
+    assert r.returncode == 2 and 'line 3: duplicate key "delta_w" (first given at line 2' in r.stderr, r.stderr
+    assert "Traceback" not in r.stderr

@@ -1,0 +1,240 @@
+"""Checking a configuration mapping against its structs: one message per problem, cross-field relations, host limits.
+
+Each message names the key path, the value given and what is allowed. The number of messages
+is capped (`MAX_PROBLEMS`; the rest are counted, not described), and the costly part of a
+message (the did-you-mean for an unknown key) is only computed for the ones reported, so the
+check stays linear in the size of the input however many problems it has.
+"""
+
+from __future__ import annotations
+
+import difflib
+import json
+import math
+import os
+import re
+from typing import Any
+
+import msgspec.inspect as mi
+
+MAX_PROBLEMS = 50  # messages reported in full; the rest are counted ("... and N more")
+
+
+class Problems:
+    """The problems found so far: the first `limit` as messages, the rest only counted."""
+
+    __slots__ = ("items", "total", "limit")
+
+    def __init__(self, limit: int = MAX_PROBLEMS):
+        self.items: list[str] = []
+        self.total = 0
+        self.limit = limit
+
+    @property
+    def full(self) -> bool:
+        """True once no further message will be kept (callers then skip composing it)."""
+        return len(self.items) >= self.limit
+
+    def add(self, message: str) -> None:
+        self.total += 1
+        if not self.full:
+            self.items.append(message)
+
+    def count(self) -> None:
+        """One more problem whose message is not composed (the list is full)."""
+        self.total += 1
+
+    def as_list(self) -> list[str]:
+        more = self.total - len(self.items)
+        return self.items + ([f"... and {more} more problem(s) not listed"] if more else [])
+
+    def __bool__(self) -> bool:
+        return self.total > 0
+
+
+# --------------------------------------------------------------------------- formatting
+def describe(value: Any) -> str:
+    if isinstance(value, str):
+        text = json.dumps(value)
+        return text if len(text) <= 80 else text[:77] + '..."'
+    if isinstance(value, (dict, list)):
+        return f"a {type(value).__name__}"
+    return repr(value) if not isinstance(value, bool) else str(value).lower()
+
+
+def unwrap(t):
+    """Strip Metadata wrappers; return (inner type info, description)."""
+    desc = ""
+    while isinstance(t, mi.Metadata):
+        desc = (t.extra_json_schema or {}).get("description", desc)
+        t = t.type
+    return t, desc
+
+
+def fmt(x) -> str:
+    return f"{x:g}" if isinstance(x, float) else str(x)
+
+
+# --------------------------------------------------------------------------- per key
+def _check_number(path: str, value: Any, t, unit: str) -> str | None:
+    kind = "an integer" if isinstance(t, mi.IntType) else "a number"
+    if isinstance(value, bool) or not isinstance(value, (int, float)):
+        return f"{path}: {describe(value)} is not {kind}{unit}"
+    if isinstance(t, mi.IntType) and not isinstance(value, int):
+        return f"{path}: {describe(value)} is not {kind}{unit}"
+    if isinstance(value, float) and not math.isfinite(value):
+        return f"{path}: {describe(value)} is not a finite number{unit}"
+    if t.ge is not None and value < t.ge:
+        return f"{path}: {fmt(value)} is below the minimum {fmt(t.ge)}{unit}"
+    if t.gt is not None and value <= t.gt:
+        return f"{path}: {fmt(value)} must be greater than {fmt(t.gt)}{unit}"
+    if t.le is not None and value > t.le:
+        return f"{path}: {fmt(value)} is above the maximum {fmt(t.le)}{unit}"
+    if t.lt is not None and value >= t.lt:
+        return f"{path}: {fmt(value)} must be less than {fmt(t.lt)}{unit}"
+    return None
+
+
+def check_value(path: str, value: Any, t, desc: str, out: Problems) -> None:
+    m = re.match(r"\[([^\]]+)\]", desc)
+    unit = f" [{m.group(1)}]" if m else ""
+    if isinstance(t, mi.StructType):
+        check_struct(path, value, t, out)
+        return
+    problem = None
+    if isinstance(t, (mi.FloatType, mi.IntType)):
+        problem = _check_number(path, value, t, unit)
+    elif isinstance(t, mi.BoolType):
+        problem = None if isinstance(value, bool) else f"{path}: {describe(value)} is not true or false"
+    elif isinstance(t, mi.StrType):
+        if not isinstance(value, str):
+            problem = f"{path}: {describe(value)} is not a string"
+        elif t.min_length and len(value) < t.min_length:
+            problem = f"{path}: must not be empty"
+    elif isinstance(t, mi.LiteralType):
+        if not (value in t.values and type(value) is type(t.values[0])):
+            problem = f"{path}: {describe(value)} is not one of {', '.join(describe(v) for v in t.values)}"
+    elif isinstance(t, mi.ListType):
+        if not isinstance(value, list):
+            problem = f"{path}: {describe(value)} is not a list"
+        else:
+            item, _ = unwrap(t.item_type)
+            for i, v in enumerate(value):
+                check_value(f"{path}[{i}]", v, item, desc, out)
+    else:
+        raise TypeError(f"config checker does not know type {t!r} at {path}")  # a programming error
+    if problem is not None:
+        out.add(problem)
+
+
+def check_struct(path: str, data: Any, t: mi.StructType, out: Problems) -> None:
+    """Every key of `data` against the struct `t`: unknown keys (with a did-you-mean), missing ones, values."""
+    if not isinstance(data, dict):
+        out.add(f"{path or 'the top level'}: {describe(data)} is not a mapping")
+        return
+    names = [f.name for f in t.fields]
+    known = set(names)
+    for key in data:
+        if key in known:
+            continue
+        if out.full:  # counted only: the did-you-mean below is the costly part
+            out.count()
+            continue
+        close = difflib.get_close_matches(str(key)[:100], names, n=1)
+        hint = f" (did you mean '{close[0]}'?)" if close else f" (allowed: {', '.join(names)})"
+        out.add(f"{path + '.' if path else ''}{describe(key) if not isinstance(key, str) else key[:100]}: "
+                f"unknown key{hint}")
+    for f in t.fields:
+        sub = f"{path}.{f.name}" if path else f.name
+        if f.name not in data:
+            out.add(f"{sub}: missing")
+            continue
+        inner, desc = unwrap(f.type)
+        check_value(sub, data[f.name], inner, desc, out)
+
+
+# --------------------------------------------------------------------------- between keys
+def _below(p: list[str], lo_name: str, lo, hi_name: str, hi, unit: str, why: str = "") -> None:
+    """`lo` must be strictly below `hi`."""
+    if not lo < hi:
+        p.append(f"{lo_name}: {fmt(lo)}{unit} must be below {hi_name} ({fmt(hi)}{unit}){why}")
+
+
+def cross_checks(c) -> list[str]:
+    """Relations between keys that no single range can express (`c`: a built Config)."""
+    p: list[str] = []
+    ctl, tb, s, dt, cal, lp = c.controller, c.testbed, c.safety, c.drivetrain, c.calibration, c.loop
+    _below(p, "controller.x_h_minus", ctl.x_h_minus, "controller.x_h_plus", ctl.x_h_plus, "")
+    _below(p, "controller.x0", ctl.x0, "controller.l0", ctl.l0, "")
+    _below(p, "controller.thermal.i_cont", ctl.thermal.i_cont, "controller.thermal.i_peak", ctl.thermal.i_peak, "")
+    if tb.l_min >= tb.l_max:
+        p.append(f"testbed.l_min: {fmt(tb.l_min)} must be below the knee-stop leg length {tb.l_max:.4f}")
+    if dt.alpha_bs <= dt.rho_bs:
+        p.append(f"drivetrain.rho_bs: {fmt(dt.rho_bs)} must be below drivetrain.alpha_bs "
+                 f"({fmt(dt.alpha_bs)}): the screw would self-lock")
+    if dt.carriage_length >= dt.l_bs:
+        p.append(f"drivetrain.carriage_length: {fmt(dt.carriage_length)} must be below drivetrain.l_bs")
+    for lo, hi in (("x_h_min", "x_h_max"), ("x_f_min", "x_f_max"), ("phi_min", "phi_max"), ("x_bs_min", "x_bs_max")):
+        _below(p, f"safety.{lo}", getattr(s, lo), f"safety.{hi}", getattr(s, hi), "")
+    if s.x_h_min < s.x_h_max and not s.x_h_min <= tb.x_hs <= s.x_h_max:
+        p.append(f"testbed.x_hs: {fmt(tb.x_hs)} is outside the plausible hip range [safety.x_h_min, safety.x_h_max] = "
+                 f"[{fmt(s.x_h_min)}, {fmt(s.x_h_max)}] [m]: the hip at rest would be a fault")
+    for name in ("pot", "pot_c2", "current_monitor"):
+        sec = getattr(cal, name)
+        _below(p, f"calibration.{name}.u_min", sec.u_min, f"calibration.{name}.u_max", sec.u_max, "")
+    ser = c.hal.serial
+    _below(p, "hal.serial.analog_v_min", ser.analog_v_min, "hal.serial.analog_v_max", ser.analog_v_max, " [V]")
+    for key in ("analog_v_at_minus_imax", "analog_v_at_plus_imax"):
+        v = getattr(ser, key)
+        if ser.analog_v_min < ser.analog_v_max and not ser.analog_v_min <= v <= ser.analog_v_max:
+            p.append(f"hal.serial.{key}: {fmt(v)} [V] is outside the ESCON input range [hal.serial.analog_v_min, "
+                     f"hal.serial.analog_v_max] = [{fmt(ser.analog_v_min)}, {fmt(ser.analog_v_max)}] [V]")
+    if ser.analog_v_at_minus_imax == ser.analog_v_at_plus_imax:
+        p.append(f"hal.serial.analog_v_at_minus_imax: {fmt(ser.analog_v_at_minus_imax)} [V] must differ from "
+                 "hal.serial.analog_v_at_plus_imax (the set value would not depend on the current)")
+    if ser.pwm_duty_at_minus_imax == ser.pwm_duty_at_plus_imax:
+        p.append(f"hal.serial.pwm_duty_at_minus_imax: {fmt(ser.pwm_duty_at_minus_imax)} must differ from "
+                 "hal.serial.pwm_duty_at_plus_imax (the set value would not depend on the current)")
+    co = c.hal.canopen
+    if co.host_node_id == co.node_id:
+        p.append(f"hal.canopen.host_node_id: {co.host_node_id} must differ from hal.canopen.node_id "
+                 "(two nodes with one id on the bus)")
+    period = 1.0 / lp.rate_hz
+    if lp.spin >= period:
+        p.append(f"loop.spin: {fmt(lp.spin)} [s] must be below the tick period 1/loop.rate_hz ({period:g} s)")
+    if lp.heartbeat_timeout <= period:
+        p.append(f"loop.heartbeat_timeout: {fmt(lp.heartbeat_timeout)} [s] must be longer than the tick period "
+                 f"1/loop.rate_hz ({period:g} s)")
+    return p
+
+
+# --------------------------------------------------------------------------- this machine
+def _ranges(cpus) -> str:
+    """{0, 1, 2, 5} -> '0-2, 5'."""
+    out, run = [], []
+    for c in sorted(cpus):
+        if run and c == run[-1] + 1:
+            run.append(c)
+        else:
+            if run:
+                out.append(f"{run[0]}-{run[-1]}" if len(run) > 1 else str(run[0]))
+            run = [c]
+    if run:
+        out.append(f"{run[0]}-{run[-1]}" if len(run) > 1 else str(run[0]))
+    return ", ".join(out)
+
+
+def host_checks(c, cpus: set[int] | None = None) -> list[str]:
+    """What depends on the machine that loads the file: `loop.cpu` must be a CPU this process may use.
+
+    `cpus`: the usable CPUs (default: this process's affinity). Only `load()` calls this: a
+    running daemon moves itself off the loop's CPU, so a configuration rebuilt in it later
+    (`set`, the RT child) must not be judged against its own, narrowed affinity."""
+    cpu = c.loop.cpu
+    if cpu < 0:
+        return []
+    cpus = os.sched_getaffinity(0) if cpus is None else cpus
+    if cpu in cpus:
+        return []
+    return [f"loop.cpu: {cpu} is not a CPU this process may use (allowed: -1 = no affinity, or one of "
+            f"{_ranges(cpus)}; {len(cpus)} usable)"]
