@@ -143,7 +143,10 @@ class ConfigError(ValueError):
         self.problems = problems
         self.source = source
         n = len(problems) if total is None else total
-        super().__init__(f"{source}: {n} problem(s)\n" + "\n".join(f"  {p}" for p in problems))
+        if n == 1:  # one line
+            super().__init__(f"{source}: {problems[0]}")
+        else:
+            super().__init__(f"{source}: {n} problem(s)\n" + "\n".join(f"  {p}" for p in problems))
 
 
 def _raise(problems: Problems, source: str) -> None:

@@ -11,15 +11,17 @@ from __future__ import annotations
 from dataclasses import dataclass
 
 import msgspec
+import msgspec.inspect as mi
 import numpy as np
 
 from hopperd import config as cfgmod
+from hopperd.config_check import Problems, check_struct
 from hopperd.lifecycle import Mode
 from control.params import Controller
 from hopperd.mailbox import Mailbox, Verb
 from hopperd.ring import TickRing
 from hopperd.rt_loop import ROW_COLUMNS, RtLoop
-from logs.reader import Recording
+from logs.reader import Recording, RecordingError
 from logs.replay import ReplayBackend
 
 # (recorded mode before, recorded mode after) → the request that caused it (loop-made transitions are absent)
@@ -53,34 +55,49 @@ def config_of(rec: Recording) -> cfgmod.Config:
     rec.messages(None)
     meta = rec.metadata.get("hopperd", {})
     if "config_yaml" not in meta:
-        raise ValueError(f"{rec.path}: no hopperd config in the metadata")
+        raise RecordingError(f"{rec.path}: no hopperd config in the metadata")
     import yaml
 
     return cfgmod.from_dict(yaml.load(meta["config_yaml"], Loader=cfgmod._Loader), str(rec.path))
 
 
 def _controller(params: dict, changes: dict) -> Controller:
-    """A recorded controller parameter set with the replay's `controller.*` changes on top."""
-    over = cfgmod.nest(changes).get("controller", {})
-    return msgspec.convert(cfgmod.merge(params, over), Controller)
+    """A recorded controller parameter set with the replay's `controller.*` changes on top (ConfigError if invalid)."""
+    data = cfgmod.merge(params, cfgmod.nest(changes).get("controller", {}))
+    problems = Problems()
+    check_struct("controller", data, mi.type_info(Controller), problems)
+    if problems:
+        raise cfgmod.ConfigError(problems.as_list(), "replay --set", problems.total)
+    return msgspec.convert(data, Controller)
+
+
+def check_changes(changes: dict) -> None:
+    """Refuse (ConfigError) a change that is not a valid `controller.*` key and value, before any file is read."""
+    problems = Problems()
+    for key in changes:
+        if not str(key).startswith("controller."):
+            problems.add(f"{key}: only controller.* parameters can be changed in a replay")
+    if problems:
+        raise cfgmod.ConfigError(problems.as_list(), "replay --set", problems.total)
+    _controller(cfgmod.default_dict()["controller"], changes)
 
 
 def replay(path, changes: dict | None = None, t_start: float | None = None, duration: float | None = None) -> ReplayResult:
     """Replay `path` (optionally a time window of it) with `changes` ({"controller.k": v}) applied."""
     changes = changes or {}
-    for key in changes:
-        if not key.startswith("controller."):
-            raise ValueError(f"{key}: only controller.* parameters can be changed in a replay")
+    check_changes(changes)
     rec = Recording(path)
     state = rec.state()
     if not state:
-        raise ValueError(f"{path}: no /state messages")
+        raise RecordingError(f"{path}: no /state messages")
     cfg = config_of(rec)
     params = [d["controller"] for _, _, d in rec.messages("/params")]
     if t_start is not None or duration is not None:
         lo = t_start if t_start is not None else -np.inf
         hi = lo + duration if duration is not None else np.inf
         keep = (state["t"] >= lo) & (state["t"] <= hi)
+        if not keep.any():
+            raise RecordingError(f"{path}: no rows between t = {lo:g} s and {hi:g} s")
         state = {k: v[keep] for k, v in state.items()}
     backend = ReplayBackend(state)
     box = Mailbox(create=True)

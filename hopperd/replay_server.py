@@ -17,7 +17,7 @@ from hopperd.lifecycle import Mode
 from hopperd.rt_loop import ROW_COLUMNS
 from hopperd import wire
 from hopperd.supervisor import _err, telemetry_of
-from logs.reader import Recording
+from logs.reader import Recording, RecordingError
 
 
 class ReplayServer:
@@ -26,13 +26,13 @@ class ReplayServer:
         rec = Recording(path)
         state = rec.state()
         if not state:
-            raise ValueError(f"{path}: no /state messages")
+            raise RecordingError(f"{path}: no /state messages")
         lo = state["t"][0] if t_start is None else t_start
         hi = np.inf if duration is None else lo + duration
         keep = (state["t"] >= lo) & (state["t"] <= hi)
         state = {k: v[keep] for k, v in state.items()}
         if not keep.any():
-            raise ValueError(f"{path}: no rows between t = {lo:g} s and {hi:g} s")
+            raise RecordingError(f"{path}: no rows between t = {lo:g} s and {hi:g} s")
         n = len(state["t"])
         self.rows = np.full((n, len(ROW_COLUMNS)), np.nan)
         for i, c in enumerate(ROW_COLUMNS):

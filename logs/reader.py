@@ -2,7 +2,8 @@
 
 Reading goes record by record (no reliance on the summary), so a file whose writer was
 killed yields every message of its complete chunks and stops cleanly at the torn end.
-`repair()` writes a properly indexed copy of such a file.
+`repair()` writes a properly indexed copy of such a file. A file that cannot be read or is
+not MCAP at all raises `RecordingError` (a user error: the CLI prints it as one line).
 """
 
 from __future__ import annotations
@@ -19,6 +20,29 @@ from mcap.stream_reader import StreamReader
 from mcap.writer import CompressionType, Writer
 
 from logs.schema import STATE
+
+
+MCAP_MAGIC = b"\x89MCAP0\r\n"
+
+
+class RecordingError(ValueError):
+    """The file named is not a usable recording: unreadable, not MCAP, or without what is asked of it."""
+
+
+class NotMcapError(RecordingError):
+    """The file does not start with the MCAP magic (not a recording, or cut before its first byte)."""
+
+
+def check_mcap(path: str | Path) -> None:
+    """Raise RecordingError if `path` cannot be opened, NotMcapError if it does not start with the MCAP magic."""
+    try:
+        with open(path, "rb") as f:
+            head = f.read(len(MCAP_MAGIC))
+    except OSError as exc:
+        raise RecordingError(f"{path}: cannot read: {exc.strerror or exc}") from None
+    if head != MCAP_MAGIC:
+        what = "it is empty" if not head else f"it starts with {head!r}, not the MCAP magic"
+        raise NotMcapError(f"{path}: not an MCAP file ({what})")
 
 
 class Recording:
@@ -46,6 +70,7 @@ class Recording:
 
     def _load(self) -> list[Message]:
         if self._raw is None:
+            check_mcap(self.path)
             msgs = []
             for rec in self._records():
                 if isinstance(rec, Message):
@@ -99,19 +124,29 @@ class Recording:
 
 
 def repair(src: str | Path, dst: str | Path) -> dict:
-    """Copy every readable message of `src` into a new, fully indexed file `dst`."""
+    """Copy every readable message of `src` into a new, fully indexed file `dst`.
+
+    `src` is read completely before `dst` is created, so a source that is not MCAP (RecordingError)
+    leaves no output behind; `dst` may not be `src` itself."""
+    if Path(dst).resolve() == Path(src).resolve():
+        raise RecordingError(f"{dst}: the output must not be the file being repaired")
     rec = Recording(src)
     msgs = rec._load()
-    with open(dst, "wb") as f:
-        w = Writer(f, compression=CompressionType.ZSTD)
-        w.start(profile="", library="hopperd repair")
-        schema_ids = {sid: w.register_schema(s.name, s.encoding, s.data) for sid, s in rec.schemas.items()}
-        chan_ids = {cid: w.register_channel(c.topic, c.message_encoding, schema_ids.get(c.schema_id, 0), c.metadata)
-                    for cid, c in rec.channels.items()}
-        for name, meta in rec.metadata.items():
-            w.add_metadata(name, meta)
-        for m in msgs:
-            w.add_message(chan_ids[m.channel_id], log_time=m.log_time, data=m.data, publish_time=m.publish_time,
-                          sequence=m.sequence)
-        w.finish()
+    f = open(dst, "wb")
+    try:
+        with f:
+            w = Writer(f, compression=CompressionType.ZSTD)
+            w.start(profile="", library="hopperd repair")
+            schema_ids = {sid: w.register_schema(s.name, s.encoding, s.data) for sid, s in rec.schemas.items()}
+            chan_ids = {cid: w.register_channel(c.topic, c.message_encoding, schema_ids.get(c.schema_id, 0), c.metadata)
+                        for cid, c in rec.channels.items()}
+            for name, meta in rec.metadata.items():
+                w.add_metadata(name, meta)
+            for m in msgs:
+                w.add_message(chan_ids[m.channel_id], log_time=m.log_time, data=m.data, publish_time=m.publish_time,
+                              sequence=m.sequence)
+            w.finish()
+    except BaseException:
+        Path(dst).unlink(missing_ok=True)  # no half-written copy left behind
+        raise
     return {"messages": len(msgs), "truncated": rec.truncated, "error": rec.error}
