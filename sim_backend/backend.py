@@ -4,7 +4,8 @@ For tests and sweeps: deterministic, as fast as the plant computes. The device-s
 watchdog runs on device time (the plant's clock), so a loop that keeps writing the same
 Command.seq is cut off after sim.watchdog_timeout exactly as the real drive would do it.
 Device-level faults (sensor freeze, NaN in a channel) can be injected here as on the
-wall-clock device, see `inject`.
+wall-clock device, see `inject` (values checked against `faults.FAULTS`); `reset_plant()`
+puts a diverged plant back at rest.
 """
 
 from __future__ import annotations
@@ -14,7 +15,8 @@ import math
 from hal.backend import Backend
 from hal.types import STATUS_LINK_LOST, Capabilities, Command, Sample
 from sim_backend import layout as L
-from sim_backend.machine import PLANT_FAULTS, SimMachine, Watchdog
+from sim_backend.faults import PLANT_FAULTS, check_fault
+from sim_backend.machine import SimMachine, Watchdog
 
 DEVICE_FAULTS = ("freeze", "nan", "link_drop")
 
@@ -82,17 +84,24 @@ class SimBackend(Backend):
         return d
 
     def inject(self, name: str, value) -> None:
-        """Fault injection: plant faults (machine.PLANT_FAULTS) and device faults: freeze (bool),
-        nan (a Sample field name, '' to clear), link_drop (bool: no samples arrive, no commands are heard)."""
+        """Fault injection: plant faults (faults.PLANT_FAULTS) and device faults: freeze (bool),
+        nan (a Sample field name, '' to clear), link_drop (bool: no samples arrive, no commands are heard).
+        Values are checked against faults.FAULTS: ValueError naming the fault, the value and the range."""
+        x = check_fault(name, value, PLANT_FAULTS + DEVICE_FAULTS)
         if name == "freeze":
-            self._freeze = bool(value)
+            self._freeze = x
         elif name == "link_drop":
-            self._link_drop = bool(value)
+            self._link_drop = x
         elif name == "nan":
-            if value and value not in Sample.__slots__:
-                raise ValueError(f"nan: {value!r} is not a Sample field")
-            self._nan = value or ""
-        elif name in PLANT_FAULTS:
-            self.machine.inject(name, value)
+            self._nan = x
         else:
-            raise ValueError(f"unknown fault {name!r}; known: {', '.join(PLANT_FAULTS + DEVICE_FAULTS)}")
+            self.machine.inject(name, x)
+
+    def reset_plant(self, force: bool = False) -> str:
+        """Put the plant back at rest, as configured, if its state went non-finite or out of its physical
+        bounds (always with `force`); device faults (freeze, nan, link_drop) stay as injected. Returns why it was
+        restored ('' = the plant was sane and is untouched). Call it from a reset of the test bed."""
+        why = self.machine.restore(force)
+        if why and not (self._freeze or self._link_drop):
+            self._out.copy_from(self.machine.sample)
+        return why

@@ -67,6 +67,8 @@ def _device_main(cfg, conn, status_path: str, linger: float) -> None:  # pragma:
                     return
                 if kind == "truth":
                     conn.send(("ok", truth()))
+                elif kind == "reset_plant":
+                    conn.send(("ok", plant.reset_plant(bool(value))))
                 elif kind == "inject":
                     if name == "unplug":
                         emu.unplug()
@@ -127,6 +129,10 @@ class BridgeDevice:
 
     def inject(self, name: str, value=True) -> None:
         self._ask("inject", name, value)
+
+    def reset_plant(self, force: bool = False) -> str:
+        """As SimDevice.reset_plant: a diverged plant back at rest; returns why ('' = sane, untouched)."""
+        return self._ask("reset_plant", "", force)
 
     def truth(self) -> dict:
         return self._ask("truth")

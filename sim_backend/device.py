@@ -22,7 +22,9 @@ data, makes it even again; a reader copies the data between two reads of `lock` 
 copy only if both are equal and even (else it retries a few times, then keeps its previous
 copy — it never blocks). The device writes SAMPLE, TRUE and CTRL[heartbeat, state, ticks,
 overruns, inject_ack]; the link backend writes CMD; the handle writes CTRL[stop, inject_*].
-An injection is acknowledged (inject_ack = inject_seq) once the device has applied it.
+An injection is acknowledged (inject_ack = inject_seq) once the device has applied it. The same
+channel carries `reset_plant` (code RESET_PLANT): the device restores a diverged plant and
+answers in inject_value (1 = restored, 0 = it was sane) before the acknowledgement.
 """
 
 from __future__ import annotations
@@ -39,6 +41,7 @@ from hal.backend import Backend
 from hal.types import STATUS_LINK_LOST, Capabilities, Command, Sample
 
 from sim_backend import layout as L
+from sim_backend.faults import FAULTS, check_fault
 
 MAGIC = 4.8505e9  # "HPPR"-ish marker so a wrong segment is recognised
 VERSION = 1.0
@@ -53,8 +56,9 @@ OFF_CTRL = OFF_CMD + 4
 N_WORDS = OFF_CTRL + 10
 STATE_STARTING, STATE_RUNNING, STATE_STOPPED = 0.0, 1.0, 2.0
 
-# inject(name, value) names the device understands, by code.
-FAULT_NAMES = ("ripple", "sag", "drive_fault", "spike_storm", "ground_height", "freeze", "nan", "link_drop")
+# inject(name, value) names the device understands, by code (the order of faults.FAULTS); then the reset request.
+FAULT_NAMES = tuple(FAULTS)
+RESET_PLANT = len(FAULT_NAMES)
 _INT_FIELDS = frozenset(("seq", "acc_x", "acc_y", "acc_z", "gyr_x", "gyr_y", "gyr_z", "enc_m", "status", "code"))
 _READ_TRIES = 4
 
@@ -84,9 +88,13 @@ def publish_true(w: np.ndarray, b, enabled: bool, tripped: bool) -> None:
 
 
 def decode_injection(w: np.ndarray) -> tuple[str, object]:
-    """The handle's pending injection as (name, value) in the form `SimBackend.inject` takes."""
-    name = FAULT_NAMES[int(w[OFF_CTRL + C_INJ_CODE])]
+    """The handle's pending injection as (name, value) in the form `SimBackend.inject` takes, or
+    ("reset_plant", force) for a reset request (the device answers it in inject_value)."""
+    code = int(w[OFF_CTRL + C_INJ_CODE])
     value = float(w[OFF_CTRL + C_INJ_VALUE])
+    if code == RESET_PLANT:
+        return "reset_plant", value != 0.0
+    name = FAULT_NAMES[code]
     if name == "nan":
         return name, SAMPLE_NAMES[int(value)] if value >= 0 else ""
     if name in ("freeze", "link_drop", "drive_fault", "spike_storm"):
@@ -175,7 +183,9 @@ def _device_main(shm_name: str, cfg, seed, parent_pid: int = 0) -> None:  # prag
             if w[ctrl + C_INJ_SEQ] != inj_seen:
                 inj_seen = w[ctrl + C_INJ_SEQ]
                 name, value = decode_injection(w)
-                if name == "freeze":
+                if name == "reset_plant":
+                    w[ctrl + C_INJ_VALUE] = 1.0 if m.restore(value) else 0.0
+                elif name == "freeze":
                     freeze = value
                 elif name == "link_drop":
                     link_drop = value
@@ -268,23 +278,40 @@ class SimDevice:
         """Runtime fault injection, applied by the device before this returns:
         ripple [A], sag [fraction], drive_fault, spike_storm, ground_height [m], freeze (sensor
         values and seq stop changing), nan (a Sample field name; '' clears), link_drop (the device
-        stops publishing and stops hearing commands)."""
-        if name not in FAULT_NAMES:
-            raise ValueError(f"unknown fault {name!r}; known: {', '.join(FAULT_NAMES)}")
+        stops publishing and stops hearing commands). Values are checked against faults.FAULTS
+        (ValueError naming the fault, the value and the range)."""
+        x = check_fault(name, value)
         if name == "nan":
-            if value and value not in SAMPLE_NAMES:
-                raise ValueError(f"nan: {value!r} is not a Sample field")
-            value = SAMPLE_NAMES.index(value) if value else -1
+            x = SAMPLE_NAMES.index(x) if x else -1
+        self._request(FAULT_NAMES.index(name), float(x), timeout, name)
+
+    def reset_plant(self, force: bool = False, timeout: float = 2.0) -> str:
+        """Have the device put its plant back at rest, as configured, if the state went non-finite or out
+        of its physical bounds (always with `force`); the device clock and sample sequence run on, device
+        faults (freeze, nan, link_drop) stay as injected. Returns why it was restored ('' = sane, untouched).
+        Call it from a reset of the test bed."""
+        from sim_backend.machine import insanity
+
+        before = self.truth()
+        restored = self._request(RESET_PLANT, 1.0 if force else 0.0, timeout, "reset_plant")
+        if not restored:
+            return ""
+        return insanity(before, self.cfg.drivetrain.l_bs - self.cfg.drivetrain.carriage_length) or (
+            "forced" if force else "non-finite plant state")
+
+    def _request(self, code: int, value: float, timeout: float, what: str) -> float:
+        """Post one request on the injection channel, wait for the device's acknowledgement, return inject_value."""
         w, c = self._w, OFF_CTRL
-        w[c + C_INJ_CODE] = FAULT_NAMES.index(name)
-        w[c + C_INJ_VALUE] = float(value)
+        w[c + C_INJ_CODE] = code
+        w[c + C_INJ_VALUE] = value
         seq = w[c + C_INJ_SEQ] + 1.0
         w[c + C_INJ_SEQ] = seq
         deadline = time.monotonic() + timeout
         while w[c + C_INJ_ACK] != seq:
             if time.monotonic() > deadline or (self._proc is not None and not self._proc.is_alive()):
-                raise RuntimeError(f"device did not apply {name}")
+                raise RuntimeError(f"device did not apply {what}")
             time.sleep(0.001)
+        return float(w[c + C_INJ_VALUE])
 
     def truth(self) -> dict:
         """The real machine's state as the device last published it (x_h, x_f, i_act, f_cable, ...,

@@ -1,8 +1,10 @@
 """The simulated machine as a Python object: state buffer + parameters, reset, one tick, raw sample, fault injection.
 
 `SimMachine` is what the backends and `simulate` drive. Per tick it costs one compiled call
-and a handful of attribute stores; nothing is allocated. The device-side command watchdog
-(`Watchdog`) lives here too so the lock-step backend and the wall-clock device share it.
+and a handful of attribute stores; nothing is allocated. Injected values are checked against
+`faults.FAULTS`; `restore()` puts a plant whose state went non-finite or out of its physical
+bounds back at rest (the clock runs on). The device-side command watchdog (`Watchdog`) lives
+here too so the lock-step backend and the wall-clock device share it.
 """
 
 from __future__ import annotations
@@ -15,11 +17,33 @@ import numba
 from hal.types import Sample
 from sim_backend import layout as L
 from sim_backend import kernel
+from sim_backend.faults import PLANT_FAULTS, check_fault
 from sim_backend.pack import pack_params, rest_pose
 from sim_backend.sensors import seed_state
 
-# inject(name, value) names the kernel itself models (the device adds freeze, nan, link_drop).
-PLANT_FAULTS = ("ripple", "sag", "drive_fault", "spike_storm", "ground_height")
+# Physical bounds of the plant state: outside them (or non-finite) the simulation has diverged.
+# (name, low, high); "x_bs_max" as a bound means the screw travel p[P_X_BS_MAX].
+STATE_BOUNDS = (
+    ("x_h", -1.0, 3.0), ("x_f", -1.0, 3.0), ("v_h", -50.0, 50.0), ("v_f", -50.0, 50.0),
+    ("x_bs", -0.1, "x_bs_max"), ("v_bs", -50.0, 50.0), ("x_c2", -0.1, "x_bs_max"), ("v_c2", -50.0, 50.0),
+    ("i_act", -100.0, 100.0),
+)
+_TRAVEL_MARGIN = 0.1  # [m] beyond the screw travel that still counts as physical (contact penetration)
+_FLOAT_B = [i for i, n in enumerate(L.B_NAMES) if n not in L.INT_B_FIELDS]
+
+
+def insanity(state: dict, x_bs_max: float) -> str:
+    """'' if the plant state (`state`: name -> value, at least the STATE_BOUNDS names it has) is finite and
+    physical; else which value is not, e.g. 'x_bs = -5.93881e+12 m outside [-0.1, 0.468] m'."""
+    for name, lo, hi in STATE_BOUNDS:
+        if name not in state:
+            continue
+        hi = x_bs_max + _TRAVEL_MARGIN if hi == "x_bs_max" else hi
+        v = state[name]
+        if not (lo <= v <= hi):  # False for NaN too
+            unit = "A" if name == "i_act" else ("m/s" if name.startswith("v_") else "m")
+            return f"{name} = {v:g} {unit} outside [{lo:g}, {hi:g}] {unit}"
+    return ""
 
 
 def entry_point(dispatcher, *args):
@@ -97,20 +121,50 @@ class SimMachine:
 
     # ------------------------------------------------------------------ faults and truth
     def inject(self, name: str, value) -> None:
-        """Runtime fault injection into the plant: ripple [A], sag [fraction], drive_fault, spike_storm, ground_height [m]."""
+        """Runtime fault injection into the plant: ripple [A], sag [fraction], drive_fault, spike_storm,
+        ground_height [m]; the value is checked against faults.FAULTS (ValueError naming the range)."""
+        x = check_fault(name, value, PLANT_FAULTS)
         p = self.p
         if name == "ripple":
-            p[L.P_RIPPLE_A] = float(value)
+            p[L.P_RIPPLE_A] = x
         elif name == "sag":
-            p[L.P_SAG] = float(value)
+            p[L.P_SAG] = x
         elif name == "drive_fault":
-            p[L.P_FAULT] = 1.0 if value else 0.0
+            p[L.P_FAULT] = 1.0 if x else 0.0
         elif name == "spike_storm":
-            p[L.P_SPIKE_STORM] = 1.0 if value else 0.0
-        elif name == "ground_height":
-            p[L.P_H_G] = float(value)
-        else:
-            raise ValueError(f"unknown plant fault {name!r}; known: {', '.join(PLANT_FAULTS)}")
+            p[L.P_SPIKE_STORM] = 1.0 if x else 0.0
+        else:  # ground_height
+            p[L.P_H_G] = x
+
+    def insanity(self) -> str:
+        """'' if the plant's state is finite and within its physical bounds, else what is not."""
+        b = self.b
+        bad = next((L.B_NAMES[i] for i in _FLOAT_B if not -1e300 < b[i] < 1e300), None)
+        if bad is not None:
+            return f"{bad} = {b[L.B_NAMES.index(bad)]!r} (not finite)"
+        return insanity({n: b[L.B_NAMES.index(n)] for n, _, _ in STATE_BOUNDS}, self.p[L.P_X_BS_MAX])
+
+    def restore(self, force: bool = False) -> str:
+        """Re-initialise a plant that went non-finite or out of its physical bounds (or any plant, with
+        `force`): parameters as configured (injected plant faults cleared), state at rest.
+
+        The device clock, the sample sequence, the noise generator and the held command run on, so
+        the control side sees a continuous device (no time or sequence jump). Returns the reason it
+        restored ('' = the plant was sane and is left alone)."""
+        why = self.insanity()
+        if not why and not force:
+            return ""
+        b, p, rec = self.b, self.p, self.ba[0]
+        seq, t, rng_hi, rng_lo = int(rec["seq"]), b[L.B_T], b[L.B_RNG_HI], b[L.B_RNG_LO]
+        i_set, enable = b[L.B_I_SET], b[L.B_ENABLE]
+        p[:] = L.flat(pack_params(self.cfg.testbed, self.cfg.drivetrain, self.cfg.calibration, self.cfg.sim, self.dt))
+        self.reset()
+        rec["seq"] = seq
+        b[L.B_T], b[L.B_RNG_HI], b[L.B_RNG_LO] = t, rng_hi, rng_lo
+        b[L.B_I_SET], b[L.B_ENABLE] = i_set, enable
+        kernel.settle(self.ba, self.pa)
+        self._fill()
+        return why or "forced"
 
     def truth(self) -> dict:
         """The real machine's state (not what the sensors say)."""

@@ -20,8 +20,8 @@ from multiprocessing import shared_memory
 from hal.backend import Backend
 from hal.types import Command, Sample
 from sim_backend.backend import SimBackend
-from sim_backend.device import (C_HEARTBEAT, C_INJ_ACK, C_INJ_SEQ, C_STATE, C_TICKS, MAGIC, N_WORDS, OFF_CTRL,
-                                STATE_RUNNING, STATE_STOPPED, VERSION, SimDevice, _attach, decode_injection,
+from sim_backend.device import (C_HEARTBEAT, C_INJ_ACK, C_INJ_SEQ, C_INJ_VALUE, C_STATE, C_TICKS, MAGIC, N_WORDS,
+                                OFF_CTRL, STATE_RUNNING, STATE_STOPPED, VERSION, SimDevice, _attach, decode_injection,
                                 publish_true)
 
 
@@ -79,7 +79,11 @@ class SimLockstepLink(Backend):
         if w[OFF_CTRL + C_INJ_SEQ] != self._inj_seen:  # applied between two ticks, as the device does it
             self._inj_seen = w[OFF_CTRL + C_INJ_SEQ]
             try:
-                self.sim.inject(*decode_injection(w))
+                name, value = decode_injection(w)
+                if name == "reset_plant":  # answered in inject_value, as the wall-clock device does
+                    w[OFF_CTRL + C_INJ_VALUE] = 1.0 if self.sim.reset_plant(value) else 0.0
+                else:
+                    self.sim.inject(name, value)
             finally:
                 w[OFF_CTRL + C_INJ_ACK] = self._inj_seen
 

@@ -1,0 +1,139 @@
+"""Fault injection takes only finite values inside each fault's range (one table), and a reset restores a sane plant."""
+
+from __future__ import annotations
+
+import math
+
+import pytest
+
+from hal.types import Command
+from hopperd import config as C
+from sim_backend import layout as L
+from sim_backend.backend import SimBackend
+from sim_backend.device import FAULT_NAMES, SimDevice
+from sim_backend.faults import FAULTS, PLANT_FAULTS, check_fault
+
+BAD_NUMBERS = [math.nan, math.inf, -math.inf, 10**5000, "1.0", None, True, [1.0]]
+
+
+@pytest.fixture(scope="module")
+def cfg():
+    return C.load()
+
+
+def _drive(be, cmd, n, i_set=0.0, enable=False):
+    cmd.i_set, cmd.enable = i_set, enable
+    for _ in range(n):
+        cmd.seq += 1
+        be.write(cmd)
+    return be.read()
+
+
+def test_the_table_names_every_fault_the_simulated_devices_know():
+    assert set(FAULT_NAMES) == set(FAULTS)
+    assert set(PLANT_FAULTS) <= set(FAULTS)
+    for name, f in FAULTS.items():
+        assert f.kind in ("number", "bool", "field") and f.meaning, name
+        if f.kind == "number":
+            assert f.lo < f.hi and f.unit, name
+
+
+@pytest.mark.parametrize("name", [n for n, f in FAULTS.items() if f.kind == "number"])
+def test_a_number_fault_refuses_non_finite_out_of_range_and_wrong_types(cfg, name):
+    f = FAULTS[name]
+    be = SimBackend(cfg)
+    be.open()
+    before = be.machine.p.copy()
+    for bad in BAD_NUMBERS + [f.lo - 1e-9, f.hi + 1e-9, f.hi * 10 + 1]:
+        with pytest.raises(ValueError) as err:
+            be.inject(name, bad)
+        msg = str(err.value)
+        assert msg.startswith(f"{name} = ") and f"[{f.lo:g}, {f.hi:g}]" in msg, msg
+    assert (be.machine.p == before).all()  # nothing was applied
+    for good in (f.lo, f.hi, (f.lo + f.hi) / 2):
+        be.inject(name, good)
+
+
+def test_nan_ripple_is_refused_with_fault_value_and_range(cfg):
+    """The request that ruined the plant until restart ({"name": "ripple", "value": NaN})."""
+    be = SimBackend(cfg)
+    be.open()
+    with pytest.raises(ValueError, match=r"ripple = nan refused: allowed is a finite number in \[0, 5\] A"):
+        be.inject("ripple", math.nan)
+    assert be.machine.p[L.P_RIPPLE_A] == cfg.sim.escon.ripple_a
+    be.inject("ripple", 1.0)
+    assert be.machine.p[L.P_RIPPLE_A] == 1.0
+
+
+@pytest.mark.parametrize("name", [n for n, f in FAULTS.items() if f.kind == "bool"])
+def test_a_flag_fault_takes_true_or_false_only(name):
+    assert check_fault(name, True) is True and check_fault(name, False) is False
+    for bad in ("yes", 2, math.nan, None, 0.5):
+        with pytest.raises(ValueError, match=f"^{name} = .* refused: allowed is true or false"):
+            check_fault(name, bad)
+
+
+def test_nan_fault_takes_a_sample_field_or_clears():
+    assert check_fault("nan", "u_pot") == "u_pot" and check_fault("nan", "") == ""
+    for bad in ("no_such_field", 3, math.nan):
+        with pytest.raises(ValueError, match="nan = .* refused: allowed is a Sample field name"):
+            check_fault("nan", bad)
+    with pytest.raises(ValueError, match="unknown fault 'bogus'; known: ripple"):
+        check_fault("bogus", 1)
+
+
+def test_reset_plant_restores_a_diverged_plant_and_the_clock_runs_on(cfg):
+    be = SimBackend(cfg)
+    be.open()
+    cmd = Command()
+    _drive(be, cmd, 50)
+    rest = be.truth()
+    # what a NaN ripple did before injection was checked: write it past the check
+    be.machine.p[L.P_RIPPLE_A] = math.nan
+    s = _drive(be, cmd, 20, i_set=2.0, enable=True)
+    assert not math.isfinite(be.truth()["i_act"])
+    seq, t_dev = s.seq, s.t_dev
+    why = be.reset_plant()
+    assert why.startswith("i_act = nan") or "not finite" in why, why
+    t = be.truth()
+    for k in ("x_h", "x_f", "v_h", "v_f", "x_bs", "i_act"):
+        assert t[k] == pytest.approx(rest[k], abs=1e-6), k
+    assert be.machine.p[L.P_RIPPLE_A] == cfg.sim.escon.ripple_a  # the injected faults are cleared
+    s = _drive(be, cmd, 1)
+    assert s.seq == seq + 1 and s.t_dev == pytest.approx(t_dev + be.machine.dt)  # no time or sequence jump
+    assert be.machine.insanity() == ""
+
+
+def test_reset_plant_restores_a_plant_out_of_its_bounds(cfg):
+    be = SimBackend(cfg)
+    be.open()
+    be.machine.b[L.B_X_BS] = -5.93881e12  # the carriage position the ruined daemon reported
+    why = be.reset_plant()
+    assert why.startswith("x_bs = -5.93881e+12 m outside [-0.1, "), why
+    assert -0.01 < be.truth()["x_bs"] < 0.01
+
+
+def test_reset_plant_leaves_a_sane_plant_alone(cfg):
+    be = SimBackend(cfg)
+    be.open()
+    cmd = Command()
+    _drive(be, cmd, 100, i_set=1.0, enable=True)
+    be.inject("sag", 0.5)
+    before = be.truth()
+    assert be.reset_plant() == ""
+    assert be.truth() == before and be.machine.p[L.P_SAG] == 0.5
+    assert be.reset_plant(force=True) == "forced" and be.machine.p[L.P_SAG] == cfg.sim.escon.sag_fraction
+
+
+def test_wall_clock_device_refuses_bad_values_and_resets_its_plant(cfg):
+    with SimDevice(cfg) as dev:
+        with pytest.raises(ValueError, match=r"ripple = nan refused"):
+            dev.inject("ripple", math.nan)
+        with pytest.raises(ValueError, match=r"ground_height = 0.5 refused: allowed is a finite number in \[-0.1, 0.1\] m"):
+            dev.inject("ground_height", 0.5)
+        dev.inject("sag", 0.5)
+        assert dev.reset_plant() == ""  # sane: untouched
+        t0 = dev.truth()["t"]
+        assert dev.reset_plant(force=True) == "forced"
+        t1 = dev.truth()["t"]
+        assert t1 >= t0  # the device clock runs on through a restore
