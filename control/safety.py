@@ -2,8 +2,9 @@
 
 `SafetyMonitor.check_sample` looks at the raw sample (before anything is computed from it),
 `check_state` at the calibrated and estimated values. Each returns a fault code (0 = none)
-and, only when it faults, formats `reason` naming the quantity and its value. The monitor
-does not latch: ControlCore does.
+and, only when it faults, formats `reason` naming the quantity and its value. A status fault
+also keeps the raw `fault_status` / `fault_code` so that the caller, which knows the backend,
+can put them in words (hal.types.describe_status). The monitor does not latch: ControlCore does.
 """
 
 from __future__ import annotations
@@ -60,7 +61,7 @@ class SafetyMonitor:
 
     __slots__ = (
         "p", "stale_ticks", "max_seq_gap", "max_age", "pot_lo", "pot_hi", "c2_lo", "c2_hi", "im_lo", "im_hi",
-        "check_c2", "last_seq", "last_t", "repeats", "reason",
+        "check_c2", "last_seq", "last_t", "repeats", "reason", "fault_status", "fault_code",
     )
 
     def __init__(self, safety: Safety, cal: Calibration, sea_layout: bool):
@@ -79,11 +80,14 @@ class SafetyMonitor:
         self.last_seq = -1
         self.last_t = 0.0
         self.repeats = 0
+        self.fault_status = 0  # Sample.status and Sample.code of the last status fault (0 = none since reset)
+        self.fault_code = 0
 
     # ----------------------------------------------------------------- raw sample
     def check_sample(self, s, active: bool) -> int:
         """Status bits, freshness, NaN/inf and ADC ranges of one raw sample. Returns a fault code."""
         if s.status:
+            self.fault_status, self.fault_code = s.status, s.code
             self.reason = f"Sample.status = 0x{s.status:x} (device code {s.code})"
             return FAULT_LINK
         seq = s.seq

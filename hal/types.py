@@ -2,7 +2,8 @@
 
 `Sample` carries raw device values (volts, ADC/IMU counts) exactly as a DAQ delivers them;
 calibration to SI happens in `control.calibration`. Both records are mutable with fixed
-slots so a backend fills one preallocated object per tick instead of allocating.
+slots so a backend fills one preallocated object per tick instead of allocating. The status
+bits are named in STATUS_NAMES; `describe_status` puts a status and device code in words.
 """
 
 from __future__ import annotations
@@ -16,12 +17,27 @@ STATUS_DEVICE_FAULT = 1 << 1  # drive reports fault / not ready while enabled
 STATUS_LOSS_BUDGET = 1 << 2  # too many corrupt or missing frames
 STATUS_BUS_ERROR = 1 << 3  # CAN bus-off / error passive, serial I/O error
 
+# Every STATUS_* bit by name (one registry: describe_status and the tests read it).
 STATUS_NAMES = {
     STATUS_LINK_LOST: "link lost",
     STATUS_DEVICE_FAULT: "drive fault",
     STATUS_LOSS_BUDGET: "frame loss budget exceeded",
     STATUS_BUS_ERROR: "bus error",
 }
+
+
+def describe_status(status: int, code: int = 0, code_names: dict | None = None) -> str:
+    """Sample.status and Sample.code in words, for fault reasons (formats a string: the fault path only).
+
+    `code_names`: the backend's names of its device codes (e.g. SerialBackend.FAULT_NAMES), if any.
+    'drive fault: current monitor mismatch (Sample.status = 0x2, device code 3)'."""
+    words = [STATUS_NAMES.get(1 << k, f"unknown status bit 0x{1 << k:x}")
+             for k in range(max(int(status), 0).bit_length()) if status >> k & 1]
+    text = " + ".join(words) or "no status bit"
+    if code:
+        name = (code_names or {}).get(code)
+        text += f": {name}" if name else f": device code {code} (not named by this backend)"
+    return f"{text} (Sample.status = 0x{int(status):x}, device code {code})"
 
 
 class Sample:

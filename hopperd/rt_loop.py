@@ -117,8 +117,15 @@ class RtLoop:
         self._enter(Mode.FAULT, t)
 
     def _explain(self, reason: str, code: int) -> str:
-        """Add the backend's name for a device fault code (e.g. 'current monitor mismatch'); fault path only."""
+        """Put a device fault in words: status bits by name (hal.types.STATUS_NAMES), the device code by the
+        backend's FAULT_NAMES (e.g. 'current monitor mismatch'); fault path only."""
+        from control.core import FAULT_LINK, FAULT_NAMES  # noqa: PLC0415 - the fault path only
+        from hal.types import describe_status  # noqa: PLC0415
+
         names = getattr(self.backend, "FAULT_NAMES", None) or getattr(type(self.backend), "FAULT_NAMES", None)
+        mon = self.core.monitor
+        if self.core.fault == FAULT_LINK and mon.fault_status:
+            return f"{FAULT_NAMES[FAULT_LINK]}: {describe_status(mon.fault_status, mon.fault_code, names)}"
         if code and names and code in names:
             return f"{reason}: {names[code]}"
         return reason

@@ -137,3 +137,59 @@ def test_wall_clock_device_refuses_bad_values_and_resets_its_plant(cfg):
         assert dev.reset_plant(force=True) == "forced"
         t1 = dev.truth()["t"]
         assert t1 >= t0  # the device clock runs on through a restore
+
+
+# --------------------------------------------------------------------------- device faults in words
+def test_every_status_bit_has_a_name_and_describe_status_uses_the_backends_code_names():
+    from hal import types as T
+    from hal.serial_backend import FAULT_MONITOR, FAULT_NAMES as SERIAL_NAMES
+
+    bits = {v for k, v in vars(T).items() if k.startswith("STATUS_") and isinstance(v, int) and v}
+    assert bits and bits == set(T.STATUS_NAMES)
+    assert (T.describe_status(T.STATUS_DEVICE_FAULT, FAULT_MONITOR, SERIAL_NAMES)
+            == "drive fault: current monitor mismatch (Sample.status = 0x2, device code 3)")
+    assert T.describe_status(T.STATUS_DEVICE_FAULT, 0) == "drive fault (Sample.status = 0x2, device code 0)"
+    assert (T.describe_status(T.STATUS_LINK_LOST | T.STATUS_LOSS_BUDGET | 0x40, 0x8130)
+            == "link lost + frame loss budget exceeded + unknown status bit 0x40: device code 33072 "
+               "(not named by this backend) (Sample.status = 0x45, device code 33072)")
+
+
+@pytest.mark.parametrize("status, code, words", [
+    (0x2, 0, "link or device fault: drive fault (Sample.status = 0x2, device code 0)"),
+    (0x2, 3, "link or device fault: drive fault: current monitor mismatch (Sample.status = 0x2, device code 3)"),
+    (0x1, 0, "link or device fault: link lost (Sample.status = 0x1, device code 0)"),
+])
+def test_the_loop_reports_a_device_fault_in_words(cfg, status, code, words):
+    """The reason that used to read `Sample.status = 0x2 (device code 0)`."""
+    from hal.serial_backend import FAULT_NAMES as SERIAL_NAMES
+    from hopperd.lifecycle import Mode
+    from hopperd.mailbox import Mailbox
+    from hopperd.ring import TickRing
+    from hopperd.rt_loop import ROW_COLUMNS, RtLoop
+
+    class Reporting(SimBackend):  # the simulated plant behind a backend that names its device codes
+        FAULT_NAMES = SERIAL_NAMES
+        status = code = 0
+
+        def read(self):
+            s = super().read()
+            s.status, s.code = self.status, self.code
+            return s
+
+    be = Reporting(cfg)
+    be.open()
+    box = Mailbox(create=True)
+    ring = TickRing(None, ROW_COLUMNS, capacity=64, create=True)
+    try:
+        loop = RtLoop(cfg, be, box, ring)
+        period = loop.period_ns
+        for k in range(1, 20):
+            loop.tick(k * period, k * period)
+        assert loop.mode == Mode.IDLE, box.fault_reason()
+        be.status, be.code = status, code
+        loop.tick(20 * period, 20 * period)
+        assert loop.mode == Mode.FAULT
+        assert box.fault_reason() == words
+    finally:
+        ring.close()
+        box.close()
