@@ -20,7 +20,7 @@ def _cmd_config_show(args) -> int:
 
 
 def _cmd_config_check(args) -> int:
-    cfgmod.load(args.file)
+    cfgmod.load(args.file, this_host=True)
     print(f"{args.file}: ok")
     return 0
 
@@ -42,7 +42,7 @@ def _cmd_bench(args) -> int:
 def _load_with_sets(args, extra: dict | None = None) -> cfgmod.Config:
     """--config file, then what the command implies (`extra`), then the operator's --set (which wins)."""
     over = cfgmod.merge(extra or {}, cfgmod.assignments(getattr(args, "set", None)))
-    return cfgmod.load(args.config, over or None)
+    return cfgmod.load(args.config, over or None, this_host=True)  # the loop runs here: loop.cpu must exist
 
 
 def _cmd_run(args) -> int:

@@ -270,9 +270,12 @@ def from_dict(data: dict, source: str = "config") -> Config:
     return cfg
 
 
-def load(path: str | Path | None = None, overrides: dict | None = None) -> Config:
-    """Defaults, merged with the YAML file at `path` (if any) and then `overrides`, validated, including
-    what depends on this machine (`config_check.host_checks`: loop.cpu)."""
+def load(path: str | Path | None = None, overrides: dict | None = None, *, this_host: bool = False) -> Config:
+    """Defaults, merged with the YAML file at `path` (if any) and then `overrides`, validated.
+
+    `this_host`: also check what depends on the machine the loop will run on (config_check.host_checks:
+    loop.cpu). Asked for by `run`, `sim` and `config check`; not by the clients (`estop` reads the
+    socket path from the config and must work on any machine)."""
     data = default_dict()
     source = DEFAULT_CONFIG_NAME
     if path is not None:
@@ -281,7 +284,7 @@ def load(path: str | Path | None = None, overrides: dict | None = None) -> Confi
     if overrides:
         data = merge(data, overrides)
     cfg = from_dict(data, source)
-    problems = host_checks(cfg)
+    problems = host_checks(cfg) if this_host else []
     if problems:
         raise ConfigError(problems, source)
     return cfg

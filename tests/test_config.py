@@ -227,9 +227,19 @@ def test_loop_cpu_must_be_usable_by_this_process(tmp_path):
     import os
 
     bad = max(os.sched_getaffinity(0)) + 1
-    problems = _problems(tmp_path, f"loop:\n  cpu: {bad}\n")
+    path = tmp_path / "c.yaml"
+    path.write_text(f"loop:\n  cpu: {bad}\n")
+    with pytest.raises(C.ConfigError) as err:
+        C.load(path, this_host=True)
+    problems = err.value.problems
     assert len(problems) == 1 and problems[0].startswith(f"loop.cpu: {bad} is not a CPU this process may use"), problems
     assert "-1 = no affinity" in problems[0]
+    r = _cli("config", "check", str(path))
+    assert r.returncode == 2 and f"loop.cpu: {bad} is not a CPU this process may use" in r.stderr, r.stderr
+    r = _cli("run", "--sim", "--config", str(path))  # refused before anything starts
+    assert r.returncode == 2 and f"loop.cpu: {bad} is not a CPU" in r.stderr, r.stderr
+    # a client only reads the socket path: it works whatever loop.cpu says (an e-stop must get through)
+    assert C.load(path).loop.cpu == bad
     from hopperd.config_check import host_checks
 
     cfg = C.load()
