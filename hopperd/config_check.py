@@ -202,9 +202,10 @@ def cross_checks(c) -> list[str]:
     period = 1.0 / lp.rate_hz
     if lp.spin >= period:
         p.append(f"loop.spin: {fmt(lp.spin)} [s] must be below the tick period 1/loop.rate_hz ({period:g} s)")
-    if lp.heartbeat_timeout <= period:
-        p.append(f"loop.heartbeat_timeout: {fmt(lp.heartbeat_timeout)} [s] must be longer than the tick period "
-                 f"1/loop.rate_hz ({period:g} s)")
+    for key in ("heartbeat_timeout", "heartbeat_timeout_virtual"):
+        v = getattr(lp, key, None)
+        if v is not None and v <= period:
+            p.append(f"loop.{key}: {fmt(v)} [s] must be longer than the tick period 1/loop.rate_hz ({period:g} s)")
     return p
 
 

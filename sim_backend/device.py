@@ -15,7 +15,7 @@ Shared-memory layout (one float64 array, every word written whole, so no word is
     TRUE block   at OFF_TRUE:   [lock, <layout.TRUE_FIELDS>, drive_enabled, watchdog_tripped]
     CMD block    at OFF_CMD:    [lock, seq, i_set, enable]
     CTRL block   at OFF_CTRL:   heartbeat, state, stop, inject_seq, inject_code, inject_value,
-                                inject_ack, ticks, overruns, error
+                                inject_ack, ticks, overruns, error, inject_detail
 
 Each data block is a seqlock with a single writer: the writer makes `lock` odd, writes the
 data, makes it even again; a reader copies the data between two reads of `lock` and keeps the
@@ -24,7 +24,8 @@ copy — it never blocks). The device writes SAMPLE, TRUE and CTRL[heartbeat, st
 overruns, inject_ack]; the link backend writes CMD; the handle writes CTRL[stop, inject_*].
 An injection is acknowledged (inject_ack = inject_seq) once the device has applied it. The same
 channel carries `reset_plant` (code RESET_PLANT): the device restores a diverged plant and
-answers in inject_value (1 = restored, 0 = it was sane) before the acknowledgement.
+answers before the acknowledgement (`answer_reset`): inject_value = 0 (sane, untouched), -1
+(sane, restored as forced) or 1 + the buffer index of the value that was wrong, inject_detail = that value.
 """
 
 from __future__ import annotations
@@ -44,7 +45,7 @@ from sim_backend import layout as L
 from sim_backend.faults import FAULTS, check_fault
 
 MAGIC = 4.8505e9  # "HPPR"-ish marker so a wrong segment is recognised
-VERSION = 1.0
+VERSION = 2.0  # 2: CTRL has inject_detail
 SAMPLE_NAMES = Sample.__slots__
 TRUE_NAMES = L.TRUE_FIELDS + ("drive_enabled", "watchdog_tripped")
 OFF_SAMPLE = 2
@@ -52,8 +53,8 @@ OFF_TRUE = OFF_SAMPLE + 1 + len(SAMPLE_NAMES)
 OFF_CMD = OFF_TRUE + 1 + len(TRUE_NAMES)
 OFF_CTRL = OFF_CMD + 4
 (C_HEARTBEAT, C_STATE, C_STOP, C_INJ_SEQ, C_INJ_CODE, C_INJ_VALUE, C_INJ_ACK, C_TICKS, C_OVERRUNS,
- C_ERROR) = range(10)
-N_WORDS = OFF_CTRL + 10
+ C_ERROR, C_INJ_DETAIL) = range(11)
+N_WORDS = OFF_CTRL + 11
 STATE_STARTING, STATE_RUNNING, STATE_STOPPED = 0.0, 1.0, 2.0
 
 # inject(name, value) names the device understands, by code (the order of faults.FAULTS); then the reset request.
@@ -100,6 +101,13 @@ def decode_injection(w: np.ndarray) -> tuple[str, object]:
     if name in ("freeze", "link_drop", "drive_fault", "spike_storm"):
         return name, value != 0.0
     return name, value
+
+
+def answer_reset(w: np.ndarray, why: str, last_restore: tuple[int, float]) -> None:
+    """Write a reset_plant answer (see the module docstring) from SimMachine.restore's result."""
+    k, value = last_restore
+    w[OFF_CTRL + C_INJ_DETAIL] = value
+    w[OFF_CTRL + C_INJ_VALUE] = 0.0 if not why else (float(k + 1) if k >= 0 else -1.0)
 
 
 def _seq_read(words: np.ndarray, lock: int, n: int, dst: np.ndarray) -> bool:
@@ -184,7 +192,7 @@ def _device_main(shm_name: str, cfg, seed, parent_pid: int = 0) -> None:  # prag
                 inj_seen = w[ctrl + C_INJ_SEQ]
                 name, value = decode_injection(w)
                 if name == "reset_plant":
-                    w[ctrl + C_INJ_VALUE] = 1.0 if m.restore(value) else 0.0
+                    answer_reset(w, m.restore(value), m.last_restore)
                 elif name == "freeze":
                     freeze = value
                 elif name == "link_drop":
@@ -290,14 +298,15 @@ class SimDevice:
         of its physical bounds (always with `force`); the device clock and sample sequence run on, device
         faults (freeze, nan, link_drop) stay as injected. Returns why it was restored ('' = sane, untouched).
         Call it from a reset of the test bed."""
-        from sim_backend.machine import insanity
-
-        before = self.truth()
-        restored = self._request(RESET_PLANT, 1.0 if force else 0.0, timeout, "reset_plant")
-        if not restored:
+        from sim_backend.machine import describe_insane
+        answer = self._request(RESET_PLANT, 1.0 if force else 0.0, timeout, "reset_plant")
+        if answer == 0.0:
             return ""
-        return insanity(before, self.cfg.drivetrain.l_bs - self.cfg.drivetrain.carriage_length) or (
-            "forced" if force else "non-finite plant state")
+        if answer < 0.0:
+            return "forced"
+        dt = self.cfg.drivetrain
+        return describe_insane(L.B_NAMES[int(answer) - 1], float(self._w[OFF_CTRL + C_INJ_DETAIL]),
+                               dt.l_bs - dt.carriage_length)
 
     def _request(self, code: int, value: float, timeout: float, what: str) -> float:
         """Post one request on the injection channel, wait for the device's acknowledgement, return inject_value."""

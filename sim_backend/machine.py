@@ -30,20 +30,19 @@ STATE_BOUNDS = (
 )
 _TRAVEL_MARGIN = 0.1  # [m] beyond the screw travel that still counts as physical (contact penetration)
 _FLOAT_B = [i for i, n in enumerate(L.B_NAMES) if n not in L.INT_B_FIELDS]
+_BOUNDS_IDX = [(L.B_NAMES.index(n), lo, None if hi == "x_bs_max" else hi) for n, lo, hi in STATE_BOUNDS]
 
 
-def insanity(state: dict, x_bs_max: float) -> str:
-    """'' if the plant state (`state`: name -> value, at least the STATE_BOUNDS names it has) is finite and
-    physical; else which value is not, e.g. 'x_bs = -5.93881e+12 m outside [-0.1, 0.468] m'."""
-    for name, lo, hi in STATE_BOUNDS:
-        if name not in state:
-            continue
-        hi = x_bs_max + _TRAVEL_MARGIN if hi == "x_bs_max" else hi
-        v = state[name]
-        if not (lo <= v <= hi):  # False for NaN too
+def describe_insane(name: str, value: float, x_bs_max: float) -> str:
+    """Why `name` = `value` is not a sane plant state: 'x_bs = -5.93881e+12 m outside [-0.1, 0.468] m'."""
+    if not -1e300 < value < 1e300:
+        return f"{name} = {value!r} (not finite)"
+    for n, lo, hi in STATE_BOUNDS:
+        if n == name:
+            hi = x_bs_max + _TRAVEL_MARGIN if hi == "x_bs_max" else hi
             unit = "A" if name == "i_act" else ("m/s" if name.startswith("v_") else "m")
-            return f"{name} = {v:g} {unit} outside [{lo:g}, {hi:g}] {unit}"
-    return ""
+            return f"{name} = {value:g} {unit} outside [{lo:g}, {hi:g}] {unit}"
+    return f"{name} = {value!r}"
 
 
 def entry_point(dispatcher, *args):
@@ -59,7 +58,8 @@ def entry_point(dispatcher, *args):
 class SimMachine:
     """The test bed in simulation: call `command(i_set, enable)` then `tick()`, read `sample`."""
 
-    __slots__ = ("cfg", "dt", "ba", "pa", "b", "p", "mv", "sample", "seed", "_tick", "_unpack", "_raw", "_off")
+    __slots__ = ("cfg", "dt", "ba", "pa", "b", "p", "mv", "sample", "seed", "_tick", "_unpack", "_raw", "_off",
+                 "last_restore")
 
     def __init__(self, cfg, seed: int | None = None, dt: float | None = None):
         self.cfg = cfg
@@ -75,6 +75,7 @@ class SimMachine:
         self._off = L.SAMPLE_BLOCK_START * 8
         self.seed = cfg.sim.seed if seed is None else seed
         self._tick = entry_point(kernel.tick, self.ba, self.pa)
+        self.last_restore = (-1, 0.0)
         self.reset()
 
     # ------------------------------------------------------------------ set-up
@@ -136,13 +137,22 @@ class SimMachine:
         else:  # ground_height
             p[L.P_H_G] = x
 
+    def first_insane(self) -> int:
+        """Buffer index (L.B_*) of the first state value that is non-finite or outside STATE_BOUNDS; -1 if sane."""
+        b = self.b
+        for i in _FLOAT_B:
+            if not -1e300 < b[i] < 1e300:
+                return i
+        x_bs_max = self.p[L.P_X_BS_MAX] + _TRAVEL_MARGIN
+        for i, lo, hi in _BOUNDS_IDX:
+            if not lo <= b[i] <= (x_bs_max if hi is None else hi):
+                return i
+        return -1
+
     def insanity(self) -> str:
         """'' if the plant's state is finite and within its physical bounds, else what is not."""
-        b = self.b
-        bad = next((L.B_NAMES[i] for i in _FLOAT_B if not -1e300 < b[i] < 1e300), None)
-        if bad is not None:
-            return f"{bad} = {b[L.B_NAMES.index(bad)]!r} (not finite)"
-        return insanity({n: b[L.B_NAMES.index(n)] for n, _, _ in STATE_BOUNDS}, self.p[L.P_X_BS_MAX])
+        k = self.first_insane()
+        return "" if k < 0 else describe_insane(L.B_NAMES[k], float(self.b[k]), self.p[L.P_X_BS_MAX])
 
     def restore(self, force: bool = False) -> str:
         """Re-initialise a plant that went non-finite or out of its physical bounds (or any plant, with
@@ -150,8 +160,11 @@ class SimMachine:
 
         The device clock, the sample sequence, the noise generator and the held command run on, so
         the control side sees a continuous device (no time or sequence jump). Returns the reason it
-        restored ('' = the plant was sane and is left alone)."""
-        why = self.insanity()
+        restored ('' = the plant was sane and is left alone); `last_restore` keeps (buffer index, value)
+        of what was wrong ((-1, 0.0) if nothing was) for a device that reports it as numbers."""
+        k = self.first_insane()
+        self.last_restore = (k, float(self.b[k]) if k >= 0 else 0.0)
+        why = describe_insane(L.B_NAMES[k], self.last_restore[1], self.p[L.P_X_BS_MAX]) if k >= 0 else ""
         if not why and not force:
             return ""
         b, p, rec = self.b, self.p, self.ba[0]

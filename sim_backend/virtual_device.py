@@ -20,9 +20,9 @@ from multiprocessing import shared_memory
 from hal.backend import Backend
 from hal.types import Command, Sample
 from sim_backend.backend import SimBackend
-from sim_backend.device import (C_HEARTBEAT, C_INJ_ACK, C_INJ_SEQ, C_INJ_VALUE, C_STATE, C_TICKS, MAGIC, N_WORDS,
-                                OFF_CTRL, STATE_RUNNING, STATE_STOPPED, VERSION, SimDevice, _attach, decode_injection,
-                                publish_true)
+from sim_backend.device import (C_HEARTBEAT, C_INJ_ACK, C_INJ_SEQ, C_STATE, C_TICKS, MAGIC, N_WORDS,
+                                OFF_CTRL, STATE_RUNNING, STATE_STOPPED, VERSION, SimDevice, _attach, answer_reset,
+                                decode_injection, publish_true)
 
 
 class VirtualDevice(SimDevice):
@@ -80,8 +80,8 @@ class SimLockstepLink(Backend):
             self._inj_seen = w[OFF_CTRL + C_INJ_SEQ]
             try:
                 name, value = decode_injection(w)
-                if name == "reset_plant":  # answered in inject_value, as the wall-clock device does
-                    w[OFF_CTRL + C_INJ_VALUE] = 1.0 if self.sim.reset_plant(value) else 0.0
+                if name == "reset_plant":  # answered as the wall-clock device does
+                    answer_reset(w, self.sim.reset_plant(value), self.sim.machine.last_restore)
                 else:
                     self.sim.inject(name, value)
             finally:

@@ -193,3 +193,38 @@ def test_the_loop_reports_a_device_fault_in_words(cfg, status, code, words):
     finally:
         ring.close()
         box.close()
+
+
+def test_virtual_time_device_refuses_bad_values_and_restores_a_diverged_plant(cfg):
+    """sim.clock: lockstep — the plant steps in the RT process; injections and reset_plant reach it between ticks."""
+    import threading
+
+    from sim_backend.virtual_device import SimLockstepLink, VirtualDevice
+
+    dev = VirtualDevice(cfg)
+    dev.start()
+    link = SimLockstepLink(dev.name, cfg)
+    link.open()
+    stop = threading.Event()
+
+    def loop():  # the RT loop's part: one write per tick
+        cmd = Command()
+        while not stop.is_set():
+            cmd.seq += 1
+            link.write(cmd)
+
+    ticker = threading.Thread(target=loop, daemon=True)
+    ticker.start()
+    try:
+        with pytest.raises(ValueError, match=r"ripple = nan refused"):
+            dev.inject("ripple", math.nan)
+        assert dev.reset_plant() == ""
+        link.sim.machine.b[L.B_X_BS] = -5.93881e12  # the ruined state (same process: written directly)
+        why = dev.reset_plant()
+        assert why.startswith("x_bs = -5.93881e+12 m outside"), why
+        assert abs(link.sim.truth()["x_bs"]) < 0.01 and link.sim.machine.insanity() == ""
+    finally:
+        stop.set()
+        ticker.join(5)
+        link.close()
+        dev.stop()
