@@ -11,6 +11,8 @@ import pytest
 
 from hopperd import cli
 
+pytestmark = pytest.mark.process  # each case runs the CLI as a process (tiers: tests/conftest.py)
+
 # (arguments with {missing}, {garbage}, {empty}, {stale} for paths, exit code, text the message must contain)
 CASES = {
     "replay_set_not_controller": (["replay", "{garbage}", "--set", "badkey=1"], 2,
