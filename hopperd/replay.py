@@ -52,7 +52,7 @@ class ReplayResult:
 
 
 def config_of(rec: Recording) -> cfgmod.Config:
-    rec.messages(None)
+    rec.topics  # reads the file (metadata included)
     meta = rec.metadata.get("hopperd", {})
     if "config_yaml" not in meta:
         raise RecordingError(f"{rec.path}: no hopperd config in the metadata")
