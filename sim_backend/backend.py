@@ -101,7 +101,4 @@ class SimBackend(Backend):
         """Put the plant back at rest, as configured, if its state went non-finite or out of its physical
         bounds (always with `force`); device faults (freeze, nan, link_drop) stay as injected. Returns why it was
         restored ('' = the plant was sane and is untouched). Call it from a reset of the test bed."""
-        why = self.machine.restore(force)
-        if why and not (self._freeze or self._link_drop):
-            self._out.copy_from(self.machine.sample)
-        return why
+        return self.machine.restore(force)  # the next read() hands out the restored plant's sample
