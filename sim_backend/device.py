@@ -15,14 +15,17 @@ Shared-memory layout (one float64 array, every word written whole, so no word is
     TRUE block   at OFF_TRUE:   [lock, <layout.TRUE_FIELDS>, drive_enabled, watchdog_tripped]
     CMD block    at OFF_CMD:    [lock, seq, i_set, enable]
     CTRL block   at OFF_CTRL:   heartbeat, state, stop, inject_seq, inject_code, inject_value,
-                                inject_ack, ticks, overruns, error
+                                inject_ack, ticks, overruns, error, inject_detail
 
 Each data block is a seqlock with a single writer: the writer makes `lock` odd, writes the
 data, makes it even again; a reader copies the data between two reads of `lock` and keeps the
 copy only if both are equal and even (else it retries a few times, then keeps its previous
 copy — it never blocks). The device writes SAMPLE, TRUE and CTRL[heartbeat, state, ticks,
 overruns, inject_ack]; the link backend writes CMD; the handle writes CTRL[stop, inject_*].
-An injection is acknowledged (inject_ack = inject_seq) once the device has applied it.
+An injection is acknowledged (inject_ack = inject_seq) once the device has applied it. The same
+channel carries `reset_plant` (code RESET_PLANT): the device restores a diverged plant and
+answers before the acknowledgement (`answer_reset`): inject_value = 0 (sane, untouched), -1
+(sane, restored as forced) or 1 + the buffer index of the value that was wrong, inject_detail = that value.
 """
 
 from __future__ import annotations
@@ -39,9 +42,10 @@ from hal.backend import Backend
 from hal.types import STATUS_LINK_LOST, Capabilities, Command, Sample
 
 from sim_backend import layout as L
+from sim_backend.faults import FAULTS, check_fault
 
 MAGIC = 4.8505e9  # "HPPR"-ish marker so a wrong segment is recognised
-VERSION = 1.0
+VERSION = 2.0  # 2: CTRL has inject_detail
 SAMPLE_NAMES = Sample.__slots__
 TRUE_NAMES = L.TRUE_FIELDS + ("drive_enabled", "watchdog_tripped")
 OFF_SAMPLE = 2
@@ -49,12 +53,13 @@ OFF_TRUE = OFF_SAMPLE + 1 + len(SAMPLE_NAMES)
 OFF_CMD = OFF_TRUE + 1 + len(TRUE_NAMES)
 OFF_CTRL = OFF_CMD + 4
 (C_HEARTBEAT, C_STATE, C_STOP, C_INJ_SEQ, C_INJ_CODE, C_INJ_VALUE, C_INJ_ACK, C_TICKS, C_OVERRUNS,
- C_ERROR) = range(10)
-N_WORDS = OFF_CTRL + 10
+ C_ERROR, C_INJ_DETAIL) = range(11)
+N_WORDS = OFF_CTRL + 11
 STATE_STARTING, STATE_RUNNING, STATE_STOPPED = 0.0, 1.0, 2.0
 
-# inject(name, value) names the device understands, by code.
-FAULT_NAMES = ("ripple", "sag", "drive_fault", "spike_storm", "ground_height", "freeze", "nan", "link_drop")
+# inject(name, value) names the device understands, by code (the order of faults.FAULTS); then the reset request.
+FAULT_NAMES = tuple(FAULTS)
+RESET_PLANT = len(FAULT_NAMES)
 _INT_FIELDS = frozenset(("seq", "acc_x", "acc_y", "acc_z", "gyr_x", "gyr_y", "gyr_z", "enc_m", "status", "code"))
 _READ_TRIES = 4
 
@@ -84,9 +89,13 @@ def publish_true(w: np.ndarray, b, enabled: bool, tripped: bool) -> None:
 
 
 def decode_injection(w: np.ndarray) -> tuple[str, object]:
-    """The handle's pending injection as (name, value) in the form `SimBackend.inject` takes."""
-    name = FAULT_NAMES[int(w[OFF_CTRL + C_INJ_CODE])]
+    """The handle's pending injection as (name, value) in the form `SimBackend.inject` takes, or
+    ("reset_plant", force) for a reset request (the device answers it in inject_value)."""
+    code = int(w[OFF_CTRL + C_INJ_CODE])
     value = float(w[OFF_CTRL + C_INJ_VALUE])
+    if code == RESET_PLANT:
+        return "reset_plant", value != 0.0
+    name = FAULT_NAMES[code]
     if name == "nan":
         return name, SAMPLE_NAMES[int(value)] if value >= 0 else ""
     if name in ("freeze", "link_drop", "drive_fault", "spike_storm"):
@@ -103,6 +112,13 @@ def attach_segment(name: str) -> tuple[shared_memory.SharedMemory, np.ndarray]:
         shm.close()
         raise RuntimeError(f"{name}: not a simulated-device segment")
     return shm, w
+
+
+def answer_reset(w: np.ndarray, why: str, last_restore: tuple[int, float]) -> None:
+    """Write a reset_plant answer (see the module docstring) from SimMachine.restore's result."""
+    k, value = last_restore
+    w[OFF_CTRL + C_INJ_DETAIL] = value
+    w[OFF_CTRL + C_INJ_VALUE] = 0.0 if not why else (float(k + 1) if k >= 0 else -1.0)
 
 
 def _seq_read(words: np.ndarray, lock: int, n: int, dst: np.ndarray) -> bool:
@@ -186,7 +202,9 @@ def _device_main(shm_name: str, cfg, seed, parent_pid: int = 0) -> None:  # prag
             if w[ctrl + C_INJ_SEQ] != inj_seen:
                 inj_seen = w[ctrl + C_INJ_SEQ]
                 name, value = decode_injection(w)
-                if name == "freeze":
+                if name == "reset_plant":
+                    answer_reset(w, m.restore(value), m.last_restore)
+                elif name == "freeze":
                     freeze = value
                 elif name == "link_drop":
                     link_drop = value
@@ -279,23 +297,41 @@ class SimDevice:
         """Runtime fault injection, applied by the device before this returns:
         ripple [A], sag [fraction], drive_fault, spike_storm, ground_height [m], freeze (sensor
         values and seq stop changing), nan (a Sample field name; '' clears), link_drop (the device
-        stops publishing and stops hearing commands)."""
-        if name not in FAULT_NAMES:
-            raise ValueError(f"unknown fault {name!r}; known: {', '.join(FAULT_NAMES)}")
+        stops publishing and stops hearing commands). Values are checked against faults.FAULTS
+        (ValueError naming the fault, the value and the range)."""
+        x = check_fault(name, value)
         if name == "nan":
-            if value and value not in SAMPLE_NAMES:
-                raise ValueError(f"nan: {value!r} is not a Sample field")
-            value = SAMPLE_NAMES.index(value) if value else -1
+            x = SAMPLE_NAMES.index(x) if x else -1
+        self._request(FAULT_NAMES.index(name), float(x), timeout, name)
+
+    def reset_plant(self, force: bool = False, timeout: float = 2.0) -> str:
+        """Have the device put its plant back at rest, as configured, if the state went non-finite or out
+        of its physical bounds (always with `force`); the device clock and sample sequence run on, device
+        faults (freeze, nan, link_drop) stay as injected. Returns why it was restored ('' = sane, untouched).
+        Call it from a reset of the test bed."""
+        from sim_backend.machine import describe_insane
+        answer = self._request(RESET_PLANT, 1.0 if force else 0.0, timeout, "reset_plant")
+        if answer == 0.0:
+            return ""
+        if answer < 0.0:
+            return "forced"
+        dt = self.cfg.drivetrain
+        return describe_insane(L.B_NAMES[int(answer) - 1], float(self._w[OFF_CTRL + C_INJ_DETAIL]),
+                               dt.l_bs - dt.carriage_length)
+
+    def _request(self, code: int, value: float, timeout: float, what: str) -> float:
+        """Post one request on the injection channel, wait for the device's acknowledgement, return inject_value."""
         w, c = self._w, OFF_CTRL
-        w[c + C_INJ_CODE] = FAULT_NAMES.index(name)
-        w[c + C_INJ_VALUE] = float(value)
+        w[c + C_INJ_CODE] = code
+        w[c + C_INJ_VALUE] = value
         seq = w[c + C_INJ_SEQ] + 1.0
         w[c + C_INJ_SEQ] = seq
         deadline = time.monotonic() + timeout
         while w[c + C_INJ_ACK] != seq:
             if time.monotonic() > deadline or (self._proc is not None and not self._proc.is_alive()):
-                raise RuntimeError(f"device did not apply {name}")
+                raise RuntimeError(f"device did not apply {what}")
             time.sleep(0.001)
+        return float(w[c + C_INJ_VALUE])
 
     def truth(self) -> dict:
         """The real machine's state as the device last published it (x_h, x_f, i_act, f_cable, ...,

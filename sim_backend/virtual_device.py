@@ -21,8 +21,8 @@ from hal.backend import Backend
 from hal.types import Command, Sample
 from sim_backend.backend import SimBackend
 from sim_backend.device import (C_HEARTBEAT, C_INJ_ACK, C_INJ_SEQ, C_STATE, C_TICKS, MAGIC, N_WORDS, OFF_CTRL,
-                                STATE_RUNNING, STATE_STOPPED, VERSION, SimDevice, attach_segment, decode_injection,
-                                publish_true)
+                                STATE_RUNNING, STATE_STOPPED, VERSION, SimDevice, answer_reset, attach_segment,
+                                decode_injection, publish_true)
 
 
 class VirtualDevice(SimDevice):
@@ -75,7 +75,11 @@ class SimLockstepLink(Backend):
         if w[OFF_CTRL + C_INJ_SEQ] != self._inj_seen:  # applied between two ticks, as the device does it
             self._inj_seen = w[OFF_CTRL + C_INJ_SEQ]
             try:
-                self.sim.inject(*decode_injection(w))
+                name, value = decode_injection(w)
+                if name == "reset_plant":  # answered as the wall-clock device does
+                    answer_reset(w, self.sim.reset_plant(value), self.sim.machine.last_restore)
+                else:
+                    self.sim.inject(name, value)
             finally:
                 w[OFF_CTRL + C_INJ_ACK] = self._inj_seen
 
