@@ -450,8 +450,23 @@ class Supervisor:
                 self.recorder.send("t0", {"t0": self.box.d[F.START_T]})
             self.mode = Mode.IDLE
             self.event("transition", "FAULT -> IDLE (RT loop restarted)", mode="IDLE")
+            await self._restore_plant()
             return "IDLE"
+        await self._restore_plant()
         return await self._loop_request(Verb.RESET)
+
+    async def _restore_plant(self) -> None:
+        """A reset of the simulated test bed also brings back a plant whose state went non-finite or out of
+        its physical bounds (at rest, as configured); the event says why."""
+        if self.device is None or not hasattr(self.device, "reset_plant"):
+            return
+        try:
+            why = await asyncio.to_thread(self.device.reset_plant)
+        except RuntimeError as exc:
+            self.event("warning", f"reset: the simulated plant did not answer ({exc})")
+            return
+        if why:
+            self.event("reset", f"simulated plant restored at rest: {why}")
 
     async def set_params(self, params: dict) -> dict:
         if not isinstance(params, dict) or not params:
@@ -510,10 +525,14 @@ class Supervisor:
         if self.device is None:
             raise ApiError("unavailable", "fault injection needs the simulated test bed (hal.backend: sim, or serial "
                                           "with port: sim)")
+        from sim_backend.faults import FAULTS, check_fault
+
         name, value = req.get("name"), req.get("value")
         if not isinstance(name, str):
             raise ApiError("bad_request", 'inject needs "name" (a string) and "value"')
         try:
+            if name in FAULTS:  # refused here, before it reaches the plant (wire faults: the bridge checks them)
+                value = check_fault(name, value)
             await asyncio.to_thread(self.device.inject, name, value)
         except (KeyError, ValueError, TypeError, RuntimeError) as exc:
             raise ApiError("bad_request", f"inject {name}: {exc}") from None

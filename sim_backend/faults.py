@@ -32,7 +32,7 @@ FAULTS: dict[str, Fault] = {
     # the device (SimBackend / SimDevice act on the published samples)
     "freeze": Fault("bool", 0.0, 1.0, "", "sensor values and seq stop changing"),
     "nan": Fault("field", 0.0, 0.0, "", "this Sample field reads NaN ('' clears)"),
-    "link_drop": Fault("bool", 0.0, 1.0, "", "the device stops publishing and stops hearing commands (SimDevice only)"),
+    "link_drop": Fault("bool", 0.0, 1.0, "", "the device stops publishing and stops hearing commands"),
 }
 PLANT_FAULTS = ("ripple", "sag", "drive_fault", "spike_storm", "ground_height")
 SAMPLE_FIELDS = Sample.__slots__

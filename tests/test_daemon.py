@@ -294,3 +294,21 @@ def _status_ok(path) -> bool:
             return c.call("status")["mode"] == "IDLE"
     except DaemonError:
         return False
+
+
+def test_bad_fault_injections_are_refused_and_change_nothing(daemon):
+    d = daemon
+    d.home()
+    before = d.status()["device"]
+    with Client(d.socket, timeout=10) as c:
+        c.send_raw(b'{"cmd": "inject", "name": "ripple", "value": NaN}\n')
+        r = c.read()
+    assert r["ok"] is False and r["error"]["code"] == "bad_json" and "NaN" in r["error"]["message"], r
+    for name, value, words in (("ripple", 1e9, "[0, 5] A"), ("ground_height", "high", "ground_height"),
+                               ("sag", -0.5, "sag"), ("freeze", 3, "freeze"), ("nan", "no_such_field", "nan")):
+        with pytest.raises(DaemonError) as e:
+            d.call("inject", name=name, value=value)
+        assert e.value.code == "bad_request" and words in e.value.message, e.value.message
+    after = d.status()
+    assert after["mode"] == "READY" and not [e for e in d.call("events")["events"] if e["kind"] == "inject"]
+    assert abs(after["device"]["x_h"] - before["x_h"]) < 0.01
