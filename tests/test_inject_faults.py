@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import math
+import re
 
 import pytest
 
@@ -221,7 +222,8 @@ def test_virtual_time_device_refuses_bad_values_and_restores_a_diverged_plant(cf
         assert dev.reset_plant() == ""
         link.sim.machine.b[L.B_X_BS] = -5.93881e12  # the ruined state (same process: written directly)
         why = dev.reset_plant()
-        assert why.startswith("x_bs = -5.93881e+12 m outside"), why
+        # the ticker steps the ruined plant on until the restore applies: the reported value drifts a little
+        assert re.match(r"x_bs = -5\.9\d*e\+12 m outside \[-0\.1, ", why), why
         assert abs(link.sim.truth()["x_bs"]) < 0.01 and link.sim.machine.insanity() == ""
     finally:
         stop.set()
