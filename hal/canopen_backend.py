@@ -9,8 +9,19 @@ open(): NMT pre-operational; SDO configuration (device type 402, rated torque 0x
 against the config, CST 0x6060 = 10, max torque 0x6072 from i_max, cycle period 0x1006,
 RPDO1 = controlword + target torque and TPDO1 = statusword + torque actual + position actual,
 both synchronous, heartbeat producer 0x1017, heartbeat consumer 0x1016 on the host's
-heartbeat with 0x6007 = quick stop); controlword "disable voltage"; NMT start; first TPDO.
-The drive stays disabled until a command asks for enable.
+heartbeat with 0x6007 = 1, fault); reads back 0x6007, 0x1016 and 0x1017 and refuses a drive
+that does not hold them; controlword "disable voltage"; NMT start; first TPDO. The drive stays
+disabled until a command asks for enable.
+
+Why 0x6007 = 1 (fault) and not 3 (quick stop): with quick stop the drive ends in QUICK STOP
+ACTIVE under the EPOS4's quick-stop options 5/6, and from there an "enable operation"
+controlword re-enables it at once (CiA 402 transition 16). A host whose heartbeat stops while
+its RPDO stream goes on (a stalled thread, or a master like `canopen` that sends them from
+separate threads) would undo the stop within one SYNC, with no TPDO ever showing it. FAULT
+is left only by a rising edge of the fault-reset bit (transition 15), which this master sends
+once per operator enable edge and never from a stream of 0x000F - so loss of the host ends in
+a latched state, whatever keeps arriving on the bus. The read-back at open() makes sure a drive
+that refuses or silently ignores the setting is never run.
 
 Each tick: `write()` steps the CiA 402 state machine towards operation enabled while
 `cmd.enable` is set (shutdown -> switch on -> enable operation; one fault reset per enable
@@ -137,9 +148,10 @@ class CanopenBackend(Backend):
             self._map_pdo(co.OD_RPDO1_COMM, co.OD_RPDO1_MAP, co.COB_RPDO1 + n, co.RPDO1_MAPPING)
             self._map_pdo(co.OD_TPDO1_COMM, co.OD_TPDO1_MAP, co.COB_TPDO1 + n, co.TPDO1_MAPPING)
             self.sdo_write(co.OD_HB_PRODUCER, 0, round(self._hb_period * 1e3), 2)
-            self.sdo_write(co.OD_ABORT_CONNECTION, 0, co.ABORT_ACTION_QUICK_STOP, 2)
-            self.sdo_write(co.OD_HB_CONSUMER, 1,
-                           (self.cfg.host_node_id << 16) | round(self.cfg.consumer_time * 1e3), 4)
+            self.sdo_write(co.OD_ABORT_CONNECTION, 0, co.ABORT_ACTION_FAULT, 2)
+            consumer = (self.cfg.host_node_id << 16) | round(self.cfg.consumer_time * 1e3)
+            self.sdo_write(co.OD_HB_CONSUMER, 1, consumer, 4)
+            self._check_host_loss_latches(consumer)
             mode = self.sdo_read(co.OD_MODES_DISPLAY)
             if mode != co.MODE_CST:
                 raise CanopenError(f"node {n}: modes of operation display is {mode}, not CST ({co.MODE_CST})")
@@ -148,6 +160,20 @@ class CanopenBackend(Backend):
         except can.CanError as exc:
             raise CanopenError(f"node {n}: CAN error while configuring the drive: {exc}") from exc
         self._opened = True
+
+    def _check_host_loss_latches(self, consumer: int) -> None:
+        """Read back what makes a lost host end in FAULT: 0x6007 = 1, the consumer entry, the producer time."""
+        n = self.node_id
+        action = self.sdo_read(co.OD_ABORT_CONNECTION)
+        if action != co.ABORT_ACTION_FAULT:
+            raise CanopenError(f"node {n}: abort connection option 0x6007 reads {action}, not 1 (fault): "
+                               "a lost host would not latch the drive off")
+        held = self.sdo_read(co.OD_HB_CONSUMER, 1)
+        if held != consumer:
+            raise CanopenError(f"node {n}: heartbeat consumer 0x1016:1 reads 0x{held:08x}, wrote 0x{consumer:08x}")
+        producer = self.sdo_read(co.OD_HB_PRODUCER)
+        if producer != round(self._hb_period * 1e3):
+            raise CanopenError(f"node {n}: heartbeat producer 0x1017 reads {producer} ms")
 
     def _map_pdo(self, comm: int, mapping: int, cob: int, entries) -> None:
         """CiA 301 PDO mapping procedure: invalidate, clear, map, count, set synchronous, validate."""

@@ -1,12 +1,25 @@
-"""A simulated EPOS4-like CANopen drive (CiA 301 + CiA 402, CST mode) on a python-can bus, for tests without hardware.
+"""A simulated maxon EPOS4 (CiA 301 + CiA 402, Cyclic Synchronous Torque) on a python-can bus, as strict as the drive.
 
-What it implements, as the EPOS4 does: NMT (boot-up, pre-operational / operational), an
-expedited SDO server over its object dictionary, RPDO1/TPDO1 with the mapping the master
-writes (0x1600 / 0x1A00, synchronous: the RPDO acts and the TPDO is sent on each SYNC), the
-CiA 402 power state machine driven by 0x6040 and reported in 0x6041, Cyclic Synchronous
-Torque (0x6060 = 10; target torque 0x6071 in per mille of the rated torque 0x6076, clamped to
-0x6072), a heartbeat producer (0x1017) and a heartbeat consumer (0x1016) whose loss raises EMCY
-0x8130 and performs the 0x6007 abort-connection option (3 = quick stop), and EMCY on faults.
+CiA 301: NMT with boot-up; Reset Node restores every object to its stored value (factory, or
+what 0x1010 saved) and the power stage to SWITCH ON DISABLED; Reset Communication restores the
+communication area 0x1000-0x1FFF; in STOPPED only NMT and heartbeat work (no SDO, PDO, SYNC,
+EMCY). SDO server with expedited and segmented transfer (sim_backend.cia402_od), RPDO / TPDO 1-4
+with the CiA 301 mapping rules and transmission types (sim_backend.cia402_pdo), heartbeat
+producer 0x1017 and consumer 0x1016, EMCY on 0x1014 with the error register 0x1001 and the
+history 0x1003, and EMCY 0x0000 whenever an error clears.
+
+CiA 402: the power state machine driven by 0x6040 (commands decoded as CiA 402 table 5;
+"enable operation" from READY TO SWITCH ON runs transitions 3 and 4), reported in 0x6041 with
+the CST bits 12 (drive follows the target) and 11 (target clamped by 0x6072). Quick stop
+follows 0x605A: 1, 2 end in SWITCH ON DISABLED, 5, 6 stay in QUICK STOP ACTIVE, from where
+"enable operation" returns (transition 16) - the EPOS4 firmware specification's 0x605A lists
+only these four, so 0 and 3, 4, 7, 8 are refused (0x06090030). The abort connection option
+0x6007 (0 none, 1 fault, 2 disable voltage, 3 quick stop) acts on heartbeat loss (EMCY 0x8130),
+on entering NMT STOPPED and on Reset Communication (CiA 402 0x6007; fault code 0x8100 there).
+
+Note what 0x6007 = 3 with 0x605A = 5/6 means, legal by the letter: a host whose heartbeat stops
+while its RPDO stream goes on re-enables the drive within one SYNC. Masters that must survive
+that configure 0x6007 = 1 (hal.canopen_backend does, and checks it).
 
 The motor behind it is a first-order current loop (time constant `tau_i`) driving the rotor
 inertia with viscous damping: J dw/dt = tau - d_m w; 0x6064 counts `increments_per_rev` per
@@ -26,9 +39,22 @@ import can
 
 from hal import cia402 as co
 from hal.can_loopback import CAN_ERR_BUSOFF, LoopbackBus
+from sim_backend import cia402_pdo as pdo
+from sim_backend.cia402_od import (ABORT_STORE, PDO_COUNT, SIGNATURE_LOAD, SIGNATURE_SAVE, Entry, SdoServer,
+                                   build_od)
 
-# object dictionary entry: [value, size in bytes, signed, writable]
-_RO, _RW = False, True
+EMCY_COMMUNICATION = 0x8100  # CiA 301: communication, generic (NMT stopped / reset communication)
+EMCY_PDO_LENGTH = 0x8210  # CiA 301: PDO not processed due to length error
+# error register 0x1001 bits (CiA 301 7.5.2.2): generic, current, voltage, temperature, communication
+REG_GENERIC, REG_CURRENT, REG_VOLTAGE, REG_TEMPERATURE, REG_COMMUNICATION = 0x01, 0x02, 0x04, 0x08, 0x10
+SW_INTERNAL_LIMIT = 0x0800  # CST: target torque clamped by 0x6072
+SW_FOLLOWS_TARGET = 0x1000  # CST: drive follows the command value
+
+
+def error_register_bits(code: int) -> int:
+    """The 0x1001 bits an EMCY error code sets (CiA 301 table 21 classes): always generic, plus its class."""
+    bits = {0x2: REG_CURRENT, 0x3: REG_VOLTAGE, 0x4: REG_TEMPERATURE, 0x8: REG_COMMUNICATION}.get(code >> 12, 0)
+    return REG_GENERIC | bits
 
 
 class Cia402Drive:
@@ -42,71 +68,64 @@ class Cia402Drive:
         self.d_m = d_m  # [N m s/rad] viscous damping
         self.tau_i = tau_i  # [s] current-loop lag
         self.increments_per_rev = increments_per_rev
-        self.od: dict[tuple[int, int], list] = {}
-        self._build_od(rated_torque)
-        self.nmt = co.HB_PRE_OPERATIONAL
-        self.state = co.SWITCH_ON_DISABLED  # not-ready-to-switch-on passes by itself after boot
+        self.od: dict[tuple[int, int], Entry] = build_od(node_id, rated_torque)
+        self.stored = {key: e.value for key, e in self.od.items()}  # what a reset restores (0x1010 / 0x1011)
+        self.factory = dict(self.stored)
+        self.sdo = SdoServer(self.od, self._write)
+        self.tpdo_timers = [pdo.TpdoTimer(k) for k in range(PDO_COUNT)]
         self.torque_actual = 0.0  # [per mille]
         self.omega = 0.0  # [rad/s]
         self.angle = 0.0  # [rad]
-        self.fault_code = 0
         self.fault_persistent = False
         self.syncs = 0
         self.quick_stops = 0
         self.heartbeat_losses = 0
-        self.emcy_sent: list[int] = []
-        self.applied_target = 0  # [per mille] the target torque acted on at the last SYNC
-        self._rpdo_pending: bytes | None = None
-        self._last_cw = 0
-        self._hb_last_rx: float | None = None  # consumer armed once the first heartbeat arrived
-        self._hb_next_tx = 0.0
+        self.resets = 0
+        self.emcy_sent: list[int] = []  # codes that went out on the bus
+        self.errors: dict[str, int] = {}  # active errors by source ("heartbeat", "fault"): EMCY code
         self._thread: threading.Thread | None = None
         self._stop = threading.Event()
         self.lock = threading.Lock()  # held while a message is handled: tests read a consistent state
+        self._power_on()
+
+    def _power_on(self) -> None:
+        """Application state after power-on or Reset Node: SWITCH ON DISABLED, no errors, pre-operational."""
+        self.nmt = co.HB_PRE_OPERATIONAL
+        self.state = co.SWITCH_ON_DISABLED  # not-ready-to-switch-on passes by itself after boot
+        self.fault_code = 0
+        self.errors.clear()
+        self.applied_target = 0  # [per mille] the target torque acted on at the last SYNC
+        self.limit_active = False
+        self._last_cw = 0
+        self._comm_reset()
+        self._output_off()
+        if self.fault_persistent:
+            self._enter_fault(co.EMCY_OVERCURRENT, emcy=False)  # the hardware fault is still there
         self._sync_statusword()
 
-    # ------------------------------------------------------------------ object dictionary
-    def _build_od(self, rated_torque: float) -> None:
-        def add(index, sub, value, size, signed=False, writable=_RW):
-            self.od[(index, sub)] = [value, size, signed, writable]
+    def _comm_reset(self) -> None:
+        self._rpdo_pending: list[bytes | None] = [None] * PDO_COUNT
+        self._hb_last_rx: float | None = None  # consumer armed once the first heartbeat arrived
+        self._hb_next_tx = 0.0
+        for timer in self.tpdo_timers:
+            timer.reset()
 
-        n = self.node_id
-        add(co.OD_DEVICE_TYPE, 0, 0x00020192, 4, writable=_RO)  # CiA 402 servo drive
-        add(co.OD_ERROR_REGISTER, 0, 0, 1, writable=_RO)
-        add(co.OD_CYCLE_PERIOD, 0, 1000, 4)
-        add(co.OD_HB_CONSUMER, 0, 1, 1, writable=_RO)
-        add(co.OD_HB_CONSUMER, 1, 0, 4)
-        add(co.OD_HB_PRODUCER, 0, 0, 2)
-        add(co.OD_RPDO1_COMM, 0, 2, 1, writable=_RO)
-        add(co.OD_RPDO1_COMM, 1, co.COB_RPDO1 + n, 4)
-        add(co.OD_RPDO1_COMM, 2, 255, 1)
-        add(co.OD_TPDO1_COMM, 0, 2, 1, writable=_RO)
-        add(co.OD_TPDO1_COMM, 1, co.COB_TPDO1 + n, 4)
-        add(co.OD_TPDO1_COMM, 2, 255, 1)
-        for base, count in ((co.OD_RPDO1_MAP, 8), (co.OD_TPDO1_MAP, 8)):
-            add(base, 0, 0, 1)
-            for sub in range(1, count + 1):
-                add(base, sub, 0, 4)
-        add(co.OD_ABORT_CONNECTION, 0, co.ABORT_ACTION_FAULT, 2, signed=True)
-        add(co.OD_ERROR_CODE, 0, 0, 2, writable=_RO)
-        add(co.OD_CONTROLWORD, 0, 0, 2)
-        add(co.OD_STATUSWORD, 0, 0, 2, writable=_RO)
-        add(co.OD_QUICK_STOP_OPTION, 0, 6, 2, signed=True)  # 6: stay in quick stop active
-        add(co.OD_MODES_OF_OPERATION, 0, 0, 1, signed=True)
-        add(co.OD_MODES_DISPLAY, 0, 0, 1, signed=True, writable=_RO)
-        add(co.OD_POSITION_ACTUAL, 0, 0, 4, signed=True, writable=_RO)
-        add(co.OD_TARGET_TORQUE, 0, 0, 2, signed=True)
-        add(co.OD_MAX_TORQUE, 0, 1000, 2)
-        add(co.OD_RATED_TORQUE, 0, round(rated_torque * 1e6), 4)  # [uN m]
-        add(co.OD_TORQUE_ACTUAL, 0, 0, 2, signed=True, writable=_RO)
+    def get(self, index: int, sub: int = 0):
+        return self.od[(index, sub)].value
 
-    def get(self, index: int, sub: int = 0) -> int:
-        return self.od[(index, sub)][0]
+    def _set(self, index: int, sub: int, value) -> None:
+        self.od[(index, sub)].value = value
 
     def _sync_statusword(self) -> None:
-        self.od[(co.OD_STATUSWORD, 0)][0] = co.statusword_of(self.state)
-        self.od[(co.OD_ERROR_CODE, 0)][0] = self.fault_code
-        self.od[(co.OD_ERROR_REGISTER, 0)][0] = 1 if self.state in (co.FAULT, co.FAULT_REACTION_ACTIVE) else 0
+        word = co.statusword_of(self.state)
+        if self.state == co.OPERATION_ENABLED and self.get(co.OD_MODES_DISPLAY) == co.MODE_CST:
+            word |= SW_FOLLOWS_TARGET | (SW_INTERNAL_LIMIT if self.limit_active else 0)
+        self._set(co.OD_STATUSWORD, 0, word)
+        self._set(co.OD_ERROR_CODE, 0, self.fault_code)
+        register = 0
+        for code in self.errors.values():
+            register |= error_register_bits(code)
+        self._set(co.OD_ERROR_REGISTER, 0, register)
 
     # ------------------------------------------------------------------ running
     def start(self) -> "Cia402Drive":
@@ -127,7 +146,7 @@ class Cia402Drive:
             self.poll(0.001)
 
     def poll(self, timeout: float = 0.0) -> None:
-        """Handle every frame that arrives within `timeout`, then run the heartbeat timers."""
+        """Handle every frame that arrives within `timeout`, then run the heartbeat and event timers."""
         msg = self.bus.recv(timeout)
         while msg is not None:
             with self.lock:
@@ -141,23 +160,23 @@ class Cia402Drive:
         if period > 0 and now >= self._hb_next_tx:
             self._hb_next_tx = now + period
             self._send(co.COB_HEARTBEAT + self.node_id, bytes([self.nmt]))
-        entry = self.get(co.OD_HB_CONSUMER, 1)
-        consumer_time = (entry & 0xFFFF) * 1e-3
+        consumer_time = (self.get(co.OD_HB_CONSUMER, 1) & 0xFFFF) * 1e-3
         if consumer_time > 0 and self._hb_last_rx is not None and now - self._hb_last_rx > consumer_time:
             self._hb_last_rx = None  # disarmed until the master's heartbeat comes back
             self.heartbeat_losses += 1
-            self._emcy(co.EMCY_HEARTBEAT)
-            self._abort_connection()
+            self._raise_error("heartbeat", co.EMCY_HEARTBEAT)
+            self._abort_connection(co.EMCY_HEARTBEAT)
+        self._tpdo_events(now)
 
-    def _abort_connection(self) -> None:
-        """Perform the 0x6007 abort-connection option after a heartbeat loss (CiA 402 6.3.1)."""
+    def _abort_connection(self, code: int) -> None:
+        """Perform the 0x6007 abort-connection option (CiA 402: heartbeat loss, NMT stopped, reset communication)."""
         action = self.get(co.OD_ABORT_CONNECTION)
         if action == co.ABORT_ACTION_FAULT:
-            self._enter_fault(co.EMCY_HEARTBEAT, emcy=False)
+            self._enter_fault(code, emcy=self.errors.get("heartbeat") != code)
         elif action == co.ABORT_ACTION_DISABLE_VOLTAGE:
-            self._command(co.CW_DISABLE_VOLTAGE)
+            self._command(co.CW_DISABLE_VOLTAGE, internal=True)
         elif action == co.ABORT_ACTION_QUICK_STOP:
-            self._command(co.CW_QUICK_STOP)
+            self._command(co.CW_QUICK_STOP, internal=True)
 
     # ------------------------------------------------------------------ frames
     def handle(self, msg: can.Message, now: float) -> None:
@@ -165,20 +184,32 @@ class Cia402Drive:
             return
         cob = msg.arbitration_id
         n = self.node_id
-        if cob == co.COB_NMT and len(msg.data) >= 2 and msg.data[1] in (0, n):
-            self._nmt(msg.data[0])
-        elif cob == co.COB_SDO_RX + n:
-            self._sdo(bytes(msg.data).ljust(8, b"\0"))
-        elif cob == co.COB_SYNC:
-            self._on_sync()
-        elif cob == self.get(co.OD_RPDO1_COMM, 1) and self.nmt == co.HB_OPERATIONAL:
-            self._rpdo_pending = bytes(msg.data)
-            if self.get(co.OD_RPDO1_COMM, 2) > 240:  # asynchronous RPDO acts at once
-                self._apply_rpdo()
-        elif cob & 0x780 == co.COB_HEARTBEAT and cob != co.COB_HEARTBEAT + n:
+        if cob == co.COB_NMT:
+            if len(msg.data) >= 2 and msg.data[1] in (0, n):
+                self._nmt(msg.data[0])
+        elif cob & 0x780 == co.COB_HEARTBEAT:
             entry = self.get(co.OD_HB_CONSUMER, 1)
-            if entry & 0xFFFF and (entry >> 16) & 0x7F == cob - co.COB_HEARTBEAT:
+            if cob != co.COB_HEARTBEAT + n and entry & 0xFFFF and (entry >> 16) & 0x7F == cob - co.COB_HEARTBEAT:
                 self._hb_last_rx = now
+                if "heartbeat" in self.errors:
+                    self._clear_error("heartbeat")
+        elif self.nmt == co.HB_STOPPED:
+            return  # CiA 301 7.3.2.2.3: in STOPPED only NMT and error control work
+        elif cob == co.COB_SDO_RX + n:
+            if len(msg.data) == 8:
+                answer = self.sdo.handle(bytes(msg.data))
+                if answer is not None:
+                    self._send(co.COB_SDO_TX + n, answer)
+        elif cob == self.get(0x1005) & 0x7FF:
+            self._on_sync(now)
+        elif self.nmt == co.HB_OPERATIONAL:
+            for k in range(PDO_COUNT):
+                comm = co.OD_RPDO1_COMM + k
+                if pdo.valid(self.od, comm) and cob == self.get(comm, 1) & 0x7FF:
+                    self._rpdo_pending[k] = bytes(msg.data)
+                    if self.get(comm, 2) > pdo.SYNCHRONOUS_MAX:  # asynchronous RPDO acts at once
+                        self._apply_rpdo(k)
+        self._tpdo_events(now)
 
     def _send(self, cob: int, data: bytes) -> None:
         try:
@@ -190,107 +221,134 @@ class Cia402Drive:
         if command == co.NMT_START:
             self.nmt = co.HB_OPERATIONAL
         elif command == co.NMT_STOP:
-            self.nmt = co.HB_STOPPED
+            was = self.nmt
+            self.nmt = co.HB_STOPPED  # first: the reaction's EMCY stays unsent (0x1003 keeps it)
+            if was != co.HB_STOPPED:
+                self._abort_connection(EMCY_COMMUNICATION)
         elif command == co.NMT_PRE_OPERATIONAL:
             self.nmt = co.HB_PRE_OPERATIONAL
-        elif command in (co.NMT_RESET_NODE, co.NMT_RESET_COMMUNICATION):
+        elif command == co.NMT_RESET_NODE:
+            self.resets += 1
+            for key, entry in self.od.items():
+                entry.value = self.stored[key]
+            self._power_on()
+            self._send(co.COB_HEARTBEAT + self.node_id, bytes([co.HB_BOOTUP]))
+        elif command == co.NMT_RESET_COMMUNICATION:
+            self.resets += 1
+            self._abort_connection(EMCY_COMMUNICATION)
+            for key, entry in self.od.items():
+                if key[0] < 0x2000 and key[0] not in (co.OD_ERROR_REGISTER, 0x1003):
+                    entry.value = self.stored[key]
+            self._comm_reset()
             self.nmt = co.HB_PRE_OPERATIONAL
-            self._hb_last_rx = None
             self._send(co.COB_HEARTBEAT + self.node_id, bytes([co.HB_BOOTUP]))
 
+    # ------------------------------------------------------------------ errors and EMCY
     def _emcy(self, code: int) -> None:
+        cob = self.get(0x1014)
+        if self.nmt == co.HB_STOPPED or cob & co.PDO_COB_DISABLED:
+            return  # no EMCY in STOPPED (CiA 301 7.3.2.2.3), nor while 0x1014 is invalid
         self.emcy_sent.append(code)
-        self._send(co.COB_EMCY + self.node_id, co.EMCY.pack(code, self.get(co.OD_ERROR_REGISTER), b"\0" * 5))
+        self._send(cob & 0x7FF, co.EMCY.pack(code, self.get(co.OD_ERROR_REGISTER), b"\0" * 5))
 
-    # ------------------------------------------------------------------ SDO server (expedited)
-    def _sdo(self, data: bytes) -> None:
-        command, index, sub, value = co.SDO.unpack(data)
-        reply = co.COB_SDO_TX + self.node_id
-        key = (index, sub)
-        entry = self.od.get(key)
-        abort = 0
-        if entry is None:
-            abort = co.SDO_ABORT_NO_SUBINDEX if any(k[0] == index for k in self.od) else co.SDO_ABORT_NO_OBJECT
-        elif command == co.SDO_UPLOAD_REQUEST:
-            raw = entry[0] & ((1 << (8 * entry[1])) - 1)
-            self._send(reply, co.SDO.pack(0x43 | ((4 - entry[1]) << 2), index, sub, raw))
-            return
-        elif command & 0xE0 == 0x20 and command & 0x02:  # expedited download
-            if not entry[3]:
-                abort = co.SDO_ABORT_READ_ONLY
-            else:
-                size = co.sdo_expedited_size(command)
-                value &= (1 << (8 * size)) - 1
-                if entry[2] and value >= 1 << (8 * entry[1] - 1):
-                    value -= 1 << (8 * entry[1])
-                abort = self._write(key, value)
-                if not abort:
-                    self._send(reply, co.SDO.pack(co.SDO_DOWNLOAD_RESPONSE, index, sub, 0))
-                    return
-        else:
-            abort = co.SDO_ABORT_COMMAND
-        self._send(reply, co.SDO.pack(co.SDO_ABORT, index, sub, abort))
+    def _raise_error(self, source: str, code: int) -> None:
+        """An error appears: in 0x1001, at the head of the history 0x1003, and in an EMCY."""
+        self.errors[source] = code
+        count = self.get(0x1003)
+        for sub in range(min(count + 1, 8), 1, -1):
+            self._set(0x1003, sub, self.get(0x1003, sub - 1))
+        self._set(0x1003, 1, code)
+        self._set(0x1003, 0, min(count + 1, 8))
+        self._sync_statusword()
+        self._emcy(code)
 
-    def _write(self, key: tuple[int, int], value: int) -> int:
-        """Store an SDO-written value; return an abort code (0 = accepted)."""
+    def _clear_error(self, source: str) -> None:
+        """An error is gone: EMCY 0x0000 with what the error register still shows (CiA 301 7.2.7.1)."""
+        if self.errors.pop(source, None) is not None:
+            self._sync_statusword()
+            self._emcy(co.EMCY_NO_ERROR)
+
+    # ------------------------------------------------------------------ SDO writes (the object rules)
+    def _write(self, key: tuple[int, int], entry: Entry, value: int) -> int:
+        """Check and store an SDO download; return an abort code (0 = accepted)."""
         index, sub = key
-        if index == co.OD_MODES_OF_OPERATION and value != co.MODE_CST:
-            return co.SDO_ABORT_RANGE  # this simulation only does CST
-        if index in (co.OD_RPDO1_MAP, co.OD_TPDO1_MAP, co.OD_RPDO1_COMM, co.OD_TPDO1_COMM) and \
-                self.nmt == co.HB_OPERATIONAL:
-            return co.SDO_ABORT_STATE  # PDOs are configured in pre-operational only
-        if index in (co.OD_RPDO1_MAP, co.OD_TPDO1_MAP) and sub > 0:
-            if (value >> 16, (value >> 8) & 0xFF) not in self.od:
-                return co.SDO_ABORT_RANGE
-        self.od[key][0] = value
-        if index == co.OD_MODES_OF_OPERATION:
-            self.od[(co.OD_MODES_DISPLAY, 0)][0] = value
+        if entry.allowed is not None and value not in entry.allowed:
+            return co.SDO_ABORT_RANGE if index not in (0x1010, 0x1011) else ABORT_STORE
+        if (pdo.is_mapping(index) or pdo.is_comm(index)) and self.nmt == co.HB_OPERATIONAL:
+            return co.SDO_ABORT_STATE  # the EPOS4 takes PDO configuration in pre-operational only
+        abort = pdo.check_write(self.od, key, value)
+        if abort:
+            return abort
+        if index == 0x1010:
+            self.stored = {k: e.value for k, e in self.od.items()}
+            return 0
+        if index == 0x1011:
+            self.stored = dict(self.factory)  # takes effect at the next reset, as CiA 301 says
+            return 0
+        entry.value = value
+        if index == 0x1003:
+            for s in range(1, 9):
+                self._set(0x1003, s, 0)
+        elif index == co.OD_MODES_OF_OPERATION:
+            self._set(co.OD_MODES_DISPLAY, 0, value)
+            self._sync_statusword()
         elif index == co.OD_CONTROLWORD:
             self._command(value)
         elif index == co.OD_HB_CONSUMER:
             self._hb_last_rx = None
+            self._clear_error("heartbeat")
+        elif pdo.is_comm(index) and index >= co.OD_TPDO1_COMM:
+            self.tpdo_timers[index - co.OD_TPDO1_COMM].reset()
         return 0
 
     # ------------------------------------------------------------------ PDOs and the cycle
-    def _mapped(self, base: int) -> list[tuple[tuple[int, int], int]]:
-        out = []
-        for sub in range(1, self.get(base) + 1):
-            entry = self.get(base, sub)
-            out.append(((entry >> 16, (entry >> 8) & 0xFF), (entry & 0xFF) // 8))
-        return out
-
-    def _apply_rpdo(self) -> None:
-        data, self._rpdo_pending = self._rpdo_pending, None
+    def _apply_rpdo(self, k: int) -> None:
+        data, self._rpdo_pending[k] = self._rpdo_pending[k], None
+        fields = pdo.mapped(self.od, co.OD_RPDO1_MAP + k)
+        if len(data) < sum(size for _, size in fields):
+            self._raise_error("pdo", EMCY_PDO_LENGTH)  # CiA 301: not processed, EMCY 0x8210
+            self.errors.pop("pdo")  # an event, not a lasting error
+            self._sync_statusword()
+            return
         offset = 0
-        for key, size in self._mapped(co.OD_RPDO1_MAP):
-            if offset + size > len(data):
-                return  # too short: a real drive raises a PDO length error; here it is ignored
-            value = int.from_bytes(data[offset:offset + size], "little", signed=self.od[key][2])
+        for entry, size in fields:
+            entry.value = entry.decode(data[offset:offset + size])
             offset += size
-            self.od[key][0] = value
-            if key[0] == co.OD_CONTROLWORD:
-                self._command(value)
+            if entry is self.od[(co.OD_CONTROLWORD, 0)]:
+                self._command(entry.value)
 
-    def _on_sync(self) -> None:
+    def _on_sync(self, now: float) -> None:
         self.syncs += 1
-        if self._rpdo_pending is not None:
-            self._apply_rpdo()
+        operational = self.nmt == co.HB_OPERATIONAL
+        if operational:
+            for k in range(PDO_COUNT):
+                if self._rpdo_pending[k] is not None:
+                    self._apply_rpdo(k)
         self._step(self.get(co.OD_CYCLE_PERIOD) * 1e-6)
-        if self.nmt == co.HB_OPERATIONAL and not self.get(co.OD_TPDO1_COMM, 1) & co.PDO_COB_DISABLED \
-                and self.get(co.OD_TPDO1_COMM, 2) <= 240:
-            out = bytearray()
-            for key, size in self._mapped(co.OD_TPDO1_MAP):
-                entry = self.od[key]
-                out += (entry[0] & ((1 << (8 * size)) - 1)).to_bytes(size, "little")
-            self._send(self.get(co.OD_TPDO1_COMM, 1) & 0x7FF, bytes(out))
+        if operational:
+            for timer in self.tpdo_timers:
+                data = timer.on_sync(self.od, now)
+                if data is not None:
+                    self._send(self.get(timer.comm, 1) & 0x7FF, data)
+
+    def _tpdo_events(self, now: float) -> None:
+        if self.nmt != co.HB_OPERATIONAL:
+            return
+        for timer in self.tpdo_timers:
+            data = timer.on_event(self.od, now)
+            if data is not None:
+                self._send(self.get(timer.comm, 1) & 0x7FF, data)
 
     def _step(self, dt: float) -> None:
         """Advance the current loop and the rotor by one cycle (J dw/dt = tau - d_m w)."""
         if self.state == co.OPERATION_ENABLED and self.get(co.OD_MODES_DISPLAY) == co.MODE_CST:
             limit = self.get(co.OD_MAX_TORQUE)
-            target = max(-limit, min(limit, self.get(co.OD_TARGET_TORQUE)))
+            wanted = self.get(co.OD_TARGET_TORQUE)
+            target = max(-limit, min(limit, wanted))
+            self.limit_active = target != wanted
         else:
             target = 0  # quick stop, disabled and fault: no torque
+            self.limit_active = False
         self.applied_target = target
         if self.tau_i > 0 and self.state == co.OPERATION_ENABLED:
             self.torque_actual += (target - self.torque_actual) * (1.0 - math.exp(-dt / self.tau_i))
@@ -300,22 +358,24 @@ class Cia402Drive:
         if self.theta_m > 0:
             self.omega += (tau - self.d_m * self.omega) / self.theta_m * dt
         self.angle += self.omega * dt
-        self.od[(co.OD_TORQUE_ACTUAL, 0)][0] = round(self.torque_actual)
+        self._set(co.OD_TORQUE_ACTUAL, 0, round(self.torque_actual))
         counts = round(self.angle / (2 * math.pi) * self.increments_per_rev)
-        self.od[(co.OD_POSITION_ACTUAL, 0)][0] = (counts + (1 << 31)) % (1 << 32) - (1 << 31)
+        self._set(co.OD_POSITION_ACTUAL, 0, (counts + (1 << 31)) % (1 << 32) - (1 << 31))
+        self._sync_statusword()
 
     # ------------------------------------------------------------------ CiA 402 state machine
-    def _command(self, cw: int) -> None:
-        """Apply a controlword to the power state machine (CiA 402 transitions 2-16)."""
+    def _command(self, cw: int, internal: bool = False) -> None:
+        """Apply a controlword to the power state machine (CiA 402 transitions 2-16); `internal`: the drive's own."""
         rising_reset = cw & co.CW_FAULT_RESET and not self._last_cw & co.CW_FAULT_RESET
-        self._last_cw = cw
+        if not internal:
+            self._last_cw = cw
         s = self.state
         if s in (co.FAULT, co.FAULT_REACTION_ACTIVE):
             if rising_reset and s == co.FAULT and not self.fault_persistent:
                 self.fault_code = 0
                 self.state = co.SWITCH_ON_DISABLED  # transition 15
+                self._clear_error("fault")
                 self._sync_statusword()
-                self._emcy(co.EMCY_NO_ERROR)
             return
         if not cw & 0x02:  # disable voltage: transitions 7, 9, 10, 12
             self.state = co.SWITCH_ON_DISABLED
@@ -323,20 +383,18 @@ class Cia402Drive:
             if s == co.OPERATION_ENABLED:
                 self.state = co.QUICK_STOP_ACTIVE
                 self.quick_stops += 1
-                if self.get(co.OD_QUICK_STOP_OPTION) in (1, 2, 3, 4):
-                    self.state = co.SWITCH_ON_DISABLED  # quick stop, then disable (options 1-4)
+                if self.get(co.OD_QUICK_STOP_OPTION) in (1, 2):
+                    self.state = co.SWITCH_ON_DISABLED  # the stop is done at once (no torque in CST): 12
             elif s in (co.READY_TO_SWITCH_ON, co.SWITCHED_ON):
                 self.state = co.SWITCH_ON_DISABLED
-        elif cw & 0x0F == 0x06:  # shutdown: 2, 6, 8
+        elif cw & 0x07 == 0x06:  # shutdown: 2, 6, 8
             if s in (co.SWITCH_ON_DISABLED, co.SWITCHED_ON, co.OPERATION_ENABLED):
                 self.state = co.READY_TO_SWITCH_ON
         elif cw & 0x0F == 0x07:  # switch on / disable operation: 3, 5
             if s in (co.READY_TO_SWITCH_ON, co.OPERATION_ENABLED):
                 self.state = co.SWITCHED_ON
-        elif cw & 0x0F == 0x0F:  # enable operation: 4, 16 (from ready to switch on: 3 first)
-            if s == co.READY_TO_SWITCH_ON:
-                self.state = co.SWITCHED_ON
-            elif s in (co.SWITCHED_ON, co.QUICK_STOP_ACTIVE):
+        elif cw & 0x0F == 0x0F:  # enable operation: 4, 16; from ready to switch on 3 and 4 at once
+            if s in (co.READY_TO_SWITCH_ON, co.SWITCHED_ON, co.QUICK_STOP_ACTIVE):
                 self.state = co.OPERATION_ENABLED
         if s == co.OPERATION_ENABLED and self.state != co.OPERATION_ENABLED:
             self._output_off()
@@ -346,17 +404,17 @@ class Cia402Drive:
         """The current loop runs on its own clock, not on SYNC: leaving operation enabled drops the torque at once."""
         self.torque_actual = 0.0
         self.applied_target = 0
-        self.od[(co.OD_TORQUE_ACTUAL, 0)][0] = 0
+        self.limit_active = False
+        self._set(co.OD_TORQUE_ACTUAL, 0, 0)
 
     def _enter_fault(self, code: int, emcy: bool = True) -> None:
         self.fault_code = code
         self.state = co.FAULT
         self._output_off()
+        self.errors["fault"] = code
         self._sync_statusword()
         if emcy:
-            self._emcy(code)
-        else:
-            self.emcy_sent.append(code)
+            self._raise_error("fault", code)
 
     # ------------------------------------------------------------------ fault injection
     def inject_fault(self, code: int = co.EMCY_OVERCURRENT, persistent: bool = False) -> None:

@@ -60,9 +60,9 @@ def test_open_configures_the_drive_and_leaves_it_disabled(cfg, rig):
     assert [drive.get(co.OD_RPDO1_MAP, i) for i in (1, 2)] == [0x60400010, 0x60710010]
     assert [drive.get(co.OD_TPDO1_MAP, i) for i in (1, 2, 3)] == [0x60410010, 0x60770010, 0x60640020]
     assert drive.get(co.OD_RPDO1_COMM, 2) == drive.get(co.OD_TPDO1_COMM, 2) == 1  # synchronous
-    # heartbeat consumer: host node 127, 250 ms; abort connection = quick stop
+    # heartbeat consumer: host node 127, 250 ms; abort connection = fault (latched: see the backend's docstring)
     assert drive.get(co.OD_HB_CONSUMER, 1) == (127 << 16) | 250 == (c.host_node_id << 16) | round(c.consumer_time * 1e3)
-    assert drive.get(co.OD_ABORT_CONNECTION) == co.ABORT_ACTION_QUICK_STOP == 3
+    assert drive.get(co.OD_ABORT_CONNECTION) == co.ABORT_ACTION_FAULT == 1
     assert drive.get(co.OD_HB_PRODUCER) == 10
     assert drive.get(co.OD_CYCLE_PERIOD) == 1000  # [us] at 1 kHz
     # max torque: i_max k_M / rated torque = 10.5 A * 0.0136 / 0.0136 -> 10500 per mille
@@ -222,12 +222,13 @@ def test_silent_drive_is_link_lost(rig):
     assert not s.status & STATUS_DEVICE_FAULT
 
 
-def test_hung_loop_stops_the_heartbeat_and_the_drive_quick_stops(rig):
-    """The loop stops calling write(): no heartbeat, the drive's consumer quick-stops it; EMCY 0x8130."""
+def test_hung_loop_stops_the_heartbeat_and_the_drive_faults(rig):
+    """The loop stops calling write(): no heartbeat, the drive's consumer puts it in FAULT (0x6007 = 1); EMCY 0x8130."""
     drive, backend = rig
     tick_until(backend, _cmd(True, 2.0), lambda s: drive.applied_target == 2000)
     assert wait_for(lambda: drive.heartbeat_losses == 1)
-    assert drive.state == co.QUICK_STOP_ACTIVE and drive.quick_stops == 1
+    assert drive.state == co.FAULT and drive.fault_code == co.EMCY_HEARTBEAT
+    assert drive.applied_target == 0 and drive.torque_actual == 0
     assert drive.emcy_sent == [co.EMCY_HEARTBEAT]
     s = backend.read()
     assert s.status & STATUS_DEVICE_FAULT and s.code == 0x8130

@@ -1,4 +1,4 @@
-"""Daemon death: SIGKILL the process that runs the CANopen backend; the simulated drive's heartbeat consumer quick-stops it."""
+"""Daemon death: SIGKILL the process that runs the CANopen backend; the simulated drive's heartbeat consumer latches it in FAULT."""
 
 from __future__ import annotations
 
@@ -33,7 +33,7 @@ DAEMON = textwrap.dedent("""
 """)
 
 
-def test_killed_daemon_leaves_the_drive_quick_stopped():
+def test_killed_daemon_leaves_the_drive_in_fault():
     cfg = C.load()
     ch = free_channel()
     drive = make_drive(cfg, ch).start()
@@ -47,8 +47,7 @@ def test_killed_daemon_leaves_the_drive_quick_stopped():
         assert proc.wait(DEADLINE) == -signal.SIGKILL
         assert wait_for(lambda: drive.heartbeat_losses == 1), "the drive never noticed the host was gone"
         with drive.lock:
-            assert drive.state == co.QUICK_STOP_ACTIVE
-            assert drive.quick_stops == 1
+            assert drive.state == co.FAULT and drive.fault_code == co.EMCY_HEARTBEAT  # 0x6007 = 1: latched
             assert drive.applied_target == 0 and drive.torque_actual == 0  # no current, without any SYNC
             assert drive.emcy_sent == [co.EMCY_HEARTBEAT]
     finally:
