@@ -45,15 +45,20 @@ def _abort_code(call) -> int:
 
 
 # --------------------------------------------------------------------------- 1. NMT resets
+def _reset(rig, command: str) -> None:
+    """Send an NMT reset and wait for the boot-up that ends it (seen by the sniffer, so none can slip past)."""
+    t = time.time()
+    rig.node.nmt.state = command
+    assert wait_for(lambda: (b"\x00") in [d for _, d in rig.sniffer.of(co.COB_HEARTBEAT + rig.drive.node_id, t)])
+
+
 def test_reset_node_restores_every_object_and_switches_the_power_stage_off(rig):
     rig.configure_cst(co.ABORT_ACTION_FAULT)
     rig.node.sdo["Max torque"].raw = 2500
     _enabled_with_torque(rig)
     rig.node.rpdo[1].stop()  # a reset master stops commanding (the stream would be ignored in pre-op anyway)
     rig.net.sync.stop()
-    rig.node.nmt.state = "RESET"
-    rig.node.nmt.wait_for_bootup(DEADLINE)
-    assert wait_for(lambda: rig.drive.resets == 1)
+    _reset(rig, "RESET")
     assert rig.drive.torque_actual == 0 and rig.drive.applied_target == 0
     assert _state(rig.node) == co.SWITCH_ON_DISABLED
     sdo = rig.node.sdo
@@ -70,9 +75,7 @@ def test_reset_communication_restores_the_communication_area_and_performs_0x6007
     _enabled_with_torque(rig)
     rig.node.rpdo[1].stop()
     rig.net.sync.stop()
-    rig.node.nmt.state = "RESET COMMUNICATION"
-    rig.node.nmt.wait_for_bootup(DEADLINE)
-    assert wait_for(lambda: rig.drive.resets == 1)
+    _reset(rig, "RESET COMMUNICATION")
     # 0x6007 = 3 quick stop with 0x605A = 1: ends in switch on disabled, torque off without any SYNC
     assert rig.drive.torque_actual == 0 and rig.drive.applied_target == 0
     assert _state(rig.node) == co.SWITCH_ON_DISABLED
@@ -127,9 +130,13 @@ def _syncs(rig, count: int) -> None:
         assert wait_for(lambda: rig.drive.syncs > seen)
 
 
-def _tpdo_config(rig, trans_type: int, inhibit: int = 0, event_timer: int = 0) -> None:
+def _tpdo_config(rig, trans_type: int, inhibit: int | None = None, event_timer: int | None = None) -> None:
     tx = rig.node.tpdo[1]
-    tx.trans_type, tx.inhibit_time, tx.event_timer = trans_type, inhibit, event_timer
+    tx.trans_type = trans_type
+    if inhibit is not None:
+        tx.inhibit_time = inhibit
+    if event_timer is not None:
+        tx.event_timer = event_timer
     rig.node.nmt.state = "PRE-OPERATIONAL"
     assert wait_for(lambda: rig.drive.nmt == co.HB_PRE_OPERATIONAL)
     tx.save()

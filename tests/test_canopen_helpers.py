@@ -9,6 +9,7 @@ import uuid
 
 import can
 
+from hal import cia402 as co
 from hal.can_loopback import LoopbackBus
 from hal.canopen_backend import CanopenBackend
 from sim_backend.cia402_drive import Cia402Drive
@@ -180,9 +181,9 @@ class CanopenRig:
         node.sdo["Abort connection option code"].raw = abort_action
         node.sdo["Quick stop option code"].raw = quick_stop_option
         node.sdo["Max torque"].raw = 3000
-        node.tpdo.read()
-        node.rpdo.read()
         rx, tx = node.rpdo[1], node.tpdo[1]
+        rx.read()
+        tx.read()
         rx.clear()
         rx.add_variable("Controlword")
         rx.add_variable("Target torque")
@@ -194,7 +195,7 @@ class CanopenRig:
         tx.trans_type, tx.enabled = 1, True
         tx.save()
         node.setup_402_state_machine(read_pdos=False)
-        node.op_mode = "CYCLIC SYNCHRONOUS TORQUE"
+        node.sdo["Modes of operation"].raw = co.MODE_CST  # BaseNode402.op_mode is point 8's test
         node.sdo["Consumer heartbeat time"][1].raw = (HOST_ID << 16) | round(CONSUMER_TIME * 1e3)
 
     def run_cycle(self) -> None:
