@@ -81,6 +81,12 @@ EMCY_NO_ERROR = 0x0000  # "error reset or no error": the drive left its fault
 EMCY_HEARTBEAT = 0x8130  # life guard / heartbeat error
 EMCY_OVERCURRENT = 0x2310  # continuous over-current (an injectable drive fault)
 
+
+def error_register_bits(code: int) -> int:
+    """The error register 0x1001 bits an EMCY code sets (CiA 301 7.5.2.2): generic, plus current (0x2xxx),
+    voltage (0x3xxx), temperature (0x4xxx) or communication (0x8xxx)."""
+    return 0x01 | {0x2: 0x02, 0x3: 0x04, 0x4: 0x08, 0x8: 0x10}.get(code >> 12, 0)
+
 # --------------------------------------------------------------------------- CiA 402 controlword commands
 CW_DISABLE_VOLTAGE = 0x0000
 CW_QUICK_STOP = 0x0002
@@ -136,6 +142,28 @@ def statusword_of(state: int) -> int:
     if state in (READY_TO_SWITCH_ON, SWITCHED_ON, OPERATION_ENABLED, QUICK_STOP_ACTIVE):
         word |= SW_VOLTAGE_ENABLED
     return word
+
+
+def power_transition(state: int, cw: int, quick_stop_option: int) -> int:
+    """The state a drive in `state` (not a fault state) goes to on controlword `cw` (CiA 402 table 5, transitions 2-12, 16).
+
+    "Enable operation" from READY TO SWITCH ON runs transitions 3 and 4 at once. A quick stop
+    with 0x605A = 1..4 ends in SWITCH ON DISABLED (the stop itself takes no time in CST), with
+    5..8 it stays in QUICK STOP ACTIVE, from where "enable operation" returns (16).
+    """
+    if not cw & 0x02:  # disable voltage: 7, 9, 10, 12
+        return SWITCH_ON_DISABLED
+    if cw & 0x06 == 0x02:  # quick stop: 7, 10, 11
+        if state == OPERATION_ENABLED:
+            return SWITCH_ON_DISABLED if 1 <= quick_stop_option <= 4 else QUICK_STOP_ACTIVE
+        return SWITCH_ON_DISABLED if state in (READY_TO_SWITCH_ON, SWITCHED_ON) else state
+    if cw & 0x07 == 0x06:  # shutdown: 2, 6, 8
+        return READY_TO_SWITCH_ON if state in (SWITCH_ON_DISABLED, SWITCHED_ON, OPERATION_ENABLED) else state
+    if cw & 0x0F == 0x07:  # switch on / disable operation: 3, 5
+        return SWITCHED_ON if state in (READY_TO_SWITCH_ON, OPERATION_ENABLED) else state
+    if cw & 0x0F == 0x0F:  # enable operation: 3 + 4, 4, 16
+        return OPERATION_ENABLED if state in (READY_TO_SWITCH_ON, SWITCHED_ON, QUICK_STOP_ACTIVE) else state
+    return state
 
 
 def controlword_towards_enabled(state: int) -> int:

@@ -37,6 +37,23 @@ def test_controlword_steps_towards_enabled():
     assert co.controlword_towards_enabled(co.QUICK_STOP_ACTIVE) == 0x00
 
 
+def test_power_transitions_hand_values():
+    t = co.power_transition
+    assert t(co.READY_TO_SWITCH_ON, 0x0F, 6) == co.OPERATION_ENABLED  # 3 + 4 in one command
+    assert t(co.SWITCH_ON_DISABLED, 0x0F, 6) == co.SWITCH_ON_DISABLED  # no shortcut from here
+    assert t(co.OPERATION_ENABLED, 0x02, 6) == co.QUICK_STOP_ACTIVE
+    assert t(co.OPERATION_ENABLED, 0x02, 1) == co.SWITCH_ON_DISABLED
+    assert t(co.QUICK_STOP_ACTIVE, 0x0F, 6) == co.OPERATION_ENABLED  # 16
+    assert t(co.QUICK_STOP_ACTIVE, 0x06, 6) == co.QUICK_STOP_ACTIVE  # shutdown is no way out of quick stop
+    assert t(co.OPERATION_ENABLED, 0x07, 6) == co.SWITCHED_ON and t(co.SWITCHED_ON, 0x0E, 6) == co.READY_TO_SWITCH_ON
+
+
+def test_error_register_bits_follow_the_emcy_code_class():
+    assert co.error_register_bits(0x8130) == 0x11 and co.error_register_bits(0x2310) == 0x03
+    assert co.error_register_bits(0x3210) == 0x05 and co.error_register_bits(0x4310) == 0x09
+    assert co.error_register_bits(0x6100) == 0x01
+
+
 def test_sdo_and_mapping_encodings():
     assert [co.sdo_download_command(n) for n in (1, 2, 3, 4)] == [0x2F, 0x2B, 0x27, 0x23]
     assert [co.sdo_expedited_size(c) for c in (0x4F, 0x4B, 0x47, 0x43, 0x42)] == [1, 2, 3, 4, 4]
