@@ -15,6 +15,8 @@ the inhibit time, sub 3 in 100 us, after the last one) and at least every event-
 
 from __future__ import annotations
 
+from collections import deque
+
 from hal import cia402 as co
 from sim_backend.cia402_od import ABORT_NOT_MAPPABLE, ABORT_PDO_LENGTH, ABORT_UNSUPPORTED_ACCESS, PDO_COUNT, Entry
 
@@ -118,6 +120,7 @@ class TpdoTimer:
         self.syncs = 0
         self.last_data: bytes | None = None
         self.last_tx = -1e9
+        self.sent_at: deque[float] = deque(maxlen=64)  # the clock at each decision to send (what the rules act on)
 
     def _due_data(self, od: dict) -> bytes | None:
         if not valid(od, self.comm) or od[(self.mapping, 0)].value == 0:
@@ -160,4 +163,5 @@ class TpdoTimer:
     def _sent(self, data: bytes, now: float) -> bytes:
         self.last_data = data
         self.last_tx = now
+        self.sent_at.append(now)
         return data

@@ -169,13 +169,21 @@ def test_tpdo_transmission_types_follow_cia301(rig):
     before = len(rig.sniffer.of(cob))
     rig.node.sdo["Controlword"].raw = co.CW_SWITCH_ON
     assert wait_for(lambda: any(co.state_of(sw) == co.SWITCHED_ON for _, sw, _ in rig.tpdos()[before:]))
+    # type 254 with an inhibit time of 50 ms: four state changes in quick succession, TPDOs 50 ms apart, the last state sent
+    _tpdo_config(rig, 254, inhibit=500)  # [100 us]
+    t0 = time.time()
+    for cw in (co.CW_DISABLE_VOLTAGE, co.CW_SHUTDOWN, co.CW_SWITCH_ON, co.CW_DISABLE_VOLTAGE):
+        rig.node.sdo["Controlword"].raw = cw
+    assert wait_for(lambda: rig.tpdos(t0) and co.state_of(rig.tpdos(t0)[-1][1]) == co.SWITCH_ON_DISABLED)
+    timer = rig.drive.tpdo_timers[0]
+    sent = list(timer.sent_at)  # the drive's own clock: bus timestamps carry the sender's scheduling noise
+    assert len(sent) >= 2 and all(b - a >= 0.050 for a, b in zip(sent, sent[1:])), sent
     # type 255 with an event timer of 20 ms: a TPDO at least every 20 ms, no SYNC needed
-    _tpdo_config(rig, 255, event_timer=20)
+    _tpdo_config(rig, 255, inhibit=0, event_timer=20)
     t0 = rig.tpdos()[-1][0]
     assert wait_for(lambda: len(rig.tpdos(t0)) >= 6)
-    stamps = [t for t, _, _ in rig.tpdos(t0)]
-    gaps = [b - a for a, b in zip(stamps, stamps[1:])]
-    assert min(gaps) >= 0.020 - 0.002  # never sooner than the event timer (clock granularity aside)
+    sent = list(timer.sent_at)
+    assert len(sent) >= 6 and all(b - a >= 0.020 for a, b in zip(sent, sent[1:])), sent  # never sooner
 
 
 # --------------------------------------------------------------------------- 5. PDO mapping rules
