@@ -76,7 +76,7 @@ def check_write(od: dict, key: tuple[int, int], value: int) -> int:
         bits = 0
         for s in range(1, value + 1):
             entry = od[(index, s)].value
-            abort = check_entry(od, entry, pdo_dir)
+            abort = check_entry(od, entry, pdo_dir) if entry else ABORT_NOT_MAPPABLE  # no gaps in the count
             if abort:
                 return abort
             bits += entry & 0xFF

@@ -204,6 +204,8 @@ def test_pdo_mapping_is_checked_as_cia301_says(rig):
     assert _abort_code(lambda: setattr(rpdo_map[1], "raw", co.map_entry(co.OD_STATUSWORD, 0, 16))) == 0x06040041
     assert _abort_code(lambda: setattr(rpdo_map[1], "raw", co.map_entry(co.OD_CONTROLWORD, 0, 32))) == 0x06040041
     assert _abort_code(lambda: setattr(rpdo_map[1], "raw", co.map_entry(0x2FFF, 0, 16))) == co.SDO_ABORT_NO_OBJECT
+    assert _abort_code(lambda: setattr(rpdo_map[0], "raw", 3)) == 0x06040041  # entry 3 is empty
+    rpdo_map[0].raw = 2  # controlword + target torque, as they were
     # a TPDO of 12 bytes cannot be made: canopen's own PdoMap.save() gets 0x06040042 when it sets the count
     tx = rig.node.tpdo[1]
     tx.clear()
