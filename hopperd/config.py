@@ -81,7 +81,7 @@ class Canopen(Params):
     rated_torque: num("[N m] drive's rated torque 0x6076 (target torque is per mille of it)", gt=0)
     host_node_id: num("[-] node id the host's heartbeat is sent under (the drive's 0x1016 watches it)",
                       ge=1, le=127, kind=int)
-    consumer_time: num("[s] drive quick-stops (0x6007 = 3) when the host heartbeat is older than this (0x1016)",
+    consumer_time: num("[s] drive faults, latched (0x6007 = 1), when the host heartbeat is older than this (0x1016)",
                        ge=0.001, le=65.535)
     link_timeout: num("[s] no TPDO from the drive for this long = link lost", gt=0, le=1)
     sdo_timeout: num("[s] wait for each SDO answer while configuring the drive at open", gt=0, le=10)

@@ -192,7 +192,7 @@ hal:
     heartbeat_period: 0.01  # [s] host heartbeat period (also the drive's producer time 0x1017)
     rated_torque: 0.0136  # [N m] drive's rated torque 0x6076 (target torque is per mille of it)
     host_node_id: 127  # [-] node id the host's heartbeat is sent under (the drive's 0x1016 watches it)
-    consumer_time: 0.02  # [s] drive quick-stops (0x6007 = 3) when the host heartbeat is older than this (0x1016)
+    consumer_time: 0.02  # [s] drive faults, latched (0x6007 = 1), when the host heartbeat is older than this (0x1016)
     link_timeout: 0.01  # [s] no TPDO from the drive for this long = link lost
     sdo_timeout: 0.1  # [s] wait for each SDO answer while configuring the drive at open
     increments_per_rev: 4096  # [inc] encoder increments per motor turn (0x6064 scale)
