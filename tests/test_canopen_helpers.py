@@ -166,6 +166,9 @@ class CanopenRig:
         self.node = canopen.BaseNode402(c.node_id, epos4_object_dictionary())
         self.net.add_node(self.node)
         self.node.sdo.RESPONSE_TIMEOUT = 0.5  # a loaded machine; no answer at all is asserted separately
+        # BaseNode402 waits 0.2 s for each TPDO and 0.8 s for a state; the shared CI machine stalls threads longer
+        self.node.TIMEOUT_CHECK_TPDO = self.node.TIMEOUT_SWITCH_STATE_SINGLE = 2.0
+        self.node.TIMEOUT_SWITCH_STATE_FINAL = self.node.TIMEOUT_RESET_FAULT = DEADLINE
         self.host = canopen.LocalNode(HOST_ID, canopen.ObjectDictionary())
         self.net.add_node(self.host)
         self.host.nmt.state = "OPERATIONAL"
