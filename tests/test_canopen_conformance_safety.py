@@ -180,6 +180,8 @@ def test_heartbeat_loss_with_the_rpdo_stream_running_latches_torque_off_as_the_r
         node.rpdo[1]["Target torque"].raw = 500
         assert wait_for(lambda: rig.tpdos() and rig.tpdos()[-1][2] == 500)
         rig.host.nmt.stop_heartbeat()
+        t_stop = time.time()
+        assert wait_for(lambda: rig.sniffer.of(co.COB_SYNC, t_stop))  # the sniffer has every frame sent before t_stop
         t_last_hb = rig.sniffer.of(co.COB_HEARTBEAT + HOST_ID)[-1][0]
         assert wait_for(lambda: any(tq == 0 for _, _, tq in rig.tpdos(t_last_hb)))
         t_zero = next(t for t, _, tq in rig.tpdos(t_last_hb) if tq == 0)
@@ -193,8 +195,9 @@ def test_heartbeat_loss_with_the_rpdo_stream_running_latches_torque_off_as_the_r
         want = round(10 * CONSUMER_TIME / SYNC_PERIOD)
         assert wait_for(lambda: len(rig.sniffer.of(rpdo, t_zero)) >= want)
         assert all(d[:2] == b"\x0f\x00" for _, d in rig.sniffer.of(rpdo, t_zero))
+        assert wait_for(lambda: len(rig.tpdos(t_zero)) >= want // 2)  # the drive answers the SYNCs all along
         after = rig.tpdos(t_zero)
-        assert len(after) >= want // 2 and all(tq == 0 and co.state_of(sw) == co.FAULT for _, sw, tq in after)
+        assert all(tq == 0 and co.state_of(sw) == co.FAULT for _, sw, tq in after)
         # the heartbeat comes back: still latched, until a fault reset
         t_back = time.time()
         rig.host.nmt.start_heartbeat(round(HB_PERIOD * 1e3))
