@@ -8,18 +8,14 @@ with the CiA 301 mapping rules and transmission types (sim_backend.cia402_pdo), 
 producer 0x1017 and consumer 0x1016, EMCY on 0x1014 with the error register 0x1001 and the
 history 0x1003, and EMCY 0x0000 whenever an error clears.
 
-CiA 402: the power state machine driven by 0x6040 (commands decoded as CiA 402 table 5;
-"enable operation" from READY TO SWITCH ON runs transitions 3 and 4), reported in 0x6041 with
-the CST bits 12 (drive follows the target) and 11 (target clamped by 0x6072). Quick stop
-follows 0x605A: 1, 2 end in SWITCH ON DISABLED, 5, 6 stay in QUICK STOP ACTIVE, from where
-"enable operation" returns (transition 16) - the EPOS4 firmware specification's 0x605A lists
-only these four, so 0 and 3, 4, 7, 8 are refused (0x06090030). The abort connection option
-0x6007 (0 none, 1 fault, 2 disable voltage, 3 quick stop) acts on heartbeat loss (EMCY 0x8130),
-on entering NMT STOPPED and on Reset Communication (CiA 402 0x6007; fault code 0x8100 there).
-
-Note what 0x6007 = 3 with 0x605A = 5/6 means, legal by the letter: a host whose heartbeat stops
-while its RPDO stream goes on re-enables the drive within one SYNC. Masters that must survive
-that configure 0x6007 = 1 (hal.canopen_backend does, and checks it).
+CiA 402: the power state machine (hal.cia402.power_transition) driven by 0x6040, reported in
+0x6041 with the CST bits 12 (drive follows the target) and 11 (target clamped by 0x6072).
+0x605A takes only 1, 2, 5, 6, as the EPOS4 firmware specification lists for it (object 0x605A
+"Quick stop option code"; CiA 402 also has 0, 3, 4, 7, 8: refused, 0x06090030). The abort
+connection option 0x6007 acts on heartbeat loss (EMCY 0x8130), on entering NMT STOPPED and on
+Reset Communication (fault code 0x8100 there). Legal by the letter, and the reason
+hal.canopen_backend sets 0x6007 = 1: with 0x6007 = 3 and 0x605A = 5/6 a host whose heartbeat
+stops while its RPDO stream goes on re-enables the drive within one SYNC (transition 16).
 
 The motor behind it is a first-order current loop (time constant `tau_i`) driving the rotor
 inertia with viscous damping: J dw/dt = tau - d_m w; 0x6064 counts `increments_per_rev` per
@@ -45,16 +41,8 @@ from sim_backend.cia402_od import (ABORT_STORE, PDO_COUNT, SIGNATURE_LOAD, SIGNA
 
 EMCY_COMMUNICATION = 0x8100  # CiA 301: communication, generic (NMT stopped / reset communication)
 EMCY_PDO_LENGTH = 0x8210  # CiA 301: PDO not processed due to length error
-# error register 0x1001 bits (CiA 301 7.5.2.2): generic, current, voltage, temperature, communication
-REG_GENERIC, REG_CURRENT, REG_VOLTAGE, REG_TEMPERATURE, REG_COMMUNICATION = 0x01, 0x02, 0x04, 0x08, 0x10
 SW_INTERNAL_LIMIT = 0x0800  # CST: target torque clamped by 0x6072
 SW_FOLLOWS_TARGET = 0x1000  # CST: drive follows the command value
-
-
-def error_register_bits(code: int) -> int:
-    """The 0x1001 bits an EMCY error code sets (CiA 301 table 21 classes): always generic, plus its class."""
-    bits = {0x2: REG_CURRENT, 0x3: REG_VOLTAGE, 0x4: REG_TEMPERATURE, 0x8: REG_COMMUNICATION}.get(code >> 12, 0)
-    return REG_GENERIC | bits
 
 
 class Cia402Drive:
@@ -124,7 +112,7 @@ class Cia402Drive:
         self._set(co.OD_ERROR_CODE, 0, self.fault_code)
         register = 0
         for code in self.errors.values():
-            register |= error_register_bits(code)
+            register |= co.error_register_bits(code)
         self._set(co.OD_ERROR_REGISTER, 0, register)
 
     # ------------------------------------------------------------------ running
@@ -377,25 +365,9 @@ class Cia402Drive:
                 self._clear_error("fault")
                 self._sync_statusword()
             return
-        if not cw & 0x02:  # disable voltage: transitions 7, 9, 10, 12
-            self.state = co.SWITCH_ON_DISABLED
-        elif cw & 0x06 == 0x02:  # quick stop: 7, 10, 11
-            if s == co.OPERATION_ENABLED:
-                self.state = co.QUICK_STOP_ACTIVE
-                self.quick_stops += 1
-                if self.get(co.OD_QUICK_STOP_OPTION) in (1, 2):
-                    self.state = co.SWITCH_ON_DISABLED  # the stop is done at once (no torque in CST): 12
-            elif s in (co.READY_TO_SWITCH_ON, co.SWITCHED_ON):
-                self.state = co.SWITCH_ON_DISABLED
-        elif cw & 0x07 == 0x06:  # shutdown: 2, 6, 8
-            if s in (co.SWITCH_ON_DISABLED, co.SWITCHED_ON, co.OPERATION_ENABLED):
-                self.state = co.READY_TO_SWITCH_ON
-        elif cw & 0x0F == 0x07:  # switch on / disable operation: 3, 5
-            if s in (co.READY_TO_SWITCH_ON, co.OPERATION_ENABLED):
-                self.state = co.SWITCHED_ON
-        elif cw & 0x0F == 0x0F:  # enable operation: 4, 16; from ready to switch on 3 and 4 at once
-            if s in (co.READY_TO_SWITCH_ON, co.SWITCHED_ON, co.QUICK_STOP_ACTIVE):
-                self.state = co.OPERATION_ENABLED
+        self.state = co.power_transition(s, cw, self.get(co.OD_QUICK_STOP_OPTION))
+        if s == co.OPERATION_ENABLED and cw & 0x06 == 0x02:
+            self.quick_stops += 1  # transition 11
         if s == co.OPERATION_ENABLED and self.state != co.OPERATION_ENABLED:
             self._output_off()
         self._sync_statusword()
