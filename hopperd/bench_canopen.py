@@ -51,7 +51,7 @@ def end_to_end(cfg, ticks: int) -> dict:
         channel = f"239.255.67.1:{s.getsockname()[1]}"
     c = cfg.hal.canopen
     drive = subprocess.Popen(
-        [sys.executable, "-m", "sim_backend.cia402_drive", "--channel", channel, "--node-id", str(c.node_id),
+        [sys.executable, "-m", "sim_backend.cia402_process", "--channel", channel, "--node-id", str(c.node_id),
          "--rated-torque", repr(c.rated_torque), "--theta-m", repr(cfg.drivetrain.theta_m),
          "--d-m", repr(cfg.drivetrain.d_m), "--tau-i", repr(cfg.sim.escon.tau_i),
          "--increments-per-rev", str(c.increments_per_rev)],

@@ -20,24 +20,21 @@ stops while its RPDO stream goes on re-enables the drive within one SYNC (transi
 The motor behind it is a first-order current loop (time constant `tau_i`) driving the rotor
 inertia with viscous damping: J dw/dt = tau - d_m w; 0x6064 counts `increments_per_rev` per
 turn. Fault injection: `inject_fault(code)` and `inject_bus_error()` (a socketcan-style
-bus-off error frame). Run in a thread (`start()`/`stop()`) or as a process (`main`).
+bus-off error frame). Run in a thread (`start()`/`stop()`) or as a process (sim_backend.cia402_process).
 """
 
 from __future__ import annotations
 
-import argparse
 import math
-import sys
 import threading
 import time
 
 import can
 
 from hal import cia402 as co
-from hal.can_loopback import CAN_ERR_BUSOFF, LoopbackBus
+from hal.can_loopback import CAN_ERR_BUSOFF
 from sim_backend import cia402_pdo as pdo
-from sim_backend.cia402_od import (ABORT_STORE, PDO_COUNT, SIGNATURE_LOAD, SIGNATURE_SAVE, Entry, SdoServer,
-                                   build_od)
+from sim_backend.cia402_od import ABORT_STORE, PDO_COUNT, Entry, SdoServer, build_od
 
 EMCY_COMMUNICATION = 0x8100  # CiA 301: communication, generic (NMT stopped / reset communication)
 EMCY_PDO_LENGTH = 0x8210  # CiA 301: PDO not processed due to length error
@@ -403,32 +400,3 @@ class Cia402Drive:
         """Put a socketcan-style bus-off error frame on the bus (what the master's controller would report)."""
         self.bus.send(can.Message(arbitration_id=CAN_ERR_BUSOFF, is_error_frame=True, is_extended_id=False,
                                   dlc=8, data=bytes(8)))
-
-
-# --------------------------------------------------------------------------- as a process
-def main(argv: list[str] | None = None) -> int:
-    p = argparse.ArgumentParser(description="simulated CiA 402 drive on the loopback CAN bus")
-    p.add_argument("--channel", required=True, help="loopback bus GROUP:PORT")
-    p.add_argument("--node-id", type=int, required=True)
-    p.add_argument("--rated-torque", type=float, required=True, help="[N m]")
-    p.add_argument("--theta-m", type=float, required=True, help="[kg m^2]")
-    p.add_argument("--d-m", type=float, required=True, help="[N m s/rad]")
-    p.add_argument("--tau-i", type=float, required=True, help="[s]")
-    p.add_argument("--increments-per-rev", type=int, required=True)
-    a = p.parse_args(argv)
-    bus = LoopbackBus(a.channel)
-    drive = Cia402Drive(bus, node_id=a.node_id, rated_torque=a.rated_torque, theta_m=a.theta_m, d_m=a.d_m,
-                        tau_i=a.tau_i, increments_per_rev=a.increments_per_rev)
-    drive._send(co.COB_HEARTBEAT + drive.node_id, bytes([co.HB_BOOTUP]))
-    print("ready", flush=True)
-    try:
-        while True:
-            drive.poll(0.01)
-    except KeyboardInterrupt:
-        return 0
-    finally:
-        bus.shutdown()
-
-
-if __name__ == "__main__":
-    sys.exit(main())
