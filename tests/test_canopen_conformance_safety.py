@@ -166,11 +166,16 @@ def test_heartbeat_loss_with_the_rpdo_stream_running_latches_torque_off_as_the_r
     while 0x000F keeps arriving, and come back only after an explicit fault reset.
     """
     cfg = C.replace(C.load(), {"hal.canopen.consumer_time": CONSUMER_TIME, "hal.canopen.heartbeat_period": HB_PERIOD})
-    rig = CanopenRig(cfg)
+
+    def rig_master_configures(channel: str) -> None:
+        backend = CanopenBackend.from_config(cfg, bus=can.Bus(interface="virtual", channel=channel))
+        try:
+            backend.open()  # the rig's own configuration, then that master goes quiet
+        finally:
+            backend._bus.shutdown()
+
+    rig = CanopenRig(cfg, before_master=rig_master_configures)
     try:
-        backend = CanopenBackend.from_config(cfg, bus=can.Bus(interface="virtual", channel=rig.channel))
-        backend.open()  # the rig's own configuration, then that master goes quiet
-        backend._bus.shutdown()
         node = rig.node
         node.rpdo[1].read()
         node.tpdo[1].read()

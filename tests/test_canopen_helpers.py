@@ -150,7 +150,8 @@ class CanopenRig:
     All on one python-can `virtual` channel of its own; `close()` stops every thread it started.
     """
 
-    def __init__(self, cfg, drive_cls=None) -> None:
+    def __init__(self, cfg, drive_cls=None, before_master=None) -> None:
+        """`before_master(channel)` runs once the drive is up and before the master joins (it hears none of that)."""
         import canopen
 
         self.channel = f"canopen-conformance-{uuid.uuid4().hex}"
@@ -159,6 +160,14 @@ class CanopenRig:
         self.drive = drive_cls(can.Bus(interface="virtual", channel=self.channel), node_id=c.node_id,
                                rated_torque=c.rated_torque, theta_m=cfg.drivetrain.theta_m, d_m=cfg.drivetrain.d_m,
                                tau_i=cfg.sim.escon.tau_i, increments_per_rev=c.increments_per_rev)
+        self.drive.start()
+        try:
+            if before_master is not None:
+                before_master(self.channel)
+        except BaseException:
+            self.drive.stop()
+            self.drive.bus.shutdown()
+            raise
         self.sniffer = Sniffer()
         self._sniff_bus = can.Bus(interface="virtual", channel=self.channel)
         self._notifier = can.Notifier(self._sniff_bus, [self.sniffer], 0.01)
@@ -172,7 +181,6 @@ class CanopenRig:
         self.host = canopen.LocalNode(HOST_ID, canopen.ObjectDictionary())
         self.net.add_node(self.host)
         self.host.nmt.state = "OPERATIONAL"
-        self.drive.start()
 
     def configure_cst(self, abort_action: int, quick_stop_option: int = 6) -> None:
         """Pre-operational; heartbeat both ways, 0x6007, 0x605A; RPDO1 = controlword + target torque, TPDO1 =
