@@ -161,7 +161,9 @@ class SerialBackend(Backend):
         self.close()
         self._reset_session()
         try:
-            self._ser = serial.serial_for_url(self.port, baudrate=self.cfg.baudrate, timeout=0, write_timeout=0)
+            # exclusive: one host per bridge (flock on the tty); a second daemon or a terminal program is refused
+            self._ser = serial.serial_for_url(self.port, baudrate=self.cfg.baudrate, timeout=0, write_timeout=0,
+                                              exclusive=True)
         except (serial.SerialException, OSError, ValueError) as exc:
             raise SerialLinkError(f"cannot open DAQ bridge port {self.port}: {exc}") from None
         try:
