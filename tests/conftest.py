@@ -42,3 +42,20 @@ def pytest_collection_modifyitems(config, items):
         tier = _MODULE_TIER.get(item.module.__name__.rsplit(".", 1)[-1], "unit")
         if tier not in have and not (tier == "unit" and have):
             item.add_marker(getattr(pytest.mark, tier))
+
+
+@pytest.fixture
+def rig(cfg):
+    """CANopen tests: a running simulated drive and an opened backend on a private loopback channel, with the
+    test module's `cfg`."""
+    from tests.canopen_rig import free_channel, make_backend, make_drive
+
+    ch = free_channel()
+    drive = make_drive(cfg, ch).start()
+    backend = make_backend(cfg, ch)
+    backend.open()
+    yield drive, backend
+    backend.close()
+    backend._bus.shutdown()
+    drive.stop()
+    drive.bus.shutdown()

@@ -7,9 +7,9 @@ import pytest
 
 from hal import cia402 as co
 from hal.canopen_backend import CanopenBackend, CanopenError
-from hal.types import STATUS_BUS_ERROR, STATUS_DEVICE_FAULT, STATUS_LINK_LOST, Command
+from hal.types import STATUS_BUS_ERROR, STATUS_DEVICE_FAULT, STATUS_LINK_LOST
 from hopperd import config as C
-from tests.test_canopen_helpers import free_channel, make_backend, make_drive, tick_until, wait_for
+from tests.canopen_rig import command, free_channel, make_backend, make_drive, tick_until, wait_for
 
 
 @pytest.fixture(scope="module")
@@ -17,27 +17,6 @@ def cfg():
     # a generous heartbeat consumer time, so a loaded CI machine does not trip it in tests about other things;
     # the consumer tests wait for it with a bounded timeout either way
     return C.replace(C.load(), {"hal.canopen.consumer_time": 0.25})
-
-
-@pytest.fixture
-def rig(cfg):
-    """A running simulated drive and an opened backend on a private loopback channel."""
-    ch = free_channel()
-    drive = make_drive(cfg, ch).start()
-    backend = make_backend(cfg, ch)
-    backend.open()
-    yield drive, backend
-    backend.close()
-    backend._bus.shutdown()
-    drive.stop()
-    drive.bus.shutdown()
-
-
-def _cmd(enable: bool, i_set: float = 0.0) -> Command:
-    c = Command()
-    c.enable = enable
-    c.i_set = i_set
-    return c
 
 
 def _amps(cfg, sample) -> float:
@@ -71,28 +50,28 @@ def test_open_configures_the_drive_and_leaves_it_disabled(cfg, rig):
     assert s.seq >= 1 and not s.status & STATUS_DEVICE_FAULT
     # nothing enables the drive but an enable command
     for _ in range(20):
-        backend.write(_cmd(False, 3.0))
+        backend.write(command(False, 3.0))
         backend.read()
     assert drive.state == co.SWITCH_ON_DISABLED and drive.applied_target == 0
 
 
 def test_enable_reaches_operation_enabled_and_commands_current_in_cst(cfg, rig):
     drive, backend = rig
-    s = tick_until(backend, _cmd(True, 2.0), lambda s: backend.state == co.OPERATION_ENABLED)
+    s = tick_until(backend, command(True, 2.0), lambda s: backend.state == co.OPERATION_ENABLED)
     assert drive.state == co.OPERATION_ENABLED
     # 2 A * 0.0136 N m/A = 0.0272 N m = 2000 per mille of 0.0136 N m
-    s = tick_until(backend, _cmd(True, 2.0), lambda s: drive.applied_target == 2000 and abs(_amps(cfg, s) - 2.0) < 1e-9)
+    s = tick_until(backend, command(True, 2.0), lambda s: drive.applied_target == 2000 and abs(_amps(cfg, s) - 2.0) < 1e-9)
     assert backend.target_torque == 2000
     assert s.status == 0 and s.ready and s.code == 0
     assert backend.capabilities.has_encoder and not backend.capabilities.has_leg_sensors
     # the rotor turns under positive torque: the TPDO's position increases
     p0 = s.enc_m
-    s = tick_until(backend, _cmd(True, 2.0), lambda s: s.enc_m > p0 + 100)
+    s = tick_until(backend, command(True, 2.0), lambda s: s.enc_m > p0 + 100)
     # negative current, and the clamp at i_max (10.5 A -> 10500 per mille)
-    tick_until(backend, _cmd(True, -1.5), lambda s: drive.applied_target == -1500 and abs(_amps(cfg, s) + 1.5) < 1e-9)
-    tick_until(backend, _cmd(True, 40.0), lambda s: drive.applied_target == 10500)
+    tick_until(backend, command(True, -1.5), lambda s: drive.applied_target == -1500 and abs(_amps(cfg, s) + 1.5) < 1e-9)
+    tick_until(backend, command(True, 40.0), lambda s: drive.applied_target == 10500)
     assert backend.target_torque == 10500
-    tick_until(backend, _cmd(True, -40.0), lambda s: drive.applied_target == -10500)
+    tick_until(backend, command(True, -40.0), lambda s: drive.applied_target == -10500)
 
 
 def test_torque_scaling_uses_k_m_and_rated_torque(cfg):
@@ -104,8 +83,8 @@ def test_torque_scaling_uses_k_m_and_rated_torque(cfg):
     try:
         backend.open()
         assert drive.get(co.OD_MAX_TORQUE) == 5250  # 10.5 A -> 5250 per mille
-        tick_until(backend, _cmd(True, 1.5), lambda s: drive.applied_target == 750)
-        s = tick_until(backend, _cmd(True, 1.5), lambda s: abs(_amps(cfg2, s) - 1.5) < 1e-9)
+        tick_until(backend, command(True, 1.5), lambda s: drive.applied_target == 750)
+        s = tick_until(backend, command(True, 1.5), lambda s: abs(_amps(cfg2, s) - 1.5) < 1e-9)
         assert s.status == 0
     finally:
         backend.close()
@@ -116,8 +95,8 @@ def test_torque_scaling_uses_k_m_and_rated_torque(cfg):
 
 def test_disable_quick_stops_then_disables_voltage(rig):
     drive, backend = rig
-    tick_until(backend, _cmd(True, 3.0), lambda s: drive.applied_target == 3000)
-    tick_until(backend, _cmd(False, 3.0), lambda s: backend.state == co.SWITCH_ON_DISABLED)
+    tick_until(backend, command(True, 3.0), lambda s: drive.applied_target == 3000)
+    tick_until(backend, command(False, 3.0), lambda s: backend.state == co.SWITCH_ON_DISABLED)
     assert drive.quick_stops == 1  # operation enabled -> quick stop active -> switch on disabled
     assert drive.applied_target == 0 and drive.torque_actual == 0
     assert backend.read().status == 0  # a requested stop is no fault
@@ -125,19 +104,19 @@ def test_disable_quick_stops_then_disables_voltage(rig):
 
 def test_emcy_fault_reports_the_code_and_needs_an_enable_edge_to_reset(rig):
     drive, backend = rig
-    tick_until(backend, _cmd(True, 1.0), lambda s: drive.applied_target == 1000)
+    tick_until(backend, command(True, 1.0), lambda s: drive.applied_target == 1000)
     drive.inject_fault(co.EMCY_OVERCURRENT)
-    s = tick_until(backend, _cmd(True, 1.0), lambda s: s.status & STATUS_DEVICE_FAULT)
+    s = tick_until(backend, command(True, 1.0), lambda s: s.status & STATUS_DEVICE_FAULT)
     assert s.code == 0x2310 and not s.ready
     assert drive.applied_target == 0
     # enable held: no automatic fault reset, the fault stays reported
     for _ in range(30):
-        s = backend.write(_cmd(True, 1.0)) or backend.read()
+        s = backend.write(command(True, 1.0)) or backend.read()
     assert drive.state == co.FAULT and s.status & STATUS_DEVICE_FAULT and s.code == 0x2310
     assert backend.controlword == co.CW_DISABLE_VOLTAGE  # a latched fault commands the drive off
     # disable, then enable again: one fault reset, back to operation enabled
-    tick_until(backend, _cmd(False), lambda s: True)
-    s = tick_until(backend, _cmd(True, 1.0), lambda s: backend.state == co.OPERATION_ENABLED and s.status == 0)
+    tick_until(backend, command(False), lambda s: True)
+    s = tick_until(backend, command(True, 1.0), lambda s: backend.state == co.OPERATION_ENABLED and s.status == 0)
     assert s.code == 0
     assert drive.emcy_sent == [co.EMCY_OVERCURRENT, co.EMCY_NO_ERROR]
 
@@ -145,9 +124,9 @@ def test_emcy_fault_reports_the_code_and_needs_an_enable_edge_to_reset(rig):
 def test_persistent_fault_is_reset_once_and_stays_a_fault(rig):
     drive, backend = rig
     drive.inject_fault(0x3210, persistent=True)  # DC link over-voltage, still present
-    tick_until(backend, _cmd(False), lambda s: s.status & STATUS_DEVICE_FAULT and s.code == 0x3210)
+    tick_until(backend, command(False), lambda s: s.status & STATUS_DEVICE_FAULT and s.code == 0x3210)
     for _ in range(50):
-        backend.write(_cmd(True, 1.0))
+        backend.write(command(True, 1.0))
         s = backend.read()
     assert drive.state == co.FAULT and s.status & STATUS_DEVICE_FAULT
     assert backend.controlword == co.CW_FAULT_RESET  # one rising edge, then held: no reset storm
@@ -155,16 +134,16 @@ def test_persistent_fault_is_reset_once_and_stays_a_fault(rig):
 
 def test_bus_off_error_frame_is_a_bus_error(rig):
     drive, backend = rig
-    tick_until(backend, _cmd(True, 1.0), lambda s: backend.state == co.OPERATION_ENABLED)
+    tick_until(backend, command(True, 1.0), lambda s: backend.state == co.OPERATION_ENABLED)
     drive.inject_bus_error()
-    s = tick_until(backend, _cmd(True, 1.0), lambda s: s.status & STATUS_BUS_ERROR)
+    s = tick_until(backend, command(True, 1.0), lambda s: s.status & STATUS_BUS_ERROR)
     assert backend.bus_errors >= 1
     # latched while enable is held, cleared by a new enable edge
     for _ in range(5):
-        backend.write(_cmd(True, 1.0))
+        backend.write(command(True, 1.0))
         assert backend.read().status & STATUS_BUS_ERROR
-    backend.write(_cmd(False))
-    tick_until(backend, _cmd(True), lambda s: not s.status & STATUS_BUS_ERROR)
+    backend.write(command(False))
+    tick_until(backend, command(True), lambda s: not s.status & STATUS_BUS_ERROR)
 
 
 class _FailingBus(can.BusABC):
@@ -200,9 +179,9 @@ def test_failed_sends_and_receives_are_bus_errors_never_exceptions(cfg):
     backend = CanopenBackend.from_config(cfg, bus=bus)
     try:
         backend.open()
-        tick_until(backend, _cmd(True, 1.0), lambda s: backend.state == co.OPERATION_ENABLED)
+        tick_until(backend, command(True, 1.0), lambda s: backend.state == co.OPERATION_ENABLED)
         bus.fail = True
-        backend.write(_cmd(True, 1.0))  # must not raise
+        backend.write(command(True, 1.0))  # must not raise
         s = backend.read()  # must not raise
         assert s.status & STATUS_BUS_ERROR
         assert backend.bus_errors >= 2
@@ -216,16 +195,16 @@ def test_failed_sends_and_receives_are_bus_errors_never_exceptions(cfg):
 
 def test_silent_drive_is_link_lost(rig):
     drive, backend = rig
-    tick_until(backend, _cmd(False), lambda s: s.status == 0)
+    tick_until(backend, command(False), lambda s: s.status == 0)
     drive.stop()
-    s = tick_until(backend, _cmd(False), lambda s: s.status & STATUS_LINK_LOST)
+    s = tick_until(backend, command(False), lambda s: s.status & STATUS_LINK_LOST)
     assert not s.status & STATUS_DEVICE_FAULT
 
 
 def test_hung_loop_stops_the_heartbeat_and_the_drive_faults(rig):
     """The loop stops calling write(): no heartbeat, the drive's consumer puts it in FAULT (0x6007 = 1); EMCY 0x8130."""
     drive, backend = rig
-    tick_until(backend, _cmd(True, 2.0), lambda s: drive.applied_target == 2000)
+    tick_until(backend, command(True, 2.0), lambda s: drive.applied_target == 2000)
     assert wait_for(lambda: drive.heartbeat_losses == 1)
     assert drive.state == co.FAULT and drive.fault_code == co.EMCY_HEARTBEAT
     assert drive.applied_target == 0 and drive.torque_actual == 0
@@ -234,21 +213,21 @@ def test_hung_loop_stops_the_heartbeat_and_the_drive_faults(rig):
     assert s.status & STATUS_DEVICE_FAULT and s.code == 0x8130
     # the loop resumes with enable still set: the drive is not re-enabled behind the operator's back
     for _ in range(30):
-        backend.write(_cmd(True, 2.0))
+        backend.write(command(True, 2.0))
         s = backend.read()
     assert drive.state != co.OPERATION_ENABLED and s.status & STATUS_DEVICE_FAULT
 
 
 def test_close_disables_and_stops_the_heartbeat_watch(rig):
     drive, backend = rig
-    tick_until(backend, _cmd(True, 2.0), lambda s: backend.state == co.OPERATION_ENABLED)
+    tick_until(backend, command(True, 2.0), lambda s: backend.state == co.OPERATION_ENABLED)
     backend.close()
     backend.close()  # twice is fine
     assert drive.state == co.SWITCH_ON_DISABLED
     assert drive.get(co.OD_HB_CONSUMER, 1) == 0
     assert wait_for(lambda: drive.nmt == co.HB_PRE_OPERATIONAL)  # NMT is unconfirmed: wait for it to land
     assert backend.read().status & STATUS_LINK_LOST
-    backend.write(_cmd(True, 1.0))  # a closed backend ignores commands
+    backend.write(command(True, 1.0))  # a closed backend ignores commands
     assert drive.heartbeat_losses == 0 and drive.state == co.SWITCH_ON_DISABLED
 
 

@@ -15,7 +15,7 @@ import pytest
 
 from hal import cia402 as co
 from hopperd import config as C
-from tests.test_canopen_helpers import DEADLINE, CanopenRig, wait_for
+from tests.canopen_rig import DEADLINE, CanopenRig, wait_for
 
 
 @pytest.fixture

@@ -16,7 +16,7 @@ from hal import cia402 as co
 from hal.canopen_backend import CanopenBackend
 from hopperd import config as C
 from sim_backend.cia402_od import SIGNATURE_LOAD, SIGNATURE_SAVE
-from tests.test_canopen_helpers import (CONSUMER_TIME, HB_PERIOD, HOST_ID, SYNC_PERIOD, CanopenRig, wait_for)
+from tests.canopen_rig import (CONSUMER_TIME, HB_PERIOD, HOST_ID, SYNC_PERIOD, CanopenRig, wait_for)
 
 
 @pytest.fixture

@@ -10,7 +10,7 @@ import textwrap
 
 from hal import cia402 as co
 from hopperd import config as C
-from tests.test_canopen_helpers import DEADLINE, free_channel, make_drive, wait_for
+from tests.canopen_rig import DEADLINE, free_channel, make_drive, wait_for
 
 # the "daemon": opens the backend, enables the drive at 2 A and ticks at about 1 kHz until killed
 DAEMON = textwrap.dedent("""

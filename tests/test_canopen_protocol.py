@@ -11,7 +11,7 @@ from hypothesis import strategies as st
 from hal import cia402 as co
 from hal.can_loopback import LoopbackBus, parse_channel
 from hopperd import config as C
-from tests.test_canopen_helpers import free_channel, make_drive
+from tests.canopen_rig import free_channel, make_drive
 
 
 @pytest.mark.parametrize("state", range(8))

@@ -12,6 +12,7 @@ import can
 from hal import cia402 as co
 from hal.can_loopback import LoopbackBus
 from hal.canopen_backend import CanopenBackend
+from hal.types import Command
 from sim_backend.cia402_drive import Cia402Drive
 
 GROUP = "239.255.67.1"
@@ -232,3 +233,10 @@ class CanopenRig:
         self.drive.bus.shutdown()
         self._notifier.stop()
         self._sniff_bus.shutdown()
+
+
+def command(enable: bool, i_set: float = 0.0) -> Command:
+    c = Command()
+    c.enable, c.i_set = enable, i_set
+    return c
+
