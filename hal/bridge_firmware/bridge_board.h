@@ -1,0 +1,44 @@
+/* The board interface the firmware core runs on: ADC, set value (DAC or PWM), GPIO, I2C, microsecond timer, serial. */
+#ifndef BRIDGE_BOARD_H
+#define BRIDGE_BOARD_H
+
+#include <stddef.h>
+#include <stdint.h>
+
+/* Each board (teensy41/teensy41.ino, host/host_board.c) implements these functions. None of
+ * them may block for long: the core calls them from its 1 kHz loop. */
+
+/* analog channels, returned as calibrated microvolts at the signal's own terminals (the board
+ * knows its dividers, level shifters and ADC reference; the host needs no ADC geometry) */
+enum {
+    BRIDGE_ADC_POT = 0,   /* foot potentiometer wiper */
+    BRIDGE_ADC_LC_DT,     /* drive-train load-cell amplifier output */
+    BRIDGE_ADC_LC_GRF,    /* ground-reaction load-cell amplifier output */
+    BRIDGE_ADC_IMON,      /* ESCON analog monitor output (actual current) */
+    BRIDGE_ADC_POT_C2,    /* series-elastic layout: second carriage potentiometer */
+    BRIDGE_ADC_COUNT
+};
+
+uint32_t board_micros(void);                 /* free-running microsecond clock, wraps at 2^32 */
+int32_t board_adc_read_uv(int channel);      /* one conversion of `channel`, in uV */
+
+/* set value to the ESCON: which modes the board has wired (BRIDGE_SETPOINT_*) */
+int board_setpoint_supported(int mode);
+void board_setpoint_analog_uv(int32_t uv);   /* analog set value at the ESCON's analog input, in uV */
+void board_setpoint_pwm(uint32_t duty_ppm, uint32_t hz); /* PWM set value, duty in 1e-6 of the period */
+void board_setpoint_off(void);               /* no set value at all: DAC at 0 V, PWM pin low */
+
+void board_enable_write(int on);             /* ESCON enable input: 1 = enabled */
+int board_ready_read(void);                  /* ESCON Ready output: 1 = ready */
+int32_t board_encoder_read(void);            /* motor encoder counts (boards with BRIDGE_CH_ENCODER) */
+uint16_t board_channels(void);               /* BRIDGE_CH_* bits: optional inputs this board has */
+
+/* I2C master, 7-bit addresses; return 0 on success, non-zero on NACK / bus error */
+int board_i2c_write(uint8_t addr, const uint8_t *data, size_t n);
+int board_i2c_read_reg(uint8_t addr, uint8_t reg, uint8_t *data, size_t n);
+
+/* serial link to the host; both return at once with what they could move */
+size_t board_serial_read(uint8_t *buf, size_t max);
+size_t board_serial_write(const uint8_t *buf, size_t n);
+
+#endif

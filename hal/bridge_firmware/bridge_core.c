@@ -1,0 +1,229 @@
+/* The DAQ bridge firmware core: HELLO session, COMMAND handling, command watchdog, 1 kHz sampler, on a board (bridge_board.h). */
+#include "bridge_core.h"
+
+#include "bridge_board.h"
+#include "bridge_mpu6050.h"
+
+/* Outputs follow the state. Disabling drops enable before the set value; enabling sets the
+ * value first, so the drive never sees enable with a stale set value. */
+static void drive_outputs(bridge_t *b)
+{
+    if (!b->configured) {
+        board_enable_write(0);
+        board_setpoint_off();
+        b->i_driven_ma = 0;
+        b->setpoint = 0;
+        return;
+    }
+    b->i_driven_ma = b->enabled ? b->i_cmd_ma : 0;
+    b->setpoint = bridge_map_setpoint(&b->map, b->i_driven_ma);
+    if (!b->enabled)
+        board_enable_write(0);
+    if (b->mode == BRIDGE_SETPOINT_PWM)
+        board_setpoint_pwm((uint32_t)b->setpoint, b->pwm_hz);
+    else
+        board_setpoint_analog_uv(b->setpoint);
+    if (b->enabled)
+        board_enable_write(1);
+}
+
+static void send(bridge_t *b, const uint8_t *payload, size_t n)
+{
+    uint8_t wire[BRIDGE_WIRE_MAX(BRIDGE_LEN_SAMPLE)];
+    size_t k = bridge_frame(payload, n, wire);
+    if (board_serial_write(wire, k) != k)
+        b->tx_short++; /* the host sees one cut frame (or none): it counts it */
+}
+
+static int32_t get_i32(const uint8_t *p)
+{
+    return (int32_t)bridge_get_u32(p);
+}
+
+static void on_hello(bridge_t *b, const uint8_t *p)
+{
+    uint16_t version = bridge_get_u16(p + 1);
+    uint16_t rate = bridge_get_u16(p + 3);
+    uint8_t mode = p[5];
+    int32_t i_max_ma = get_i32(p + 6); /* u32 on the wire; above INT32_MAX reads negative: refused */
+    int32_t v_minus = get_i32(p + 10), v_plus = get_i32(p + 14);
+    uint16_t d_minus = bridge_get_u16(p + 18), d_plus = bridge_get_u16(p + 20);
+    uint16_t pwm_hz = bridge_get_u16(p + 22);
+    uint32_t wd_us = bridge_get_u32(p + 24);
+    bridge_map_t m;
+    uint8_t result = BRIDGE_ACK_OK;
+
+    b->hellos++;
+    b->enabled = 0; /* a new session starts disabled, whatever it asks */
+    b->wd_latched = 0;
+    b->have_cmd = 0;
+    b->i_cmd_ma = 0;
+    m.i_max_ma = i_max_ma;
+    if (mode == BRIDGE_SETPOINT_PWM) {
+        m.s_minus = (int32_t)d_minus * (1000000 / BRIDGE_DUTY_SCALE);
+        m.s_plus = (int32_t)d_plus * (1000000 / BRIDGE_DUTY_SCALE);
+    } else {
+        m.s_minus = v_minus * 1000;
+        m.s_plus = v_plus * 1000;
+    }
+    if (version != BRIDGE_PROTOCOL_VERSION) {
+        result = BRIDGE_ACK_BAD_VERSION;
+    } else if (rate == 0 || rate > BRIDGE_RATE_MAX_HZ || wd_us == 0 || wd_us > BRIDGE_WATCHDOG_MAX_US
+               || i_max_ma <= 0 || i_max_ma > 1000000 || mode > BRIDGE_SETPOINT_PWM || !board_setpoint_supported(mode)) {
+        result = BRIDGE_ACK_BAD_CONFIG;
+    } else if (mode == BRIDGE_SETPOINT_ANALOG
+               && (v_minus < -BRIDGE_ANALOG_MAX_MV || v_minus > BRIDGE_ANALOG_MAX_MV
+                   || v_plus < -BRIDGE_ANALOG_MAX_MV || v_plus > BRIDGE_ANALOG_MAX_MV)) {
+        result = BRIDGE_ACK_BAD_CONFIG;
+    } else if (mode == BRIDGE_SETPOINT_PWM
+               && (d_minus > BRIDGE_DUTY_SCALE || d_plus > BRIDGE_DUTY_SCALE
+                   || pwm_hz < BRIDGE_PWM_MIN_HZ || pwm_hz > BRIDGE_PWM_MAX_HZ)) {
+        result = BRIDGE_ACK_BAD_CONFIG;
+    } else if (!bridge_map_valid(&m)) {
+        result = BRIDGE_ACK_BAD_CONFIG;
+    }
+    b->configured = result == BRIDGE_ACK_OK;
+    if (b->configured) {
+        b->mode = mode;
+        b->map = m;
+        b->rate_hz = rate;
+        b->period_us = 1000000u / rate;
+        b->wd_us = wd_us;
+        b->pwm_hz = pwm_hz;
+        b->seq = 0;
+        b->next_us = b->now_us; /* the first sample goes out with the answer */
+    }
+    drive_outputs(b);
+
+    uint8_t ack[BRIDGE_LEN_HELLO_ACK];
+    ack[0] = BRIDGE_T_HELLO_ACK;
+    bridge_put_u16(ack + 1, BRIDGE_PROTOCOL_VERSION);
+    ack[3] = result;
+    bridge_put_u16(ack + 4, b->configured ? b->rate_hz : rate);
+    bridge_put_u16(ack + 6, board_channels());
+    bridge_put_u32(ack + 8, BRIDGE_FIRMWARE_VERSION);
+    send(b, ack, sizeof ack);
+}
+
+static void on_command(bridge_t *b, const uint8_t *p)
+{
+    uint32_t seq = bridge_get_u32(p + 1);
+    int32_t i_ma = get_i32(p + 5);
+    uint8_t en = p[9];
+    uint32_t wd_us = bridge_get_u32(p + 10);
+    if (!b->configured || en > 1 || wd_us > BRIDGE_WATCHDOG_MAX_US) {
+        b->rx_bad_values++; /* refused: it does not feed the watchdog */
+        return;
+    }
+    b->rx_frames++;
+    if (b->have_cmd && seq == b->last_cmd_seq)
+        return; /* a repeated command does not feed the watchdog */
+    b->have_cmd = 1;
+    b->last_cmd_seq = seq;
+    b->last_cmd_us = b->now_us;
+    if (wd_us)
+        b->wd_us = wd_us;
+    if (!en)
+        b->wd_latched = 0; /* re-armed */
+    b->enabled = en && !b->wd_latched;
+    b->i_cmd_ma = bridge_clamp_ma(&b->map, i_ma);
+    drive_outputs(b);
+}
+
+static void on_frame(void *ctx, const uint8_t *buf, size_t n)
+{
+    bridge_t *b = (bridge_t *)ctx;
+    (void)n; /* the decoder checked the exact length of the type */
+    if (buf[0] == BRIDGE_T_HELLO)
+        on_hello(b, buf);
+    else if (buf[0] == BRIDGE_T_COMMAND)
+        on_command(b, buf);
+    else
+        b->rx_bad_values++; /* a bridge-to-host frame sent to the bridge */
+}
+
+static void sample(bridge_t *b)
+{
+    uint8_t p[BRIDGE_LEN_SAMPLE];
+    uint16_t ch = board_channels();
+    uint8_t flags = BRIDGE_FLAG_CONFIGURED;
+
+    b->ready = board_ready_read() ? 1 : 0;
+    if (b->ready)
+        flags |= BRIDGE_FLAG_READY;
+    if (b->enabled)
+        flags |= BRIDGE_FLAG_ENABLED;
+    if (b->wd_latched)
+        flags |= BRIDGE_FLAG_WATCHDOG;
+    p[0] = BRIDGE_T_SAMPLE;
+    bridge_put_u32(p + 1, b->seq);
+    bridge_put_u32(p + 5, b->now_us);
+    for (int c = 0; c < BRIDGE_ADC_COUNT; c++) {
+        int32_t uv = (c == BRIDGE_ADC_POT_C2 && !(ch & BRIDGE_CH_POT_C2)) ? 0 : board_adc_read_uv(c);
+        bridge_put_u32(p + 9 + 4 * c, (uint32_t)uv);
+    }
+    if (!b->imu_ok && (int32_t)(b->now_us - b->imu_retry_us) >= 0) {
+        b->imu_ok = mpu6050_init() == 0;
+        b->imu_retry_us = b->now_us + BRIDGE_IMU_RETRY_US;
+    }
+    if (b->imu_ok && mpu6050_read(b->imu)) {
+        b->imu_errors++; /* keep the last reading; look for the chip again */
+        b->imu_ok = 0;
+    }
+    for (int k = 0; k < 6; k++)
+        bridge_put_u16(p + 29 + 2 * k, (uint16_t)b->imu[k]);
+    bridge_put_u32(p + 41, (uint32_t)((ch & BRIDGE_CH_ENCODER) ? board_encoder_read() : 0));
+    p[45] = flags;
+    bridge_put_u32(p + 46, b->have_cmd ? b->last_cmd_seq : 0);
+    bridge_put_u32(p + 50, (uint32_t)b->i_driven_ma);
+    bridge_put_u16(p + 54, (uint16_t)(bridge_decoder_corrupt(&b->dec) + b->rx_bad_values));
+    send(b, p, sizeof p);
+    b->seq++;
+    b->samples++;
+}
+
+void bridge_init(bridge_t *b, uint32_t now_us)
+{
+    uint8_t *raw = (uint8_t *)b;
+    for (size_t i = 0; i < sizeof *b; i++)
+        raw[i] = 0;
+    b->now_us = now_us;
+    bridge_decoder_init(&b->dec, on_frame, b);
+    drive_outputs(b); /* unconfigured: enable low, no set value */
+    b->imu_ok = mpu6050_init() == 0;
+    b->imu_retry_us = now_us + BRIDGE_IMU_RETRY_US;
+}
+
+void bridge_service(bridge_t *b, uint32_t now_us)
+{
+    uint8_t chunk[BRIDGE_RX_CHUNK];
+    b->now_us = now_us;
+    for (int k = 0; k < 64; k++) { /* bounded: at most 4 KiB per call */
+        size_t n = board_serial_read(chunk, sizeof chunk);
+        if (!n)
+            break;
+        bridge_decoder_feed(&b->dec, chunk, n);
+    }
+    /* command watchdog (architecture: safety layer 4) */
+    if (b->enabled && (uint32_t)(now_us - b->last_cmd_us) > b->wd_us) {
+        b->wd_trip_since_us = now_us - b->last_cmd_us;
+        b->wd_trip_at_us = now_us;
+        b->enabled = 0;
+        b->wd_latched = 1;
+        b->wd_trips++;
+        drive_outputs(b);
+    }
+}
+
+void bridge_poll(bridge_t *b, uint32_t now_us)
+{
+    bridge_service(b, now_us);
+    if (!b->configured || (int32_t)(now_us - b->next_us) < 0)
+        return;
+    if ((uint32_t)(now_us - b->next_us) > BRIDGE_RESYNC_PERIODS * b->period_us) {
+        b->next_us = now_us; /* held up: device time jumps, no burst and no sequence gap */
+        b->resyncs++;
+    }
+    sample(b);
+    b->next_us += b->period_us;
+}

@@ -1,0 +1,68 @@
+/* The DAQ bridge firmware core: HELLO session, COMMAND handling, command watchdog, 1 kHz sampler, on a board (bridge_board.h). */
+#ifndef BRIDGE_CORE_H
+#define BRIDGE_CORE_H
+
+#include <stdint.h>
+
+#include "bridge_codec.h"
+#include "bridge_setpoint.h"
+
+#define BRIDGE_FIRMWARE_VERSION 0x00010000u /* major.minor.patch as 0x00MMmmpp, in HELLO_ACK */
+#define BRIDGE_RATE_MAX_HZ 5000             /* HELLO rate_hz above this is refused */
+#define BRIDGE_WATCHDOG_MAX_US 1000000u     /* watchdog timeouts above 1 s are refused */
+#define BRIDGE_ANALOG_MAX_MV 10000          /* ESCON analog set-value input: -10 ... +10 V */
+#define BRIDGE_PWM_MIN_HZ 10                /* ESCON PWM set-value input: 10 Hz ... 5 kHz */
+#define BRIDGE_PWM_MAX_HZ 5000
+#define BRIDGE_RESYNC_PERIODS 50u           /* sampler held up longer than this: skip ahead, no catch-up burst */
+#define BRIDGE_IMU_RETRY_US 100000u         /* a missing IMU is looked for again this often */
+#define BRIDGE_RX_CHUNK 64
+
+/* All the firmware's state: one static instance, no allocation. Fields are read by tests. */
+typedef struct {
+    /* session (from HELLO) */
+    uint8_t configured;
+    uint8_t mode;            /* BRIDGE_SETPOINT_ANALOG / _PWM */
+    uint16_t rate_hz;
+    uint32_t period_us;
+    uint32_t wd_us;          /* command watchdog timeout */
+    uint32_t pwm_hz;
+    bridge_map_t map;        /* uV or duty ppm at -+i_max */
+    /* drive */
+    uint8_t enabled;         /* the enable line */
+    uint8_t wd_latched;      /* the watchdog disabled the drive; cleared by a COMMAND with enable = 0 */
+    uint8_t have_cmd;        /* a COMMAND was applied in this session */
+    uint8_t ready;           /* ESCON Ready at the last sample */
+    uint32_t last_cmd_seq;
+    uint32_t last_cmd_us;
+    int32_t i_cmd_ma;        /* commanded, clamped */
+    int32_t i_driven_ma;     /* what the set value asks for: i_cmd_ma while enabled, else 0 */
+    int32_t setpoint;        /* driven set value: uV (analog) or duty ppm (PWM); 0 unconfigured */
+    /* sampler */
+    uint32_t seq;            /* next sample number */
+    uint32_t next_us;        /* when the next sample is due */
+    int16_t imu[6];
+    uint8_t imu_ok;
+    uint32_t imu_retry_us;
+    /* counters */
+    uint32_t hellos;
+    uint32_t rx_frames;      /* COMMAND frames taken */
+    uint32_t rx_bad_values;  /* good frames refused: COMMAND before HELLO, bad field values, wrong type */
+    uint32_t samples;        /* SAMPLE frames sent */
+    uint32_t tx_short;       /* frames the serial port did not take whole */
+    uint32_t wd_trips;
+    uint32_t wd_trip_since_us; /* time since the last COMMAND when the watchdog last tripped */
+    uint32_t wd_trip_at_us;
+    uint32_t resyncs;
+    uint32_t imu_errors;
+    uint32_t now_us;         /* time of the current service call */
+    bridge_decoder_t dec;
+} bridge_t;
+
+/* Power-on: drive disabled, no set value, IMU configured; waits for a HELLO. */
+void bridge_init(bridge_t *b, uint32_t now_us);
+/* Take what the serial port holds (HELLO, COMMAND) and run the watchdog. Call as often as possible. */
+void bridge_service(bridge_t *b, uint32_t now_us);
+/* bridge_service, then one SAMPLE if it is due. The board's main loop calls this. */
+void bridge_poll(bridge_t *b, uint32_t now_us);
+
+#endif
