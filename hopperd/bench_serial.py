@@ -1,10 +1,10 @@
-"""`hopperd bench serial`: cost of the serial backend's read()+write() per 1 ms tick against the emulated bridge.
+"""`hopperd bench serial`: cost of the serial backend's read()+write() per 1 ms tick against the bridge firmware (host build).
 
-Runs the DAQ-bridge emulator thread at the loop rate on a pty and a 1 kHz loop (absolute
-deadlines) calling read() then write(); reports the per-tick backend time (median, p99,
-max), the codec's cost per frame, link counters and the device watchdog trips, then one
-JSON line. Both run in this process (the emulator's thread shares the GIL with the loop),
-so the figures are an upper bound of what the RT process would see.
+Runs the bridge firmware on its simulated board in a thread at the loop rate on a pty and a
+1 kHz loop (absolute deadlines) calling read() then write(); reports the per-tick backend
+time (median, p99, max), the codec's cost per frame, link counters and the firmware's
+watchdog trips, then one JSON line. Both run in this process (the board's thread shares the
+GIL with the loop), so the figures are an upper bound of what the RT process would see.
 """
 
 from __future__ import annotations
@@ -22,7 +22,7 @@ from hal import serial_protocol as P
 from hal.serial_backend import SerialBackend
 from hal.types import Command
 from hopperd import config as cfgmod
-from sim_backend.daq_bridge import DaqBridgeEmulator
+from sim_backend.daq_bridge import FirmwareBridge
 
 
 def _pct(xs, q):
@@ -54,7 +54,7 @@ def main(argv: list[str]) -> int:
     a = ap.parse_args(argv)
     cfg = cfgmod.load(a.config)
     t_dec, t_enc = _codec(20000)
-    emu = DaqBridgeEmulator.from_config(cfg).start()
+    emu = FirmwareBridge.from_config(cfg).start()
     be = SerialBackend.from_config(cfg, port=emu.port)
     be.open()
     cmd = Command()
@@ -109,16 +109,16 @@ def main(argv: list[str]) -> int:
         "missing": c["missing"],
         "ticks_with_status": bad_status,
         "watchdog_trips": len(emu.trips),
-        "emulator_resyncs": emu.resyncs,
+        "bridge_resyncs": emu.resyncs,
         "alloc_blocks_retained": blocks,
     }
-    print(f"serial backend vs emulated DAQ bridge, {ticks} ticks at {cfg.loop.rate_hz:g} Hz")
+    print(f"serial backend vs the bridge firmware (host build), {ticks} ticks at {cfg.loop.rate_hz:g} Hz")
     print(f"  read()+write() per tick: median {fig['tick_median_us']} us, p99 {fig['tick_p99_us']} us, max {fig['tick_max_us']} us")
     print(f"  codec: decode {fig['decode_frame_us']} us per sample frame, encode {fig['encode_frame_us']} us per command frame")
     print(f"  loop wake-up lateness p99 {fig['wake_late_p99_us']} us, max {fig['wake_late_max_us']} us"
-          " (no RT priority here; the emulator thread shares the GIL)")
+          " (no RT priority here; the board thread shares the GIL)")
     print(f"  link: {c['frames']} frames, {c['crc_errors']} CRC errors, {c['corrupt']} corrupt, {c['missing']} missing;"
-          f" {bad_status} ticks with a status bit; {len(emu.trips)} watchdog trips; {emu.resyncs} emulator resyncs")
+          f" {bad_status} ticks with a status bit; {len(emu.trips)} watchdog trips; {emu.resyncs} board resyncs")
     print(f"  heap blocks retained over the run: {blocks}")
     print(json.dumps(fig))
     return 0

@@ -1,10 +1,11 @@
-"""The simulated test bed behind an emulated DAQ bridge, in its own process: plant + bridge firmware on a pty.
+"""The simulated test bed behind the DAQ bridge, in its own process: plant + the real bridge firmware (host build) on a pty.
 
 The daemon's serial backend opens the pty exactly as it opens the real bridge's /dev/ttyACM0,
-so the whole serial path (framing, CRC, handshake, watchdog) runs as at the rig. The handle
-(`BridgeDevice`, owned by the supervisor or a test) talks to the process over a pipe:
-fault injection into the plant (as SimDevice.inject) or onto the wire (bitflip, truncate,
-concat, garbage, silence, loss, unplug), and the true plant state for tests.
+and the firmware's C core (hal/bridge_firmware) answers it: framing, CRC, handshake, set-value
+scaling and the command watchdog run as at the rig (`sim_backend.daq_bridge.FirmwareBridge`).
+The handle (`BridgeDevice`, owned by the supervisor or a test) talks to the process over a
+pipe: fault injection into the plant (as SimDevice.inject) or onto the wire (bitflip,
+truncate, concat, garbage, silence, hold, loss, unplug), and the true plant state for tests.
 """
 
 from __future__ import annotations
@@ -13,7 +14,7 @@ import multiprocessing as mp
 import os
 import threading
 
-WIRE_FAULTS = ("bitflip", "truncate", "concat", "garbage", "silence", "hold")
+from sim_backend.wire_faults import KINDS as WIRE_FAULTS
 
 
 def _device_main(cfg, conn, status_path: str, linger: float) -> None:  # pragma: no cover - runs in the child
@@ -23,19 +24,23 @@ def _device_main(cfg, conn, status_path: str, linger: float) -> None:  # pragma:
     import time
 
     from sim_backend.backend import SimBackend
-    from sim_backend.daq_bridge import DaqBridgeEmulator, LockstepBackendModel
+    from sim_backend.daq_bridge import FirmwareBridge, LockstepBackendModel
     from sim_backend.device import drop_realtime
 
-    plant = SimBackend(cfg)
-    plant.open()
-    emu = DaqBridgeEmulator.from_config(cfg, model=LockstepBackendModel(plant))
+    try:
+        plant = SimBackend(cfg)
+        plant.open()
+        emu = FirmwareBridge.from_config(cfg, model=LockstepBackendModel(plant))  # builds the firmware at first use
+    except Exception as exc:  # noqa: BLE001 - the handle raises it on its side (no compiler, build failed)
+        conn.send(("error", f"{type(exc).__name__}: {exc}"))
+        return
     port = emu.open()
     emu.start()
     conn.send(("port", port))
 
     def truth() -> dict:
         t = plant.truth()
-        t["drive_enabled"] = float(emu.enabled)
+        t["drive_enabled"] = float(emu.enabled)  # the board's enable output
         t["watchdog_tripped"] = float(bool(emu.trips))
         t["bridge_frames_sent"] = float(emu.frames_sent)
         t["bridge_resyncs"] = float(emu.resyncs)  # the sampling thread was held up > 50 ms (device time jumped)
@@ -112,14 +117,19 @@ class BridgeDevice:
         self._proc.start()
         if not self._conn.poll(timeout):
             self.stop()
-            raise RuntimeError("emulated DAQ bridge did not start")
-        kind, self.port = self._conn.recv()
+            raise RuntimeError("simulated DAQ bridge did not start")
+        kind, payload = self._conn.recv()
+        if kind != "port":
+            self._proc.join(5.0)
+            self._proc = None
+            raise RuntimeError(f"simulated DAQ bridge did not start: {payload}")
+        self.port = payload
 
     def _ask(self, kind: str, name: str = "", value=None, timeout: float = 2.0):
         with self._lock:
             self._conn.send((kind, name, value))
             if not self._conn.poll(timeout):
-                raise RuntimeError(f"emulated DAQ bridge did not answer {kind}")
+                raise RuntimeError(f"simulated DAQ bridge did not answer {kind}")
             status, payload = self._conn.recv()
         if status != "ok":
             raise ValueError(payload)

@@ -1,46 +1,34 @@
-"""DAQ-bridge emulator: the bridge firmware's behaviour over a pty, with a pluggable device model and fault injection.
+"""The DAQ bridge on a pty: the real bridge firmware (host build of hal/bridge_firmware) on a simulated board fed by a device model.
 
-It speaks `hal.serial_protocol` on the master side of a pseudo-terminal (`os.openpty`); the
-host opens `emulator.port` (the slave) with pyserial exactly as it opens /dev/ttyACM0. Like
-the real bridge it answers HELLO, streams one SAMPLE per period, applies COMMANDs through the
-set-value path (bridge: mA -> volts or duty with the HELLO's map; ESCON: 12-bit analog input
-and its ESCON Studio map back to amperes) and runs the device-side watchdog: no new command
-for the watchdog timeout while enabled -> enable low, set value 0, WATCHDOG flag, until a
-command with enable = 0 re-arms it.
+The firmware's C core speaks `hal.serial_protocol` itself: HELLO, sampling, COMMANDs, the
+set-value map, enable and the command watchdog all happen in C, exactly as on the Teensy.
+This module is only the rest of the rig around it:
+
+* the board's wiring: the device model's sensor voltages into the ADC inputs (uV), the
+  MPU-6050 counts into the simulated chip the firmware reads over I2C, Ready and the
+  encoder; the firmware's DAC/PWM and enable outputs into the ESCON model;
+* the ESCON's set-value input (`EsconInput`): 12-bit analog input (or PWM duty at 0.1 %)
+  and its ESCON Studio map back to amperes, which may differ from the host's (misconfigured);
+* the USB cable: a pty; the host opens `bridge.port` with pyserial exactly as /dev/ttyACM0;
+  faults on that wire, outside the firmware (`sim_backend.wire_faults`), and `unplug()` (the
+  master side closed; the board keeps running, so its watchdog can be seen cutting the current).
 
 Device model (pluggable): any object with ``step(i_set, enable, dt) -> sample`` where
-`i_set` [A] is the set value the ESCON sees, `enable` its enable input, and the result has
-the raw `hal.types.Sample` fields (u_pot, u_lc_dt, u_lc_grf, u_imon, ready, acc_*, gyr_*,
-u_pot_c2, enc_m). `FirstOrderDrive` is a trivial stand-in (current lag, constant sensors).
-Hooking up the plant simulator is one line, with any lock-step `hal.Backend` (the
-simulator's `SimBackend` in lock-step clock mode)::
+`i_set` [A] is the current the ESCON makes of its set value, `enable` its enable input, and
+the result has the raw `hal.types.Sample` fields. `FirstOrderDrive` is a trivial stand-in;
+`LockstepBackendModel` adapts the plant simulator (`SimBackend`).
 
-    emu = DaqBridgeEmulator.from_config(cfg, model=LockstepBackendModel(SimBackend(...))).start()
-    backend = SerialBackend.from_config(cfg, port=emu.port)   # the daemon's hal.backend = "serial"
-
-The plant then advances one control tick per bridge period on the emulator's wall clock,
-and the daemon talks to it through the pty exactly as to the real bridge.
-
-Timing: `start()` runs it in a thread at `rate_hz` on wall-clock time (absolute deadlines,
-catch-up after a short stall, resync after a long one without skipping sequence numbers);
-without `start()`, a test calls `tick()` to advance exactly one period on device time.
-
-Fault injection (`inject(kind, count)`, applied to the next sample frames; `expected` holds
-what the host must count): "bitflip" (one 0->1 bit in the stuffed bytes), "truncate" (frame
-cut short), "concat" (two frames with the delimiters between them lost: one bad frame, two
-samples missing), "garbage" (a random burst between frames), "silence" (frames not sent),
-"hold" (frames withheld, then sent in one burst: no error), `set_loss(fraction)` (every
-frame dropped at exactly that rate), and `unplug()` (the master side closed, as a pulled
-USB cable; the device keeps running, so its watchdog can be watched dropping the current).
+Timing: `start()` runs it in a thread at `rate_hz` (absolute deadlines, catch-up after a
+short stall, resync after a long one); the board's microsecond clock is that schedule (device
+time). Without `start()`, a test calls `tick()` to advance exactly one period on device time.
 """
 
 from __future__ import annotations
 
 import array
-import collections
 import fcntl
+import math
 import os
-import random
 import termios
 import threading
 import time
@@ -48,20 +36,23 @@ import tty
 
 from hal import escon
 from hal import serial_protocol as P
+from hal.bridge_firmware.host import HostFirmware
 from hal.types import Command, Sample
+from sim_backend.wire_faults import WireFaults
 
-_U32 = 0xFFFFFFFF
 _I32_MAX = 0x7FFFFFFF
 _I16_MAX = 0x7FFF
+_SAMPLE_ENC = P.FRAME_LEN[P.T_SAMPLE] + 1  # COBS bytes of a sample frame between its delimiters
+_SETPOINT_OFF = -1
 
 
 def _i32(x: float) -> int:
-    v = int(round(x))
+    v = int(round(x)) if x == x else 0
     return _I32_MAX if v > _I32_MAX else (-_I32_MAX - 1 if v < -_I32_MAX - 1 else v)
 
 
-def _i16(x: int) -> int:
-    v = int(x)
+def _i16(x) -> int:
+    v = int(x) if x == x else 0
     return _I16_MAX if v > _I16_MAX else (-_I16_MAX - 1 if v < -_I16_MAX - 1 else v)
 
 
@@ -69,10 +60,9 @@ def _i16(x: int) -> int:
 class FirstOrderDrive:
     """Stand-in device: ESCON current as a first-order lag on the set value, sensors constant, IMU at rest.
 
-    `i_act` follows `i_set` (0 when disabled) with time constant `tau_i` (PHYSICS 2.5),
-    exact discretisation i += (i_set - i)(1 - exp(-dt/tau)); the monitor reports it through
-    the ESCON's analog output scaling. `fault` = True models a drive fault (Ready low, no
-    current), `sag_fraction` a sagging supply (actual = fraction x set value).
+    `i_act` follows `i_set` (0 when disabled) with time constant `tau_i` (PHYSICS 2.5); the
+    monitor reports it through the ESCON's analog output scaling. `fault` = True models a
+    drive fault (Ready low, no current), `sag_fraction` a sagging supply.
     """
 
     def __init__(self, tau_i: float, a_per_v: float, u_offset: float, u_min: float, u_max: float,
@@ -97,7 +87,7 @@ class FirstOrderDrive:
     def step(self, i_set: float, enable: bool, dt: float) -> Sample:
         if dt != self._decay_dt:
             self._decay_dt = dt
-            self._alpha = 1.0 - pow(2.718281828459045, -dt / self.tau_i)
+            self._alpha = 1.0 - math.exp(-dt / self.tau_i)
         target = i_set * self.sag_fraction if (enable and not self.fault) else 0.0
         self.i_act += (target - self.i_act) * self._alpha
         o = self.out
@@ -107,11 +97,7 @@ class FirstOrderDrive:
 
 
 class LockstepBackendModel:
-    """Adapts any lock-step `hal.Backend` (the plant simulator) to the device-model interface.
-
-    Each `step` writes one command (which advances the plant one control tick of its own
-    rate, so `dt` must equal it) and returns the plant's newest raw sample.
-    """
+    """Adapts a lock-step `hal.Backend` (the plant simulator) to the device-model interface: one `step` = one write."""
 
     def __init__(self, backend):
         self.backend = backend
@@ -126,83 +112,123 @@ class LockstepBackendModel:
         return self.backend.read()
 
 
-# --------------------------------------------------------------------------- the emulator
-class DaqBridgeEmulator:
-    """The DAQ bridge on a pty; see the module docstring."""
+class EsconInput:
+    """The ESCON's set-value input: analog (quantised by its 12-bit ADC) or PWM duty (0.1 % steps), through ESCON Studio's map."""
 
-    def __init__(self, model, *, rate_hz: float, escon_map: escon.SetpointMap | None = None,
-                 escon_analog: bool = True, analog_v_min: float = -10.0, analog_v_max: float = 10.0,
-                 analog_bits: int = 12, channels: int = 0, protocol_version: int = P.PROTOCOL_VERSION,
-                 firmware: int = 0x454D5531, seed: int = 0, clock=time.monotonic):
+    def __init__(self, escon_map: escon.SetpointMap, analog: bool, v_min: float, v_max: float, bits: int):
+        self.map, self.analog = escon_map, analog
+        self.v_min, self.v_max, self.bits = v_min, v_max, bits
+
+    def current(self, mode: int, analog_uv: int, pwm_ppm: int, enable: bool) -> tuple[float, float]:
+        """(set value as the ESCON reads it [V or duty], current it makes of it [A]); no current while disabled."""
+        if mode == _SETPOINT_OFF:
+            return 0.0, 0.0
+        if self.analog:
+            s = escon.quantize(analog_uv * 1e-6 if mode == P.SETPOINT_ANALOG else 0.0, self.v_min, self.v_max, self.bits)
+        else:
+            s = round((pwm_ppm if mode == P.SETPOINT_PWM else 0) / 1000.0) / 1000.0  # ESCON: duty resolution 0.1 %
+        return s, (self.map.current(s) if enable else 0.0)
+
+
+# --------------------------------------------------------------------------- the bridge
+class FirmwareBridge:
+    """The bridge firmware on a simulated board behind a pty; see the module docstring."""
+
+    def __init__(self, model, *, rate_hz: float, escon_input: EsconInput, channels: int = 0,
+                 protocol_version: int = P.PROTOCOL_VERSION, seed: int = 0, clock=time.monotonic):
         self.model = model
         self.rate_hz = float(rate_hz)
         self.dt = 1.0 / self.rate_hz
-        self.escon_map = escon_map  # ESCON Studio's map; None = the one the host's HELLO sends
-        self.escon_analog = escon_analog
-        self.analog_v_min, self.analog_v_max, self.analog_bits = analog_v_min, analog_v_max, analog_bits
-        self.channels = channels
-        self.protocol_version = protocol_version
-        self.firmware = firmware
-        self.rng = random.Random(seed)
+        self.escon = escon_input
+        defines = {} if protocol_version == P.PROTOCOL_VERSION else {"BRIDGE_PROTOCOL_VERSION": protocol_version}
+        self.fw = HostFirmware(channels=channels, defines=defines)
+        self.faults = WireFaults(seed)
         self._clock = clock
         self.master = -1
         self._slave = -1
         self.port = ""
-        self._dec = P.FrameDecoder(self._on_frame)
-        self._inq = array.array("i", [0])  # TIOCINQ result
+        self._inq = array.array("i", [0])
         self._thread: threading.Thread | None = None
         self._stop = threading.Event()
         self._unplug_req = False
         self.unplugged = threading.Event()
         self.watchdog_tripped = threading.Event()
-        # device state
-        self.configured = False
-        self.hello = None
-        self.bridge_map: escon.SetpointMap | None = None
-        self.wd_timeout = 0.0
-        self.seq = 0  # next sample sequence number
-        self.k = 0  # device ticks (manual mode: device time = k dt)
-        self.enabled = False  # the enable line
-        self.i_cmd = 0.0  # [A] commanded by the host, clamped
-        self.i_escon = 0.0  # [A] set value as the ESCON reads it
-        self.setpoint = 0.0  # [V] or duty driven by the bridge
-        self.i_driven_ma = 0
-        self.wd_latched = False
-        self.last_cmd_seq = -1
-        self.last_cmd_t = 0.0
-        self.t_unplugged = None  # host-monotonic time of the unplug
-        self.trips: list[tuple[float, float]] = []  # (device time of the trip, time since the last command)
-        # counters
-        self.frames_sent = 0
-        self.rx_frames = 0
-        self.rx_bad_values = 0
+        self.t_unplugged = None
+        self.k = 0  # periods run (manual mode: device time = k dt)
+        self.setpoint = 0.0  # set value as the ESCON reads it [V] or duty
+        self.i_escon = 0.0  # [A] the current the ESCON makes of it
+        self.enabled = False  # the board's enable output
+        self.trips: list[tuple[float, float]] = []  # (device time of a watchdog trip, time since the last command)
+        self.frames_sent = 0  # sample frames the firmware sent
         self.tx_overflow = 0
         self.tx_partial = 0
-        self.last_tx = 0  # bytes written in the last period
+        self.last_tx = 0
         self.resyncs = 0
-        self.expected = {"corrupt": 0, "missing": 0}  # what the host must count for the injected faults
-        self.injected = collections.Counter()
-        self._inj: collections.deque = collections.deque()
-        self._held: list[bytes] = []
-        self._hold_left = 0
-        self._concat: bytes | None = None
-        self._loss = 0.0
-        self._loss_acc = 0.0
-        self._tx: list[bytes] = []
-        self._now = 0.0
+        self._t_last = 0  # board clock of the last period [us]
+        fw = self.fw
+        self._in = fw.inputs
+        self._ix = [fw.IN[n] for n in ("adc_pot", "adc_lc_dt", "adc_lc_grf", "adc_imon", "adc_pot_c2", "ready",
+                                       "encoder", "acc_x", "acc_y", "acc_z", "gyr_x", "gyr_y", "gyr_z")]
+        self._o_en, self._o_mode, self._o_uv, self._o_ppm = (fw.OUT[n] for n in ("enable", "setpoint_mode", "analog_uv", "pwm_ppm"))
 
     @classmethod
-    def from_config(cls, cfg, model=None, **kw) -> "DaqBridgeEmulator":
-        """The bridge and ESCON as the configuration describes them; default model `FirstOrderDrive`."""
+    def from_config(cls, cfg, model=None, *, escon_map: escon.SetpointMap | None = None, **kw) -> "FirmwareBridge":
+        """The bridge and ESCON as the configuration describes them; default model `FirstOrderDrive`.
+        `escon_map`: ESCON Studio's map when it differs from the host's (a misconfigured drive)."""
         s = cfg.hal.serial
         analog = s.setpoint == "analog"
-        m = (escon.analog_map(s.setpoint_i_max, s.analog_v_at_minus_imax, s.analog_v_at_plus_imax) if analog
-             else escon.pwm_map(s.setpoint_i_max, s.pwm_duty_at_minus_imax, s.pwm_duty_at_plus_imax))
+        if escon_map is None:
+            escon_map = (escon.analog_map(s.setpoint_i_max, s.analog_v_at_minus_imax, s.analog_v_at_plus_imax) if analog
+                         else escon.pwm_map(s.setpoint_i_max, s.pwm_duty_at_minus_imax, s.pwm_duty_at_plus_imax))
         kw.setdefault("seed", cfg.sim.seed)
-        kw.setdefault("escon_map", m)
+        kw.setdefault("channels", P.CH_POT_C2 if cfg.drivetrain.layout == "series_elastic" else 0)
         return cls(model if model is not None else FirstOrderDrive.from_config(cfg), rate_hz=cfg.loop.rate_hz,
-                   escon_analog=analog, analog_v_min=s.analog_v_min, analog_v_max=s.analog_v_max,
-                   analog_bits=s.analog_bits, **kw)
+                   escon_input=EsconInput(escon_map, analog, s.analog_v_min, s.analog_v_max, s.analog_bits), **kw)
+
+    # ------------------------------------------------------------------ the firmware's state
+    def state(self) -> dict:
+        """The firmware core's state and counters (bridge_t), by name."""
+        return self.fw.state()
+
+    @property
+    def configured(self) -> bool:
+        """A HELLO was accepted."""
+        return bool(self.fw.state()["configured"])
+
+    @property
+    def wd_latched(self) -> bool:
+        return bool(self.fw.state()["wd_latched"])
+
+    @property
+    def wd_timeout(self) -> float:
+        """[s] the watchdog timeout of the session."""
+        return self.fw.state()["wd_us"] * 1e-6
+
+    @property
+    def seq(self) -> int:
+        """Number of the next sample frame."""
+        return self.fw.state()["seq"]
+
+    @property
+    def rx_frames(self) -> int:
+        """COMMAND frames the firmware took."""
+        return self.fw.state()["rx_frames"]
+
+    @property
+    def rx_bad_values(self) -> int:
+        """Good frames the firmware refused (COMMAND before HELLO, bad values, wrong type)."""
+        return self.fw.state()["rx_bad_values"]
+
+    @property
+    def i_cmd(self) -> float:
+        """[A] the current the firmware was last commanded (clamped)."""
+        return self.fw.state()["i_cmd_ma"] * 1e-3
+
+    @property
+    def rx_corrupt(self) -> int:
+        """Frames from the host the firmware's decoder dropped as bad."""
+        st = self.fw.state()
+        return st["dec_crc_errors"] + st["dec_malformed"] + st["dec_oversize"]
 
     # ------------------------------------------------------------------ lifecycle
     def open(self) -> str:
@@ -213,22 +239,23 @@ class DaqBridgeEmulator:
         self.port = os.ttyname(self._slave)
         return self.port
 
-    def start(self) -> "DaqBridgeEmulator":
+    def start(self) -> "FirmwareBridge":
         """Run at `rate_hz` on wall-clock time in a daemon thread."""
         if self.master < 0:
             self.open()
         self._stop.clear()
-        self._thread = threading.Thread(target=self._run, name="daq-bridge-emulator", daemon=True)
+        self._thread = threading.Thread(target=self._run, name="daq-bridge-board", daemon=True)
         self._thread.start()
         return self
 
     def pause(self) -> None:
-        """Stop the thread (the device stops sampling) but keep the pty; then read what the host sent."""
+        """Stop the thread (the board stops) but keep the pty; then let the firmware take what the host sent."""
         self._stop.set()
         if self._thread is not None:
             self._thread.join(timeout=5)
             self._thread = None
-        self._receive()
+        self.fw.rx(self._receive())
+        self.fw.service(self._t_last)
 
     def stop(self) -> None:
         """Stop the thread and close the pty. Safe to call twice."""
@@ -241,20 +268,14 @@ class DaqBridgeEmulator:
                     pass
         self.master = self._slave = -1
 
-    def __enter__(self):
-        return self
-
-    def __exit__(self, *exc):
-        self.stop()
-
     def unplug(self, timeout: float = 2.0) -> float:
         """Close the pty's master side (as pulling the cable); returns the monotonic time it happened."""
         if self._thread is None:
             self._close_master()
         else:
-            self._unplug_req = True  # the device thread closes it between two of its writes
+            self._unplug_req = True  # the board thread closes it between two of its writes
             if not self.unplugged.wait(timeout):
-                raise TimeoutError("emulator thread did not unplug")
+                raise TimeoutError("bridge thread did not unplug")
         return self.t_unplugged
 
     def _close_master(self) -> None:
@@ -264,22 +285,24 @@ class DaqBridgeEmulator:
         self.t_unplugged = time.monotonic()
         self.unplugged.set()
 
-    # ------------------------------------------------------------------ fault injection
+    # ------------------------------------------------------------------ wire faults (outside the firmware)
     def inject(self, kind: str, count: int = 1, size: int = 64) -> None:
-        """Queue `count` faults of `kind` for the next sample frames (thread-safe). `size`: garbage burst bytes."""
-        if kind not in ("bitflip", "truncate", "concat", "garbage", "silence", "hold"):
-            raise ValueError(f"unknown fault kind {kind!r}")
-        self._inj.append((kind, count, size))
+        self.faults.inject(kind, count, size)
 
     def set_loss(self, fraction: float) -> None:
-        """Drop exactly `fraction` of the sample frames from now on (error diffusion, not random)."""
-        self._loss = fraction
-        self._loss_acc = 0.0
+        self.faults.set_loss(fraction)
 
     @property
     def pending(self) -> bool:
-        """Injections not yet applied (or a held frame not yet sent)."""
-        return bool(self._inj) or self._concat is not None or bool(self._held)
+        return self.faults.pending
+
+    @property
+    def expected(self) -> dict:
+        return self.faults.expected
+
+    @property
+    def injected(self):
+        return self.faults.injected
 
     # ------------------------------------------------------------------ one period
     def _run(self) -> None:
@@ -294,198 +317,80 @@ class DaqBridgeEmulator:
             if now - next_t > catchup_max:  # stalled: resync, device time jumps, no sequence gap
                 next_t = now
                 self.resyncs += 1
-            self._tick(next_t - t0, now)
+            self._tick(next_t - t0)
             next_t += self.dt
 
     def tick(self) -> None:
         """Manual mode: advance one period on device time."""
-        t = self.k * self.dt
-        self._tick(t, t)
+        self._tick(self.k * self.dt)
 
-    def _tick(self, t_dev: float, now: float) -> None:
+    @staticmethod
+    def _t_us(t: float) -> int:
+        return int(round(t * 1e6)) & 0xFFFFFFFF
+
+    def _tick(self, t_dev: float) -> None:
         self.k += 1
-        self._now = now
         if self._unplug_req and self.master >= 0:
             self._close_master()
-        self._receive()
-        # device-side watchdog (architecture: safety layer 4)
-        if self.enabled and now - self.last_cmd_t > self.wd_timeout:
-            self.trips.append((t_dev, now - self.last_cmd_t))
-            self.enabled = False
-            self.wd_latched = True
+        t_us = self._t_last = self._t_us(t_dev)
+        fw = self.fw
+        out = fw.begin(t_us, self._receive())  # the firmware serves HELLO / COMMANDs and runs its watchdog
+        enabled = bool(out[self._o_en])
+        if self.enabled and not enabled:
+            self._note_trip(t_dev)
+        self.enabled = enabled
+        self.setpoint, self.i_escon = self.escon.current(out[self._o_mode], out[self._o_uv], out[self._o_ppm], enabled)
+        raw = self.model.step(self.i_escon, enabled, self.dt)
+        v, ix = self._in, self._ix
+        v[ix[0]] = _i32(raw.u_pot * 1e6)
+        v[ix[1]] = _i32(raw.u_lc_dt * 1e6)
+        v[ix[2]] = _i32(raw.u_lc_grf * 1e6)
+        v[ix[3]] = _i32(raw.u_imon * 1e6)
+        v[ix[4]] = _i32(raw.u_pot_c2 * 1e6)
+        v[ix[5]] = 1 if raw.ready else 0
+        v[ix[6]] = _i32(raw.enc_m)
+        v[ix[7]], v[ix[8]], v[ix[9]] = _i16(raw.acc_x), _i16(raw.acc_y), _i16(raw.acc_z)
+        v[ix[10]], v[ix[11]], v[ix[12]] = _i16(raw.gyr_x), _i16(raw.gyr_y), _i16(raw.gyr_z)
+        wire = fw.end(t_us)  # the sampler: one SAMPLE frame when due (and the HELLO_ACK, if any)
+        if wire:
+            self._send(wire)
+
+    def _note_trip(self, t_dev: float) -> None:
+        st = self.fw.state()  # only on a falling enable edge: was it the watchdog?
+        if st["wd_trips"] > len(self.trips):
+            self.trips.append((t_dev, st["wd_trip_since_us"] * 1e-6))
             self.watchdog_tripped.set()
-        self._apply()
-        raw = self.model.step(self.i_escon, self.enabled, self.dt)
-        if self.configured:
-            flags = P.FLAG_CONFIGURED | (P.FLAG_READY if raw.ready else 0)
-            flags |= (P.FLAG_ENABLED if self.enabled else 0) | (P.FLAG_WATCHDOG if self.wd_latched else 0)
-            payload = P.SAMPLE.pack(
-                P.T_SAMPLE, self.seq & _U32, int(t_dev * 1e6) & _U32,
-                _i32(raw.u_pot * 1e6), _i32(raw.u_lc_dt * 1e6), _i32(raw.u_lc_grf * 1e6), _i32(raw.u_imon * 1e6),
-                _i32(raw.u_pot_c2 * 1e6), _i16(raw.acc_x), _i16(raw.acc_y), _i16(raw.acc_z),
-                _i16(raw.gyr_x), _i16(raw.gyr_y), _i16(raw.gyr_z), _i32(raw.enc_m), flags,
-                max(self.last_cmd_seq, 0) & _U32, self.i_driven_ma, (self._dec.corrupt + self.rx_bad_values) & 0xFFFF,
-            )
-            self.seq += 1
-            self._send_sample(P.frame(payload))
-        self._flush()
 
-    def _apply(self) -> None:
-        """The set-value path: host mA -> bridge map -> (12-bit ESCON input) -> ESCON Studio map -> A."""
-        if not self.enabled or self.bridge_map is None:
-            self.i_escon = 0.0
-            self.i_driven_ma = 0
-            self.setpoint = self.bridge_map.setpoint(0.0) if self.bridge_map else 0.0
-            return
-        s = self.bridge_map.setpoint(self.i_cmd)
-        if self.escon_analog:
-            s = escon.quantize(s, self.analog_v_min, self.analog_v_max, self.analog_bits)
-        self.setpoint = s
-        m = self.escon_map if self.escon_map is not None else self.bridge_map
-        self.i_escon = m.current(s)
-        bm = self.bridge_map
-        self.i_driven_ma = int(round(max(-bm.i_max, min(bm.i_max, self.i_cmd)) * 1000))
-
-    # ------------------------------------------------------------------ input
-    def _receive(self) -> None:
+    # ------------------------------------------------------------------ the wire
+    def _receive(self) -> bytes:
         if self.master < 0:
-            return
+            return b""
         inq = self._inq
-        while True:
-            try:
-                # only read what is there: an empty read waits for the tty's flip-buffer worker
-                fcntl.ioctl(self.master, termios.TIOCINQ, inq, True)
-                if not inq[0]:
-                    return
-                data = os.read(self.master, 4096)
-            except BlockingIOError:
-                return
-            except OSError:
-                return  # host side not open (EIO): nothing to read
-            if not data:
-                return
-            self._dec.feed(data, len(data))
+        try:
+            # only read what is there: an empty read waits for the tty's flip-buffer worker
+            fcntl.ioctl(self.master, termios.TIOCINQ, inq, True)
+            if not inq[0]:
+                return b""
+            return os.read(self.master, 8192)
+        except OSError:  # BlockingIOError, or the host side not open (EIO)
+            return b""
 
-    def _on_frame(self, buf, n: int) -> None:
-        t = buf[0]
-        if t == P.T_HELLO:
-            h = P.HELLO.unpack_from(buf, 0)
-            self.hello = h
-            _, ver, rate, sp, i_max_ma, v_m, v_p, d_m, d_p, pwm_hz, wd_us = h
-            result = P.ACK_OK
-            if ver != self.protocol_version:
-                result = P.ACK_BAD_VERSION
+    def _send(self, wire: bytes) -> None:
+        faults = self.faults
+        parts = []
+        for body in wire.split(b"\x00"):
+            if not body:
+                continue
+            frame = b"\x00" + body + b"\x00"
+            if len(body) == _SAMPLE_ENC:
+                self.frames_sent += 1
+                faults.sample(frame, parts)  # a sample frame goes through the line faults
             else:
-                try:
-                    i_max = i_max_ma * 1e-3
-                    self.bridge_map = (escon.analog_map(i_max, v_m * 1e-3, v_p * 1e-3) if sp == P.SETPOINT_ANALOG
-                                       else escon.pwm_map(i_max, d_m / P.DUTY_SCALE, d_p / P.DUTY_SCALE))
-                except ValueError:
-                    result = P.ACK_BAD_CONFIG
-            self.enabled = False
-            self.wd_latched = False
-            self.configured = result == P.ACK_OK
-            self.wd_timeout = wd_us * 1e-6
-            self.seq = 0
-            self.last_cmd_seq = -1
-            self._tx.append(P.frame(P.HELLO_ACK.pack(
-                P.T_HELLO_ACK, self.protocol_version, result, int(self.rate_hz), self.channels, self.firmware)))
-        elif t == P.T_COMMAND:
-            _, seq, i_ma, en, wd_us = P.COMMAND.unpack_from(buf, 0)
-            if not self.configured or en > 1:
-                self.rx_bad_values += 1
-                return
-            self.rx_frames += 1
-            if seq == self.last_cmd_seq:
-                return  # a repeated command does not feed the watchdog
-            self.last_cmd_seq = seq
-            self.last_cmd_t = self._now
-            if wd_us:
-                self.wd_timeout = wd_us * 1e-6
-            if not en:
-                self.wd_latched = False  # re-armed
-            self.enabled = bool(en) and not self.wd_latched
-            self.i_cmd = i_ma * 1e-3
-        else:
-            self.rx_bad_values += 1
-
-    # ------------------------------------------------------------------ output with faults
-    def _send_sample(self, wire: bytes) -> None:
-        self.frames_sent += 1
-        exp = self.expected
-        if self._concat is not None:  # second half of a concatenation
-            self._tx.append(self._concat + wire[1:])
-            self._concat = None
-            return
-        if self._loss > 0:
-            self._loss_acc += self._loss
-            if self._loss_acc >= 1.0:
-                self._loss_acc -= 1.0
-                self.injected["loss"] += 1
-                exp["missing"] += 1
-                return
-        if self._hold_left:
-            self._held.append(wire)
-            self._hold_left -= 1
-            if not self._hold_left:
-                self._tx.append(b"".join(self._held))
-                self._held.clear()
-            return
-        if not self._inj:
-            self._tx.append(wire)
-            return
-        kind, count, size = self._inj[0]
-        if kind == "hold":  # withhold `count` frames, then send them in one write
-            self._inj.popleft()
-            self.injected[kind] += count
-            self._held.append(wire)
-            self._hold_left = count - 1
-            if not self._hold_left:
-                self._tx.append(b"".join(self._held))
-                self._held.clear()
-            return
-        if count <= 1:
-            self._inj.popleft()
-        else:
-            self._inj[0] = (kind, count - 1, size)
-        self.injected[kind] += 1
-        rng = self.rng
-        if kind == "bitflip":
-            b = bytearray(wire)
-            while True:  # a 0 -> 1 flip inside the stuffed bytes: never makes a delimiter
-                i = rng.randrange(1, len(b) - 1)
-                bit = rng.randrange(8)
-                if not b[i] >> bit & 1:
-                    break
-            b[i] |= 1 << bit
-            self._tx.append(bytes(b))
-            exp["corrupt"] += 1
-            exp["missing"] += 1
-        elif kind == "truncate":
-            cut = rng.randrange(2, len(wire) - 1)  # keep the leading delimiter and at least one byte
-            self._tx.append(wire[:cut])  # the next frame's leading delimiter ends the fragment
-            exp["corrupt"] += 1
-            exp["missing"] += 1
-        elif kind == "concat":
-            self._concat = wire[:-1]  # its trailing delimiter lost; the next frame's leading one too
-            exp["corrupt"] += 1
-            exp["missing"] += 2
-        elif kind == "garbage":
-            self._tx.append(wire)
-            burst = bytes(rng.randrange(256) for _ in range(rng.randrange(1, size + 1)))
-            self._tx.append(burst)
-            exp["corrupt"] += sum(1 for part in burst.split(b"\x00") if part)
-        elif kind == "silence":
-            exp["missing"] += 1
-
-    def _flush(self) -> None:
+                parts.append(frame)
         self.last_tx = 0
-        if not self._tx:
+        if not parts or self.master < 0:
             return
-        data = b"".join(self._tx)
-        self._tx.clear()
-        if self.master < 0:
-            return
+        data = b"".join(parts)
         try:
             self.last_tx = os.write(self.master, data)
             if self.last_tx < len(data):

@@ -1,9 +1,9 @@
-"""Serial DAQ-bridge backend against the emulator over a real pty: handshake, exact fault counts, loss budget,
-link loss, enable/ready handshake, drive and monitor faults, the device watchdog; then 1 kHz wall-clock runs.
+"""Serial DAQ-bridge backend against the bridge firmware (host build) over a real pty: handshake, exact fault counts,
+loss budget, link loss, enable/ready handshake, drive and monitor faults, the firmware's watchdog; then 1 kHz runs.
 
-Most tests step the emulator by hand on device time with a fake host clock, and wait for the
-pty to deliver each write (select), so they are exact and fast; the wall-clock tests at the
-end run the emulator thread at 1 kHz against a 1 kHz loop.
+Most tests step the simulated board by hand on device time with a fake host clock, and wait
+for the pty to deliver each write (select), so they are exact and fast; the wall-clock tests
+at the end run the board thread at 1 kHz against a 1 kHz loop.
 """
 
 from __future__ import annotations
@@ -27,7 +27,7 @@ from hal.types import (
     Sample,
 )
 from hopperd import config as C
-from sim_backend.daq_bridge import DaqBridgeEmulator, FirstOrderDrive
+from sim_backend.daq_bridge import FirmwareBridge, FirstOrderDrive
 
 SENSORS = dict(u_pot=1.25, u_lc_dt=-0.4321, u_lc_grf=0.05)
 
@@ -52,20 +52,20 @@ def _wait(fd: int, timeout: float = 1.0) -> None:
 
 
 class Rig:
-    """Emulator + backend stepped by hand: one call of `step` = one 1 ms tick on both sides."""
+    """Firmware board + backend stepped by hand: one call of `step` = one 1 ms tick on both sides."""
 
     def __init__(self, cfg, emu_kw=None):
         self.cfg = cfg
         self.clock = FakeClock()
         self.model = FirstOrderDrive.from_config(cfg, **SENSORS)
-        self.emu = DaqBridgeEmulator.from_config(cfg, model=self.model, **(emu_kw or {}))
+        self.emu = FirmwareBridge.from_config(cfg, model=self.model, **(emu_kw or {}))
         self.emu.open()
         self.be = SerialBackend.from_config(cfg, port=self.emu.port, clock=self.clock)
         self.cmd = Command()
         self.dt = self.emu.dt
 
     def open(self, tick: bool = True) -> None:
-        """Open the backend while the emulator runs (open() waits for the handshake)."""
+        """Open the backend while the board runs (open() waits for the handshake)."""
         err: list[BaseException] = []
 
         def run():
@@ -128,7 +128,7 @@ def rig(cfg=None, emu_kw=None, open_=True):
 def test_handshake_then_clean_stream_carries_every_channel():
     with rig() as r:
         assert r.be.ack[1] == P.PROTOCOL_VERSION and r.be.ack[3] == 1000
-        assert r.emu.hello[1] == P.PROTOCOL_VERSION and r.emu.wd_timeout == pytest.approx(0.005)
+        assert r.emu.configured and r.emu.wd_timeout == pytest.approx(0.005)
         seqs, ts = [], []
         for _ in range(300):
             s = r.step()
@@ -146,7 +146,7 @@ def test_handshake_then_clean_stream_carries_every_channel():
         assert s.u_lc_grf == pytest.approx(0.05, abs=1e-6) and s.ready is True
         assert s.acc_z == 2048 and s.gyr_x == 0  # 1 g at +-16 g full scale
         r.emu.pause()  # reads the last command
-        assert r.emu.rx_frames == r.be.tx_frames and r.emu.rx_bad_values == 0 and r.emu._dec.corrupt == 0
+        assert r.emu.rx_frames == r.be.tx_frames and r.emu.rx_bad_values == 0 and r.emu.rx_corrupt == 0
 
 
 def test_version_mismatch_is_refused_with_a_clear_message():
@@ -446,7 +446,7 @@ def _loop(be, cmd, ticks, rate=1000.0, on_tick=None):
 def live(cfg=None):
     cfg = cfg if cfg is not None else _cfg()
     model = FirstOrderDrive.from_config(cfg, **SENSORS)
-    emu = DaqBridgeEmulator.from_config(cfg, model=model).start()
+    emu = FirmwareBridge.from_config(cfg, model=model).start()
     be = SerialBackend.from_config(cfg, port=emu.port)
     try:
         be.open()
@@ -478,7 +478,7 @@ def test_clean_1khz_run_has_zero_crc_errors_and_follows_the_command():
         c = be.counters()
         assert c["crc_errors"] == 0 and c["corrupt"] == 0 and c["missing"] == 0
         assert c["frames"] == emu.frames_sent >= 1500, (c, emu.resyncs)
-        assert emu._dec.corrupt == 0 and emu.rx_bad_values == 0 and emu.tx_overflow == 0
+        assert emu.rx_corrupt == 0 and emu.rx_bad_values == 0 and emu.tx_overflow == 0
         assert emu.rx_frames == be.tx_frames
 
 
@@ -496,7 +496,7 @@ def test_corruption_at_1khz_is_counted_and_the_loop_keeps_running():
         statuses = _loop(be, cmd, 2000, on_tick=inject)
         deadline = time.monotonic() + 2.0
         while emu.pending and time.monotonic() < deadline:
-            time.sleep(0.001)  # let the last injections go out before the device stops
+            time.sleep(0.001)  # let the last injections go out before the board stops
         time.sleep(0.005)
         _drain_live(emu, be)
         c = be.counters()

@@ -109,7 +109,7 @@ class HostFirmware:
             self._tmp = tempfile.TemporaryDirectory(prefix="hopperd-fw-")
             path = Path(shutil.copy(path, Path(self._tmp.name) / path.name))
         _loaded.add(str(path))
-        self.lib = lib = ctypes.CDLL(str(path))
+        self.lib = lib = ctypes.PyDLL(str(path))  # holds the GIL: calls from two threads never interleave
         self.input_names = _names(lib.host_input_names)
         self.output_names = _names(lib.host_output_names)
         self.state_names = _names(lib.host_state_names)
