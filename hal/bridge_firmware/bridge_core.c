@@ -58,14 +58,6 @@ static void on_hello(bridge_t *b, const uint8_t *p)
     b->wd_latched = 0;
     b->have_cmd = 0;
     b->i_cmd_ma = 0;
-    m.i_max_ma = i_max_ma;
-    if (mode == BRIDGE_SETPOINT_PWM) {
-        m.s_minus = (int32_t)d_minus * (1000000 / BRIDGE_DUTY_SCALE);
-        m.s_plus = (int32_t)d_plus * (1000000 / BRIDGE_DUTY_SCALE);
-    } else {
-        m.s_minus = v_minus * 1000;
-        m.s_plus = v_plus * 1000;
-    }
     if (version != BRIDGE_PROTOCOL_VERSION) {
         result = BRIDGE_ACK_BAD_VERSION;
     } else if (rate == 0 || rate > BRIDGE_RATE_MAX_HZ || wd_us == 0 || wd_us > BRIDGE_WATCHDOG_MAX_US
@@ -79,8 +71,18 @@ static void on_hello(bridge_t *b, const uint8_t *p)
                && (d_minus > BRIDGE_DUTY_SCALE || d_plus > BRIDGE_DUTY_SCALE
                    || pwm_hz < BRIDGE_PWM_MIN_HZ || pwm_hz > BRIDGE_PWM_MAX_HZ)) {
         result = BRIDGE_ACK_BAD_CONFIG;
-    } else if (!bridge_map_valid(&m)) {
-        result = BRIDGE_ACK_BAD_CONFIG;
+    }
+    if (result == BRIDGE_ACK_OK) { /* the fields are in range: the map's units cannot overflow */
+        m.i_max_ma = i_max_ma;
+        if (mode == BRIDGE_SETPOINT_PWM) {
+            m.s_minus = (int32_t)d_minus * (1000000 / BRIDGE_DUTY_SCALE);
+            m.s_plus = (int32_t)d_plus * (1000000 / BRIDGE_DUTY_SCALE);
+        } else {
+            m.s_minus = v_minus * 1000;
+            m.s_plus = v_plus * 1000;
+        }
+        if (!bridge_map_valid(&m))
+            result = BRIDGE_ACK_BAD_CONFIG;
     }
     b->configured = result == BRIDGE_ACK_OK;
     if (b->configured) {

@@ -175,6 +175,7 @@ void host_power_on(uint32_t t_us, uint16_t chans, int modes)
 void host_set_inputs(const int32_t *values) { memcpy(in, values, sizeof in); }
 void host_get_outputs(int32_t *values) { memcpy(values, out, sizeof out); }
 uint8_t host_mpu_register(uint8_t reg) { return mpu[reg & 0x7F]; }
+const bridge_t *host_bridge(void) { return &bridge; } /* for C test drivers */
 
 /* Bytes from the host into the board's receive buffer; returns how many fitted. */
 size_t host_rx(const uint8_t *data, size_t n)
