@@ -5,6 +5,10 @@
 #include <stddef.h>
 #include <stdint.h>
 
+#ifdef __cplusplus
+extern "C" { /* the Arduino sketch is C++ */
+#endif
+
 /* Each board (teensy41/teensy41.ino, host/host_board.c) implements these functions. None of
  * them may block for long: the core calls them from its 1 kHz loop. */
 
@@ -40,5 +44,9 @@ int board_i2c_read_reg(uint8_t addr, uint8_t reg, uint8_t *data, size_t n);
 /* serial link to the host; both return at once with what they could move */
 size_t board_serial_read(uint8_t *buf, size_t max);
 size_t board_serial_write(const uint8_t *buf, size_t n);
+
+#ifdef __cplusplus
+}
+#endif
 
 #endif

@@ -7,6 +7,10 @@
 
 #include "bridge_proto.h"
 
+#ifdef __cplusplus
+extern "C" { /* the Arduino sketch is C++ */
+#endif
+
 /* CRC-16/CCITT-FALSE: poly 0x1021, init 0xFFFF, no reflection, no final XOR ("123456789" -> 0x29B1). */
 uint16_t bridge_crc16(const uint8_t *data, size_t n);
 
@@ -45,5 +49,9 @@ void bridge_put_u16(uint8_t *p, uint16_t v);
 void bridge_put_u32(uint8_t *p, uint32_t v);
 uint16_t bridge_get_u16(const uint8_t *p);
 uint32_t bridge_get_u32(const uint8_t *p);
+
+#ifdef __cplusplus
+}
+#endif
 
 #endif

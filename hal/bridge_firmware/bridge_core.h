@@ -7,6 +7,10 @@
 #include "bridge_codec.h"
 #include "bridge_setpoint.h"
 
+#ifdef __cplusplus
+extern "C" { /* the Arduino sketch is C++ */
+#endif
+
 #define BRIDGE_FIRMWARE_VERSION 0x00010000u /* major.minor.patch as 0x00MMmmpp, in HELLO_ACK */
 #define BRIDGE_RATE_MAX_HZ 5000             /* HELLO rate_hz above this is refused */
 #define BRIDGE_WATCHDOG_MAX_US 1000000u     /* watchdog timeouts above 1 s are refused */
@@ -64,5 +68,9 @@ void bridge_init(bridge_t *b, uint32_t now_us);
 void bridge_service(bridge_t *b, uint32_t now_us);
 /* bridge_service, then one SAMPLE if it is due. The board's main loop calls this. */
 void bridge_poll(bridge_t *b, uint32_t now_us);
+
+#ifdef __cplusplus
+}
+#endif
 
 #endif

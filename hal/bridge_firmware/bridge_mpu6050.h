@@ -4,6 +4,10 @@
 
 #include <stdint.h>
 
+#ifdef __cplusplus
+extern "C" { /* the Arduino sketch is C++ */
+#endif
+
 #define MPU6050_ADDR 0x68 /* AD0 low */
 #define MPU6050_REG_SMPLRT_DIV 0x19
 #define MPU6050_REG_CONFIG 0x1A
@@ -27,5 +31,9 @@
 int mpu6050_init(void);
 /* acc x, y, z then gyro x, y, z in raw counts; 0 on success (out unchanged on failure) */
 int mpu6050_read(int16_t out[6]);
+
+#ifdef __cplusplus
+}
+#endif
 
 #endif

@@ -4,6 +4,10 @@
 
 #include <stdint.h>
 
+#ifdef __cplusplus
+extern "C" { /* the Arduino sketch is C++ */
+#endif
+
 /* s_minus at -i_max_ma, s_plus at +i_max_ma, linear; s in uV (analog) or duty ppm (PWM) */
 typedef struct {
     int32_t i_max_ma;
@@ -17,5 +21,9 @@ int bridge_map_valid(const bridge_map_t *m);
 int32_t bridge_clamp_ma(const bridge_map_t *m, int32_t i_ma);
 /* set value for i_ma (clamped), rounded to the nearest unit */
 int32_t bridge_map_setpoint(const bridge_map_t *m, int32_t i_ma);
+
+#ifdef __cplusplus
+}
+#endif
 
 #endif
