@@ -465,6 +465,7 @@ def _drain_live(emu, be):
     assert be._last_seq == emu.seq - 1
 
 
+@pytest.mark.realtime
 def test_clean_1khz_run_has_zero_crc_errors_and_follows_the_command():
     with live() as (emu, be):
         cmd = Command()
@@ -482,6 +483,7 @@ def test_clean_1khz_run_has_zero_crc_errors_and_follows_the_command():
         assert emu.rx_frames == be.tx_frames
 
 
+@pytest.mark.realtime
 def test_corruption_at_1khz_is_counted_and_the_loop_keeps_running():
     with live(_cfg(loss_budget=0.2)) as (emu, be):
         cmd = Command()
@@ -505,6 +507,7 @@ def test_corruption_at_1khz_is_counted_and_the_loop_keeps_running():
         assert not any(st & STATUS_LOSS_BUDGET for st in statuses)
 
 
+@pytest.mark.realtime
 def test_loss_above_budget_at_1khz_faults():
     with live(_cfg(loss_budget=0.05)) as (emu, be):
         emu.set_loss(0.10)
@@ -512,6 +515,7 @@ def test_loss_above_budget_at_1khz_faults():
         assert statuses[-1] & STATUS_LOSS_BUDGET
 
 
+@pytest.mark.realtime
 def test_unplug_is_link_lost_within_20ms_and_the_watchdog_drops_the_current():
     # A 50 ms watchdog here: on a shared 2-core test machine a Python loop can stall past 5 ms,
     # and a trip before the unplug would hide what this test is about.
