@@ -3,8 +3,9 @@
 The DAQ bridge is a microcontroller board (replacing the myRIO) between the lab PC and the
 rig: it samples the foot potentiometer, both load-cell amplifiers, the ESCON current monitor
 and the ESCON Ready line, reads the MPU-6050 over I2C, drives the ESCON set value (DAC or
-PWM) and the enable line. The host (`hal.serial_backend`) and the emulator
-(`sim_backend.daq_bridge`) both use this module, so the two sides cannot drift apart.
+PWM) and the enable line. The host (`hal.serial_backend`) uses this module; the bridge
+firmware implements the same protocol in C (`hal/bridge_firmware`, whose host build the
+simulated rig runs), and tests/test_firmware_core.py checks that both sides' constants agree.
 
 Wire protocol, version 1
 ========================

@@ -40,10 +40,9 @@ from hal.bridge_firmware.host import HostFirmware
 from hal.types import Command, Sample
 from sim_backend.wire_faults import WireFaults
 
-_I32_MAX = 0x7FFFFFFF
-_I16_MAX = 0x7FFF
+_I32_MAX, _I16_MAX = 0x7FFFFFFF, 0x7FFF
 _SAMPLE_ENC = P.FRAME_LEN[P.T_SAMPLE] + 1  # COBS bytes of a sample frame between its delimiters
-_SETPOINT_OFF = -1
+_SETPOINT_OFF = -1  # host board: no set value driven (unconfigured)
 
 
 def _i32(x: float) -> int:
@@ -262,10 +261,7 @@ class FirmwareBridge:
         self.pause()
         for fd in (self.master, self._slave):
             if fd >= 0:
-                try:
-                    os.close(fd)
-                except OSError:
-                    pass
+                os.close(fd)
         self.master = self._slave = -1
 
     def unplug(self, timeout: float = 2.0) -> float:
