@@ -289,6 +289,17 @@ def test_sampler_period_inputs_and_resync(board):
     assert board.samples[-1][1:3] == (3, 501_000 + 1000)
 
 
+def test_a_clock_that_jumps_back_or_far_ahead_restarts_the_sampler(board):
+    board.session()
+    board.t -= 10_000  # the board clock went back 10 ms
+    board.poll(0)
+    assert board.samples[-1][1] == 1 and board.state()["resyncs"] == 1
+    board.poll(1000)
+    assert board.samples[-1][1] == 2
+    board.poll(2**31 + 5000)  # a stall longer than half the clock's range
+    assert board.samples[-1][1] == 3 and board.state()["resyncs"] == 2
+
+
 def test_mpu6050_is_configured_to_the_hosts_full_scale_and_read_back():
     cfg = C.load()
     b = Board()

@@ -220,9 +220,15 @@ void bridge_service(bridge_t *b, uint32_t now_us)
 void bridge_poll(bridge_t *b, uint32_t now_us)
 {
     bridge_service(b, now_us);
-    if (!b->configured || (int32_t)(now_us - b->next_us) < 0)
+    if (!b->configured)
         return;
-    if ((uint32_t)(now_us - b->next_us) > BRIDGE_RESYNC_PERIODS * b->period_us) {
+    uint32_t late = now_us - b->next_us;
+    if ((int32_t)late < 0) {
+        if (b->next_us - now_us <= b->period_us)
+            return; /* not due yet */
+        late = UINT32_MAX; /* the clock jumped back, or ahead by more than 2^31 us: start afresh */
+    }
+    if (late > BRIDGE_RESYNC_PERIODS * b->period_us) {
         b->next_us = now_us; /* held up: device time jumps, no burst and no sequence gap */
         b->resyncs++;
     }
