@@ -41,6 +41,11 @@ static const AdcCal ADC_CAL[BRIDGE_ADC_COUNT] = {
 static const uint16_t CHANNELS = 0;  // BRIDGE_CH_POT_C2 when the second pot is wired (series-elastic layout)
 static const uint32_t PWM_BITS = 12;
 
+#ifdef BRIDGE_TEENSY_SPI_DAC
+// Your DAC's driver (docs/wiring.md, "Analog set value"): the ESCON AnIN1 voltage in uV, -10...+10 V.
+void bridge_teensy_dac_write_uv(int32_t uv);
+#endif
+
 static bridge_t bridge;
 static uint32_t pwm_hz_now = 0;
 #if BRIDGE_TEENSY_WDT
