@@ -152,7 +152,7 @@ class HostFirmware:
         """Take `inputs` as the board's sensors now, run the sampler; returns the bytes the firmware sent."""
         n = self.lib.host_period_end(t_us & 0xFFFFFFFF, self.inputs, self._txbuf, len(self._txbuf))
         self.lib.host_get_outputs(self.outputs)
-        return self._txbuf.raw[:n]
+        return ctypes.string_at(self._txbuf, n) if n else b""
 
     # ------------------------------------------------------------------ fine-grained, for tests
     def rx(self, data: bytes) -> int:
@@ -167,7 +167,7 @@ class HostFirmware:
         self.lib.host_poll(t_us & 0xFFFFFFFF)
         self.lib.host_get_outputs(self.outputs)
         n = self.lib.host_tx(self._txbuf, len(self._txbuf))
-        return self._txbuf.raw[:n]
+        return ctypes.string_at(self._txbuf, n) if n else b""
 
     def set(self, **values: int) -> None:
         for k, v in values.items():
