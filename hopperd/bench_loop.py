@@ -5,7 +5,9 @@ subscriber is attached over the socket and the recorder writes MCAP, as at the r
 tick's row is read from the ring, so the figures cover all ticks, not a sample of them.
 Right before, cyclictest runs as long on the same CPU at the same priority (hopperd.hostjitter):
 the platform's own jitter, which the loop's wake-up figures are judged against (ratios in the
-JSON line).
+JSON line). Where that host cannot hold the rig's freshness limits, they are widened to its
+measured jitter (timing.host_adapted, said in the output) so the daemon hops through the run;
+`--rig-limits` keeps them.
 """
 
 from __future__ import annotations
@@ -123,6 +125,9 @@ def main(argv: list[str]) -> int:
     ap.add_argument("--set", action="append", default=[], metavar="KEY=VALUE", help="config override")
     ap.add_argument("--cyclictest-seconds", type=float, default=None,
                     help="seconds of cyclictest on the loop's CPU first (default: as long as the loop; 0 = skip)")
+    ap.add_argument("--rig-limits", action="store_true",
+                    help="keep the rig's timing limits even where cyclictest shows this host cannot hold them "
+                         "(default: widen them to its measured jitter, as `hopperd selftest` does, so the run hops)")
     args = ap.parse_args(argv)
     over = cfgmod.assignments(args.set)
     lp = cfgmod.load(overrides=over or None).loop
@@ -141,6 +146,12 @@ def main(argv: list[str]) -> int:
                 host = hostjitter.measure(ct_seconds, lp.cpu, lp.rt_priority, round(1e6 / lp.rate_hz))
             except (RuntimeError, OSError) as exc:
                 host_why = str(exc)
+        if host is not None and not args.rig_limits:  # hop through the run, as `hopperd selftest` does
+            from hopperd import timing
+
+            widened = timing.host_adapted(cfgmod.load(overrides=over or None), host)
+            print(f"loop bench: {timing.host_adapted_line(host, widened)}", flush=True)
+            over = cfgmod.merge(over, cfgmod.nest(widened))
         with tempfile.TemporaryDirectory(prefix="hopperd-bench-") as d:
             fig = asyncio.run(_bench(args.seconds, over, d))
     finally:
