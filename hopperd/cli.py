@@ -205,7 +205,7 @@ def build_parser() -> argparse.ArgumentParser:
     pr.add_argument("--wallclock", action="store_true",
                     help="with --sim: the plant in its own device process in real time, like hardware (HIL)")
     pr.add_argument("--bridge", action="store_true",
-                    help="with --sim: reach the simulated test bed through the emulated DAQ bridge (serial path, "
+                    help="with --sim: reach the simulated test bed through the DAQ-bridge firmware on a pty (serial path, "
                          "real time)")
     pr.add_argument("--socket", help="control socket path (default: api.socket_path; with --sim and no --config: "
                                      "the per-user simulator socket, where `hopperd status` and `hopperd tui` look)")
@@ -245,7 +245,7 @@ def build_parser() -> argparse.ArgumentParser:
     pt.add_argument("--size", default="80x24", help="terminal size for --snapshot, COLSxROWS (default 80x24)")
     pt.set_defaults(func=_cmd_tui)
 
-    pst = sub.add_parser("selftest", help="hardware-in-the-loop scenarios on the emulated DAQ bridge, judged on MCAP")
+    pst = sub.add_parser("selftest", help="hardware-in-the-loop scenarios through the bridge firmware, judged on MCAP")
     pst.add_argument("scenarios", nargs="*", help="which scenarios (default all)")
     pst.add_argument("--keep", metavar="DIR", help="keep recordings and logs in DIR")
     pst.set_defaults(func=_cmd_selftest)

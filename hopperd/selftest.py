@@ -1,6 +1,6 @@
 """`hopperd selftest`: the hardware-in-the-loop scenarios, judged on the MCAP recording afterwards.
 
-Each scenario starts the real daemon with the serial backend against the emulated DAQ bridge
+Each scenario starts the real daemon with the serial backend against the DAQ-bridge firmware's host build
 (which runs the plant in real time in its own process), the recorder on, and drives it over
 the socket as an operator would. The verdict comes from the recording, not from internal
 state. `tests/hil/` runs the same scenarios under pytest. This is real time: the limits are the
@@ -57,7 +57,7 @@ _host = hostjitter.Alongside(-1, 0)
 
 
 class Rig:
-    """One daemon on the emulated bridge with its recording directory."""
+    """One daemon on the simulated rig behind the bridge firmware, with its recording directory."""
 
     def __init__(self, workdir: Path, *sets: str, socket_dir: Path | None = None):
         self.dir = Path(workdir)

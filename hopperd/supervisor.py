@@ -71,7 +71,7 @@ def _threads_of(pid: int) -> list[int]:
 
 
 def device_realtime(pid: int, lp) -> str:
-    """Real devices keep hard time; give the emulated one SCHED_FIFO just below the loop, off its CPU.
+    """Real devices keep hard time; give the simulated one SCHED_FIFO just below the loop, off its CPU.
 
     Every thread of it: the bridge samples in a thread of its own, and Linux scheduling and
     affinity are per thread (threads started later inherit them from the main thread, set first).
@@ -171,7 +171,7 @@ class Supervisor:
     def start_device(self) -> None:
         """The simulated test bed: in virtual time inside the RT process (hal.backend: sim, sim.clock: lockstep),
         or in its own process in real time like the hardware, behind shared memory (sim.clock: wallclock) or
-        behind the emulated DAQ bridge on a pty (hal.backend: serial, port: sim)."""
+        behind the DAQ-bridge firmware's host build on a pty (hal.backend: serial, port: sim)."""
         if self.cfg.hal.backend == "sim" and timing.profile(self.cfg) == timing.VIRTUAL:
             from sim_backend.virtual_device import VirtualDevice
 
