@@ -77,6 +77,8 @@ def _cmd_sim(args) -> int:
                    "api": {"socket_path": args.socket or default_sim_socket()}}
     if args.record:
         extra["recording"] = {"enabled": True, "directory": args.record}
+    if args.pace is not None:
+        extra["loop"] = {"pace": args.pace}
     return asyncio.run(run_sim(_load_with_sets(args, extra), args.duration, single_process=args.single_process))
 
 
@@ -220,6 +222,8 @@ def build_parser() -> argparse.ArgumentParser:
     ps.add_argument("--record", metavar="DIR", help="write the recording to DIR")
     ps.add_argument("--socket", help="control socket path (default: the per-user simulator socket, where "
                                      "`hopperd status` and `hopperd tui` look)")
+    ps.add_argument("--pace", type=float, metavar="X",
+                    help="virtual time at X times real time (the same physics, sooner; default 1)")
     ps.add_argument("--wallclock", action="store_true",
                     help="the plant in its own device process in real time (rig timing limits) instead of virtual time")
     ps.add_argument("--single-process", action="store_true", help="RT loop in a thread instead of its own process")

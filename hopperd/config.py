@@ -37,6 +37,7 @@ class Loop(Params):
     overrun_budget: num("[ticks] overruns within overrun_window that raise FAULT", ge=1, kind=int)
     overrun_window: num("[s] window over which overruns are counted", gt=0, le=3600)
     heartbeat_timeout: num("[s] supervisor faults when the RT heartbeat is older than this", gt=0, le=10)
+    pace: num("[-] virtual time only (sim.clock: lockstep): loop ticks per wall-clock period; 1 = real time, 4 = four times as fast (the physics is the same, only the wall clock between ticks shrinks)", gt=0, le=100)
     heartbeat_timeout_virtual: num("[s] the same in virtual time (sim.clock: lockstep), where a stalled host only delays the run: a loop that is alive but has not ticked for this long is hung", gt=0, le=60)
     ring_rows: num("[rows] shared-memory tick ring size (the recorder may lag this many ticks)", ge=64, le=1 << 22, kind=int)
     tare_time: num("[s] homing: drive off, sensors averaged for the tare", gt=0, le=60)

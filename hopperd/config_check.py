@@ -202,6 +202,10 @@ def cross_checks(c) -> list[str]:
     period = 1.0 / lp.rate_hz
     if lp.spin >= period:
         p.append(f"loop.spin: {fmt(lp.spin)} [s] must be below the tick period 1/loop.rate_hz ({period:g} s)")
+    virtual = c.hal.backend == "sim" and c.sim.clock == "lockstep"
+    if lp.pace != 1.0 and not virtual:
+        p.append(f"loop.pace: {fmt(lp.pace)} needs virtual time (hal.backend: sim, sim.clock: lockstep); hardware "
+                 "and the wall-clock simulator run at 1")
     for key in ("heartbeat_timeout", "heartbeat_timeout_virtual"):
         v = getattr(lp, key, None)
         if v is not None and v <= period:

@@ -94,7 +94,7 @@ async def run_sim(cfg: cfgmod.Config, duration: float, single_process: bool = Fa
     sup.event_hooks.append(lambda ev: faults.append(ev["message"]) if ev["kind"] == "fault" else None)
     stop = asyncio.Event()
     await _until_signal(stop)
-    rate = cfg.loop.rate_hz
+    rate = cfg.loop.rate_hz * cfg.loop.pace  # loop ticks per wall-clock second (pace: virtual time only)
     problem = ""
     try:
         try:
@@ -104,9 +104,10 @@ async def run_sim(cfg: cfgmod.Config, duration: float, single_process: bool = Fa
             return 1
         print(f"hopperd sim: socket {cfg.api.socket_path}", flush=True)
         try:
-            t_run = await sup.home_and_start(home_tick=round(SCRIPT_HOME_AT * rate),
-                                             settle_ticks=round(SCRIPT_SETTLE * rate))
-            stop_tick = t_run + round(duration * rate)
+            ticks_per_s = cfg.loop.rate_hz
+            t_run = await sup.home_and_start(home_tick=round(SCRIPT_HOME_AT * ticks_per_s),
+                                             settle_ticks=round(SCRIPT_SETTLE * ticks_per_s))
+            stop_tick = t_run + round(duration * ticks_per_s)
             while sup.mode == Mode.RUNNING and not stop.is_set():
                 left = (stop_tick - sup.box.q[I.TICK]) / rate
                 if left <= _STOP_LEAD:

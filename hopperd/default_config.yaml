@@ -150,6 +150,7 @@ loop:
   overrun_budget: 10  # [ticks] overruns within overrun_window that raise FAULT
   overrun_window: 1.0  # [s] window over which overruns are counted
   heartbeat_timeout: 0.02  # [s] supervisor faults when the RT heartbeat is older than this
+  pace: 1.0  # [-] virtual time only (sim.clock: lockstep): loop ticks per wall-clock period; 1 = real time, 4 = four times as fast (the physics is the same, only the wall clock between ticks shrinks)
   heartbeat_timeout_virtual: 1.0  # [s] the same in virtual time (sim.clock: lockstep), where a stalled host only delays the run: a loop that is alive but has not ticked for this long is hung
   ring_rows: 16384  # [rows] shared-memory tick ring size (the recorder may lag this many ticks)
   tare_time: 0.5  # [s] homing: drive off, sensors averaged for the tare

@@ -65,6 +65,8 @@ class RtLoop:
         self.core = core or ControlCore(cfg.testbed, cfg.drivetrain, cfg.calibration, cfg.estimator,
                                         cfg.controller, cfg.safety, self.dt)
         self.virtual = backend.capabilities.lockstep  # the plant advances with our ticks: time is n * dt
+        # wall-clock spacing of the deadlines: the period, or in virtual time the period / loop.pace
+        self.wall_period_ns = int(round(self.period_ns / cfg.loop.pace)) if self.virtual else self.period_ns
         self.cmd = Command()
         self.mode = Mode.IDLE
         self.n = 0
@@ -278,7 +280,7 @@ class RtLoop:
 
         sleeper = sleeper or AbsoluteSleeper()
         spin_ns = int(self.cfg.loop.spin * 1e9) if spin_ns is None else spin_ns
-        period = self.period_ns
+        period = self.wall_period_ns
         clock = time.monotonic_ns
         box_q = self.box.q
         gc.collect()

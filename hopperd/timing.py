@@ -33,7 +33,8 @@ def banner(cfg) -> str:
     lp, sf = cfg.loop, cfg.safety
     period_ms = 1e3 / lp.rate_hz
     if profile(cfg) == VIRTUAL:
-        return (f"timing: virtual time ({lp.rate_hz:g} Hz; the plant advances one {period_ms:g} ms step per tick, "
+        pace = f", {lp.pace:g}x real time" if lp.pace != 1.0 else ""
+        return (f"timing: virtual time ({lp.rate_hz:g} Hz{pace}; the plant advances one {period_ms:g} ms step per tick, "
                 f"so a stalled host delays the run but never the physics): late ticks and overruns are warnings; "
                 f"FAULT if the RT loop dies or does not tick for {heartbeat_timeout(cfg):g} s")
     return (f"timing: real time, the rig's limits ({lp.rate_hz:g} Hz): FAULT on a sample unchanged for "

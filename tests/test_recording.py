@@ -55,7 +55,8 @@ def _wait_closed(d, rec_dir):
 
 
 def test_sixty_seconds_at_1khz_consecutive_and_schema_valid(tmp_path):
-    d, rec_dir = _recording_daemon(tmp_path)
+    # 60 s of loop time at four times real time: 1 kHz rows in loop time, 4000 a second for the recorder
+    d, rec_dir = _recording_daemon(tmp_path, "loop.pace=4")
     try:
         d.call("record", action="start", note="60 s acceptance run")
         d.home()

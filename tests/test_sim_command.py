@@ -39,8 +39,8 @@ def _state(rec_dir) -> dict:
 
 def test_two_runs_with_the_same_seed_record_identical_state(tmp_path):
     runs = []
-    for k in range(2):
-        r, rec = _sim(tmp_path / f"run{k}", "sim.seed=7")
+    for k, pace in enumerate((1, 4)):  # and whatever the pace: virtual time is the same physics sooner
+        r, rec = _sim(tmp_path / f"run{k}", "sim.seed=7", f"loop.pace={pace}")
         assert r.returncode == 0, r.stdout[-2000:] + r.stderr[-2000:]
         runs.append(_state(rec))
     assert set(runs[0]) == set(runs[1])
@@ -55,7 +55,7 @@ def test_two_runs_with_the_same_seed_record_identical_state(tmp_path):
     differ = [c for c in a if c not in TIMING_COLUMNS and not np.array_equal(a[c], b[c], equal_nan=True)]
     assert not differ, {c: int(np.argmax(a[c] != b[c])) for c in differ}
     # and they are not identical by accident: another seed changes the noisy sensors
-    r, rec = _sim(tmp_path / "other", "sim.seed=8")
+    r, rec = _sim(tmp_path / "other", "sim.seed=8", "loop.pace=4")
     c = _state(rec)
     n = min(len(c["tick"]), len(a["tick"]))
     assert not np.array_equal(a["raw_u_pot"][:n], c["raw_u_pot"][:n])

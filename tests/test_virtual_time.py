@@ -157,3 +157,18 @@ def test_shutdown_decides_on_the_loops_mode_not_a_stale_copy(tmp_path):
     kinds = [(e["kind"], e["message"]) for e in sup.events]
     assert not [k for k in kinds if "ESTOP" in k[1]], kinds
     assert [k for k in kinds if k[0] == "fault" and "u_pot = nan" in k[1]], kinds
+
+
+def test_pace_is_for_virtual_time_only():
+    fast = cfgmod.load(overrides=cfgmod.merge(VIRTUAL, {"loop": {"pace": 4.0}}))
+    assert "4x real time" in timing.banner(fast)
+    for over in ({"hal": {"backend": "serial"}}, {"hal": {"backend": "sim"}, "sim": {"clock": "wallclock"}}):
+        with pytest.raises(cfgmod.ConfigError, match="loop.pace"):
+            cfgmod.load(overrides=cfgmod.merge(over, {"loop": {"pace": 4.0}}))
+
+
+def test_at_pace_the_deadlines_come_sooner_and_loop_time_stays_n_dt(virtual_loop):
+    loop, _ = virtual_loop
+    fast = RtLoop(cfgmod.load(overrides=cfgmod.merge(VIRTUAL, {"loop": {"pace": 4.0}})), loop.backend, loop.box,
+                  loop.ring)
+    assert fast.wall_period_ns * 4 == fast.period_ns and fast.dt == loop.dt
