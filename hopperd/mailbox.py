@@ -47,6 +47,8 @@ class I(enum.IntEnum):
     MODE_TICK = 24  # tick at which the current mode was entered
     LATE_WORST_US = 25  # [us] the worst lateness of a tick so far (overruns, in virtual time a warning)
     LATE_WORST_TICK = 26  # tick at which it happened
+    HOLD = 27  # virtual time: the loop waits before its first tick while this is set (the supervisor is not up yet)
+    LOOP_READY = 28  # the RT process has its backend open and is about to run the loop
 
 
 class F(enum.IntEnum):

@@ -286,6 +286,8 @@ class RtLoop:
         gc.collect()
         gc.freeze()
         gc.disable()
+        while self.virtual and box_q[I.HOLD] and not box_q[I.EXIT_REQ]:
+            time.sleep(0.001)  # virtual time starts once the supervisor is up: tick 0 is the same in every run
         self.t0_ns = clock()
         self.box.d[F.START_T] = self.t0_ns * 1e-9
         deadline = self.t0_ns + period
@@ -371,6 +373,7 @@ def process_main(cfg_dict: dict, backend_spec: dict, box_name: str, ring_name: s
     backend.open()
     loop = RtLoop(cfg, backend, box, ring)
     box.q[I.MODE] = int(Mode.IDLE)
+    box.q[I.LOOP_READY] = 1
     try:
         loop.run()
     finally:

@@ -290,9 +290,10 @@ class Supervisor:
             return self.rt_proc.is_alive()
         return self.rt_thread is not None and self.rt_thread.is_alive()
 
-    async def wait_rt_up(self, timeout: float = 30.0) -> None:
+    async def wait_rt_up(self, timeout: float = 30.0, ticking: bool = True) -> None:
+        """Until the loop ticks (or, `ticking=False`, until it is ready to: virtual time held at tick 0)."""
         t_end = time.monotonic() + timeout
-        while self.box.q[I.TICK] < 10:
+        while (self.box.q[I.TICK] < 10) if ticking else not self.box.q[I.LOOP_READY]:
             if not self.rt_alive():
                 raise RuntimeError(f"RT loop process exited during start-up (exit code {self.rt_proc.exitcode})")
             if time.monotonic() > t_end:
@@ -749,9 +750,13 @@ class Supervisor:
             line = keep_off_cpu(self.cfg.loop.cpu)
             if line:
                 self.log(line)
+        # Virtual time starts when everything is up (the recorder attached, the socket served), so that
+        # tick 0, and a script at fixed ticks, are the same in every run however slow the start-up was.
+        hold = timing.profile(self.cfg) == timing.VIRTUAL
+        self.box.q[I.HOLD] = int(hold)
         self.start_device()
         self.start_rt()
-        await self.wait_rt_up()
+        await self.wait_rt_up(ticking=not hold)
         if self.cfg.recording.enabled:
             self.start_recorder()
             await self.recorder.wait_up()
@@ -760,9 +765,16 @@ class Supervisor:
                 self.recording_error = problem
                 self.event("recording_error", f"recording cannot work: {problem}"
                            + ("; home and start are refused until it can" if self.cfg.recording.required else ""))
+        await self.serve()
+        if hold:
+            from hopperd.mailbox import F
+
+            self.box.q[I.HOLD] = 0
+            await self.wait_rt_up()
+            if self.recorder is not None:
+                self.recorder.send("t0", {"t0": self.box.d[F.START_T]})
         self._tasks = [asyncio.create_task(self._watch()), asyncio.create_task(self._telemetry()),
                        asyncio.create_task(self._watch_recorder()), asyncio.create_task(self._loop_stats())]
-        await self.serve()
         self.event("daemon", f"up: backend {self.cfg.hal.backend}, socket {self.cfg.api.socket_path}; "
                              f"{timing.banner(self.cfg)}")
 
@@ -805,6 +817,11 @@ class Supervisor:
         if self._rig_lock is not None:
             os.close(self._rig_lock)  # after the socket is gone: the next daemon may take the rig
             self._rig_lock = None
+        for tid in _threads_of(os.getpid()):  # give back the CPUs keep_off_cpu() took (a host process lives on)
+            try:
+                os.sched_setaffinity(tid, self._cpus_given)
+            except OSError:
+                pass
 
 
 def telemetry_of(row) -> dict:

@@ -79,7 +79,8 @@ def host_adapted_line(host, sets: dict) -> str:
 # Faults that only say the clock was late (a sample, a frame, a tick, the heartbeat): on a host that
 # itself stalled longer than the limit, they are the host's, not the daemon's.
 _TIMING_FAULT_WORDS = ("heartbeat lost", "stale sensor data", "unchanged for", "seq jumped", "t_dev stepped",
-                       "overran", "link lost", "Sample.status = 0x1 ", "Sample.status = 0x4 ", "loss budget")
+                       "overran", "link lost", "Sample.status = 0x1 ", "Sample.status = 0x4 ", "loss budget",
+                       "watchdog tripped")
 
 
 def timing_fault_in(text: str) -> bool:

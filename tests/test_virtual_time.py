@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import asyncio
+import os
 import time
 
 import pytest
@@ -153,7 +154,9 @@ def test_shutdown_decides_on_the_loops_mode_not_a_stale_copy(tmp_path):
             await sup.shutdown()
         return sup
 
+    cpus = os.sched_getaffinity(0)
     sup = asyncio.run(scenario())
+    assert os.sched_getaffinity(0) == cpus  # the supervisor gives back the CPUs it kept off the loop's
     kinds = [(e["kind"], e["message"]) for e in sup.events]
     assert not [k for k in kinds if "ESTOP" in k[1]], kinds
     assert [k for k in kinds if k[0] == "fault" and "u_pot = nan" in k[1]], kinds
