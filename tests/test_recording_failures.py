@@ -82,8 +82,9 @@ def test_a_disk_filling_mid_run_leaves_an_indexed_file_and_names_the_rows_lost(t
         d.home()
         d.call("start")
         d.wait_for(lambda: d.status()["alarm"], 90, "the recorder to stop at the low-space watermark", poll=0.2)
-        t_alarm = d.status()["telemetry"]["t"]
-        d.wait_for(lambda: d.status()["telemetry"]["t"] > t_alarm + 1.0, 30, "a second more unrecorded")
+        # the recorder keeps draining and counts what it cannot record (it says so once a second)
+        d.wait_for(lambda: (u := d.status()["recording"]["unrecorded"]) and u[1] - u[0] >= 500, 30,
+                   "half a second of rows counted as not recorded", poll=0.1)
         status = d.status()
         assert status["mode"] == "RUNNING"  # the loop does not care
         (err,) = _events(d, "recording_error")
