@@ -52,8 +52,10 @@ class Result:
         return f"{verdict} {self.name}: {self.summary}" + (f" [{self.host_stalled}]" if self.host_stalled else "")
 
 
-# The host reference of the scenario running now (cyclictest beside it, started and judged by run()).
+# The host reference of the scenario running now (cyclictest beside it, started and judged by run()),
+# and the rigs it started (their daemon logs explain a scenario that broke).
 _host = hostjitter.Alongside(-1, 0)
+_rigs: list["Rig"] = []
 
 
 class Rig:
@@ -63,6 +65,7 @@ class Rig:
         self.dir = Path(workdir)
         self.dir.mkdir(parents=True, exist_ok=True)
         self.rec_dir = self.dir / "rec"
+        _rigs.append(self)
         self.d = Daemon(self.dir, "recording.enabled=true", f"recording.directory={self.rec_dir}", *sets,
                         extra_args=("--bridge",), socket_dir=socket_dir)
 
@@ -395,12 +398,16 @@ def run(name: str, work: Path) -> Result:
     work.mkdir(parents=True, exist_ok=True)
     lp = cfgmod.load().loop
     _host = hostjitter.Alongside(lp.cpu, lp.rt_priority)
+    _rigs.clear()
     with _host:
         try:
             r = SCENARIOS[name](work)
         except Exception as exc:  # noqa: BLE001 - a scenario that breaks is a failed scenario, with the reason
             text = str(exc)
-            r = Result(name, False, f"{type(exc).__name__}: {text.splitlines()[0] if text else ''}", detail=text)
+            logs = "".join(f"\n--- daemon log ({rig.dir.name}) ---\n{rig.d.log()[-3000:]}" for rig in _rigs
+                           if "--- daemon log" not in text)
+            r = Result(name, False, f"{type(exc).__name__}: {text.splitlines()[0] if text else ''}",
+                       detail=text + logs)
     host = _host.stop()
     if not r.ok and not isinstance(host, str) and timing.timing_fault_in(r.summary + r.detail):
         limit = timing.timing_limit(cfgmod.load(overrides=cfgmod.assignments(wallclock_limits())))

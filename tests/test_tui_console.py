@@ -39,8 +39,7 @@ def test_start_values_move_and_phase_alternates(daemon):
         app = HopperConsole(daemon.socket)
         async with app.run_test(size=(80, 24)) as pilot:
             await connected(pilot, app)
-            await until(pilot, lambda: app.state.mode == "READY", 5, "READY on the banner")
-            assert "READY" in str(app.banner.render())
+            await until(pilot, lambda: "READY" in str(app.banner.render()), 5, "READY on the banner")
             await pilot.press("s")
             await until(pilot, lambda: app.state.mode == "RUNNING", 10, "RUNNING")
             x_h_seen, phases, rates = set(), [], []
