@@ -405,7 +405,7 @@ def run(name: str, work: Path) -> Result:
         except Exception as exc:  # noqa: BLE001 - a scenario that breaks is a failed scenario, with the reason
             text = str(exc)
             logs = "".join(f"\n--- daemon log ({rig.dir.name}) ---\n{rig.d.log()[-3000:]}" for rig in _rigs
-                           if "--- daemon log" not in text)
+                           if hasattr(rig, "d") and "--- daemon log" not in text)
             r = Result(name, False, f"{type(exc).__name__}: {text.splitlines()[0] if text else ''}",
                        detail=text + logs)
     host = _host.stop()
