@@ -105,6 +105,15 @@ def once(seconds: float, cpu: int, priority: int = 80) -> HostJitter | str:
     return _measured[key]
 
 
+def _end_with_parent() -> None:
+    """In the cyclictest child: the kernel ends it when the process that started it dies (a killed test run
+    must not leave cyclictest spinning on the loop's CPU)."""
+    import ctypes
+    import signal
+
+    ctypes.CDLL(None).prctl(1, int(signal.SIGINT), 0, 0, 0)  # PR_SET_PDEATHSIG
+
+
 class Alongside:
     """cyclictest beside a run, on the loop's CPU just below the loop's priority (so it never delays the
     loop): the host's jitter over exactly that run. `with Alongside(cpu, prio) as ref: ...`, then
@@ -126,7 +135,8 @@ class Alongside:
         args = [exe, "-q", "-m", "-t", "1", "-i", str(self.interval_us), "-h", str(HIST_MAX_US), "-p", str(self.priority)]
         if self.cpu >= 0:
             args += ["-a", str(self.cpu)]
-        self._proc = subprocess.Popen(args, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
+        self._proc = subprocess.Popen(args, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True,
+                                      preexec_fn=_end_with_parent)
         self._t0 = time.monotonic()
         return self
 

@@ -1,0 +1,59 @@
+"""The host reference: cyclictest's histogram read right, overruns judged against it, no cyclictest left behind."""
+
+from __future__ import annotations
+
+import os
+import subprocess
+import sys
+import time
+
+import pytest
+
+from hopperd import hostjitter
+
+HIST = """# /dev/cpu_dma_latency set to 0us
+# Histogram
+000010 000090
+000020 000008
+001500 000001
+# Total: 000000100
+# Min Latencies: 00010
+# Avg Latencies: 00031
+# Max Latencies: 14000
+# Histogram Overflows: 00001
+"""
+
+
+def test_the_histogram_gives_percentiles_the_max_and_the_stalls():
+    h = hostjitter.parse(HIST, 10.0, 1, 80)
+    assert (h.samples, h.p50_us, h.p99_us, h.max_us, h.over_1ms) == (100, 10.0, 1500.0, 14000.0, 2)
+    assert "max 14000 us, 2 wake-ups over 1 ms" in h.line()
+    with pytest.raises(ValueError, match="not cyclictest"):
+        hostjitter.parse("garbage", 1.0, 1, 80)
+
+
+def test_overruns_are_allowed_twice_the_hosts_stalls_plus_one():
+    h = hostjitter.parse(HIST, 10.0, 1, 80)
+    assert hostjitter.judge_overruns(5, h)[0] and not hostjitter.judge_overruns(6, h)[0]
+    ok, why = hostjitter.judge_overruns(1, "cyclictest is not installed")
+    assert not ok and "none allowed" in why
+
+
+@pytest.mark.skipif(not hostjitter.available() or os.geteuid() != 0, reason="needs cyclictest and root")
+def test_a_killed_test_run_leaves_no_cyclictest_behind():
+    code = ("import time; from hopperd import hostjitter as h; a = h.Alongside(-1, 2).__enter__(); "
+            "print(a._proc.pid, flush=True); time.sleep(60)")
+    p = subprocess.Popen([sys.executable, "-c", code], stdout=subprocess.PIPE, text=True)
+    pid = int(p.stdout.readline())
+    p.kill()
+    p.wait()
+    deadline = time.monotonic() + 5
+    while time.monotonic() < deadline:
+        try:
+            if open(f"/proc/{pid}/stat").read().split()[2] == "Z":
+                break
+        except FileNotFoundError:
+            break
+        time.sleep(0.02)
+    else:
+        raise AssertionError(f"cyclictest {pid} outlived the process that started it")
