@@ -32,7 +32,7 @@ def lc_dt_gain(lc: LoadCellDt, g: float) -> float:
 
 def f_dt_raw(u: float, lc: LoadCellDt, g: float) -> float:
     """Drive-train load cell (3.4): F = (g/1000)(-(k_num/k_den) k_scale U) - F_pl [N], before tare and averaging."""
-    return (g / 1000.0) * (-(lc.k_num / lc.k_den) * lc.k_scale * u) - lc.f_preload
+    return lc_dt_gain(lc, g) * u - lc.f_preload
 
 
 def f_dt(u: float, lc: LoadCellDt, g: float, offset: float = 0.0) -> float:
@@ -52,7 +52,7 @@ def lc_grf_gain(lc: LoadCellGrf, g: float) -> float:
 
 def f_grf(u: float, lc: LoadCellGrf, g: float, offset: float = 0.0) -> float:
     """Ground-reaction load cell (3.8): F_GRF = (g/1000)(-(k_num/k_den) k_scale U) - offset [N]."""
-    return (g / 1000.0) * (-(lc.k_num / lc.k_den) * lc.k_scale * u) - offset
+    return lc_grf_gain(lc, g) * u - offset
 
 
 def f_grf_volts(force: float, lc: LoadCellGrf, g: float, offset: float = 0.0) -> float:

@@ -5,12 +5,9 @@ Small state objects with `__slots__`, stepped once per tick with plain floats; n
 
 from __future__ import annotations
 
-import math
-
+from control import laws
 from control.params import Controller, DriveTrain, Pid, Thermal
-
-FALL = 0
-PUSH = 1
+from control.row import FALL, PUSH
 
 SCHMITT_SCHEDULES = ("bang_bang_continuous", "bang_bang", "kalveram")
 
@@ -48,10 +45,9 @@ class Schedule:
         self.use_dk = sched in ("bang_bang_continuous", "kalveram", "continuous")
         self.fall_k0 = sched == "kalveram"
         self.constant = sched == "constant"
-        self.k0 = 2.0 * ctl.m * g / (ctl.l0 - ctl.x0)  # (4.10)
+        self.k0 = laws.k0(ctl, g)  # (4.10)
         self.k_const = ctl.k_const
-        d = ctl.l0 - ctl.x0
-        self.dk_gain = 6.0 * ctl.delta_w / (d * d * d)  # (4.11)
+        self.dk_gain = laws.delta_k_gain(ctl)  # (4.11)
         self.x0 = ctl.x0
         self.x_plus = ctl.x_h_plus
         self.x_minus = ctl.x_h_minus
@@ -104,11 +100,8 @@ class Schedule:
             self.i_comp = 0.0
             return phase
         if phase == PUSH:
-            dk = 0.0
-            if self.use_dk and l_dot > 0.0:  # energy injection on the upward stroke only (4.11)
-                s = length - self.x0
-                if s > 0.0:
-                    dk = self.dk_gain * s
+            # energy injection on the upward stroke only (4.11)
+            dk = laws.delta_k(length, self.x0, self.dk_gain) if self.use_dk and l_dot > 0.0 else 0.0
             self.delta_k = dk
             self.k_v = self.k0 + dk
             self.i_comp = self.i_plus
@@ -136,9 +129,9 @@ class ForcePid:
 
     def configure(self, pid: Pid, drive: DriveTrain, dt: float, limit: float) -> None:
         self.k_p, self.k_i, self.k_d = pid.k_p, pid.k_i, pid.k_d
-        self.a_per_n = 1.0 / (drive.i_bs * drive.i_t * drive.eta_bs * drive.eta_t * drive.k_m)
+        self.a_per_n = laws.amps_per_newton(drive)  # force correction -> current (4.8)
         self.limit = limit
-        self.beta = dt / (dt + 1.0 / (2.0 * math.pi * pid.d_cutoff))
+        self.beta = laws.lowpass_alpha(pid.d_cutoff, dt)  # the derivative's low-pass
 
     def reset(self) -> None:
         self.integ = 0.0

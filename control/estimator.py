@@ -15,6 +15,7 @@ from __future__ import annotations
 
 import math
 
+from control.laws import l_dot_from_psi, leg_length, lowpass_alpha, phi_from_psi
 from control.params import Estimator, Imu, TestBed
 
 ACCEL_LSB_PER_G = {2: 16384.0, 4: 8192.0, 8: 4096.0, 16: 2048.0}
@@ -51,16 +52,6 @@ def encode_accel(a_g: float, imu: Imu) -> int:
 def encode_gyro(w: float, imu: Imu) -> int:
     """Inverse of `decode_gyro`, rounded and saturated at the int16 range."""
     return max(INT16_MIN, min(INT16_MAX, round(w / gyro_scale(imu))))
-
-
-def accel_angle(f_x: float, f_y: float) -> float:
-    """Thigh angle from the specific force at rest, ψ = atan2(f_y, f_x)."""
-    return math.atan2(f_y, f_x)
-
-
-def lowpass_alpha(cutoff_hz: float, dt: float) -> float:
-    """Smoothing factor of a first-order low-pass, dt / (dt + 1/(2 pi f_c))."""
-    return dt / (dt + 1.0 / (2.0 * math.pi * cutoff_hz))
 
 
 class LegEstimator:
@@ -115,8 +106,9 @@ class LegEstimator:
             self.psi = psi
             self.initialized = True
 
-    def update(self, acc_x, acc_y, acc_z, gyr_z, x_f: float) -> bool:
-        """One tick. Inputs: raw IMU counts and the calibrated foot height. Returns `valid`."""
+    def update(self, acc_x, acc_y, acc_z, gyr_z, x_f: float, dt: float) -> bool:
+        """One tick. Inputs: raw IMU counts, the calibrated foot height and the time since the last update [s]
+        (the measured period; the filter constants stay those of the nominal dt). Returns `valid`."""
         a_s = self.a_scale
         fx = acc_x * a_s
         fy = acc_y * a_s
@@ -156,7 +148,7 @@ class LegEstimator:
 
         # --- complementary filter
         if self.initialized:
-            psi = self.psi + w * self.dt
+            psi = self.psi + w * dt
             if use_acc:
                 e = math.atan2(fy, fx) - psi
                 psi += self.alpha_fusion * e
@@ -175,17 +167,16 @@ class LegEstimator:
         self.spike = spike
 
         # --- kinematics (3.2), (3.3), L_dot
-        cos_psi = math.cos(psi)
-        length = self.two_l1 * cos_psi
+        length = leg_length(psi, self.two_l1)
         self.l = length
-        self.phi = math.pi - 2.0 * psi
+        self.phi = phi_from_psi(psi)
         self.x_h = x_f + length
-        self.l_dot = -self.two_l1 * math.sin(psi) * w
+        self.l_dot = l_dot_from_psi(psi, w, self.two_l1)
 
         # --- foot velocity: filtered difference
         xp = self.x_f_prev
         if xp == xp:  # not the first sample
-            self.v_f += self.alpha_v * ((x_f - xp) / self.dt - self.v_f)
+            self.v_f += self.alpha_v * ((x_f - xp) / dt - self.v_f)
         self.x_f_prev = x_f
 
         self.on_ground = x_f < self.contact_height

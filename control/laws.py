@@ -1,8 +1,8 @@
-"""The control laws as pure functions: VMC torque/force/current (4.6-4.8), k0 and Δk (4.10-4.11), stiffness calculators, PID gain helpers, SEA force.
+"""The control laws as pure functions: leg geometry (3.2, 3.3), VMC torque/force/current (4.6-4.8), k0 and Δk (4.10-4.11), the force error integral (4.12), SEA force (4.20-4.22), stiffness calculators, PID gain helpers.
 
-Each takes plain floats and parameter structs and returns a float. ControlCore inlines the
-same arithmetic on its hot path; the tests check both against each other and against hand
-values.
+Each law is written once, here, and both production and the tests call it: the per-tick laws
+take plain floats (parameter-derived constants are computed once by the configure-time laws
+below them), so the 1 kHz tick calls them without touching a parameter struct.
 """
 
 from __future__ import annotations
@@ -14,13 +14,18 @@ from control.params import Controller, DriveTrain, TestBed
 
 # --------------------------------------------------------------------------- geometry (3.2, 3.3)
 def phi_from_psi(psi: float) -> float:
-    """Knee angle from the thigh angle, phi = 2 (pi/2 - psi) (3.2)."""
-    return 2.0 * (0.5 * math.pi - psi)
+    """Knee angle from the thigh angle, phi = 2 (pi/2 - psi) = pi - 2 psi (3.2)."""
+    return math.pi - 2.0 * psi
+
+
+def leg_length(psi: float, two_l1: float) -> float:
+    """Leg length between hip and foot, L = 2 l1 cos psi (3.3) [m]."""
+    return two_l1 * math.cos(psi)
 
 
 def x_h_from_psi(x_f: float, psi: float, l1: float) -> float:
     """Hip height, x_h = x_f + 2 l1 cos psi (3.3)."""
-    return x_f + 2.0 * l1 * math.cos(psi)
+    return x_f + leg_length(psi, 2.0 * l1)
 
 
 def psi_from_length(length: float, l1: float) -> float:
@@ -28,12 +33,57 @@ def psi_from_length(length: float, l1: float) -> float:
     return math.acos(length / (2.0 * l1))
 
 
-def l_dot_from_psi(psi: float, psi_dot: float, l1: float) -> float:
-    """Leg-length rate from the gyro, L_dot = -2 l1 sin(psi) psi_dot (derivative of 3.3)."""
-    return -2.0 * l1 * math.sin(psi) * psi_dot
+def l_dot_from_psi(psi: float, psi_dot: float, two_l1: float) -> float:
+    """Leg-length rate from the gyro, L_dot = -2 l1 sin(psi) psi_dot (derivative of 3.3) [m/s]."""
+    return -two_l1 * math.sin(psi) * psi_dot
 
 
-# --------------------------------------------------------------------------- VMC (4.6-4.8)
+# --------------------------------------------------------------------------- VMC (4.6-4.8), per tick
+def torque_law(k_v: float, length: float, phi: float, vmc: "VmcConstants") -> float:
+    """Knee torque making the leg a virtual spring (4.6) = (2.47) [N m], with L = x_h - x_f:
+
+    tau = 2 l1 cos(phi/2) [ (k_v (l0 - L) - m g) (m1 + 3/4 m2 + 1/4 m3)/m + (m1 + m2 + m3/2) g ]
+    """
+    return vmc.two_l1 * math.cos(0.5 * phi) * ((k_v * (vmc.l0 - length) - vmc.m_g) * vmc.m_ratio + vmc.w_g)
+
+
+def force_from_torque(tau: float, inv_rp_eta: float) -> float:
+    """Cable force at the drive-train end, F_des = tau / (r_p eta_c) (4.7) [N]; inv_rp_eta from `inv_rp_eta_c`."""
+    return tau * inv_rp_eta
+
+
+def current_from_force(f_des: float, a_per_n: float) -> float:
+    """Motor current, i_ff = F_des / (i_bs i_T eta_bs eta_T k_M) (4.8) [A]; a_per_n from `amps_per_newton`."""
+    return f_des * a_per_n
+
+
+def delta_k(length: float, x0: float, dk_gain: float) -> float:
+    """Energy-injection stiffness, Δk = 6 ΔW (L - x0)/(l0 - x0)^3 (4.11) [N/m]; dk_gain from `delta_k_gain`.
+
+    ∫ Δk(l) (l0 - l) dl from x0 to l0 = ΔW. Zero below x0 (never softens the base spring);
+    the caller applies it only while the leg lengthens.
+    """
+    s = length - x0
+    return dk_gain * s if s > 0.0 else 0.0
+
+
+def force_error_step(f_err_int: float, f_des: float, f_dt: float, dt: float) -> float:
+    """One tick of the force-tracking error integral ∫ |F_des - F_dt| dt (4.12) while the force is tracked (c_switch = 1)."""
+    e = f_des - f_dt
+    return f_err_int + (e if e >= 0.0 else -e) * dt
+
+
+def lowpass_alpha(cutoff_hz: float, dt: float) -> float:
+    """Smoothing factor of a first-order low-pass, dt / (dt + 1/(2 pi f_c))."""
+    return dt / (dt + 1.0 / (2.0 * math.pi * cutoff_hz))
+
+
+def clamp(x: float, lim: float) -> float:
+    """x limited to [-lim, lim]."""
+    return lim if x > lim else (-lim if x < -lim else x)
+
+
+# --------------------------------------------------------------------------- VMC constants, once per parameter set
 def m_upper(tb: TestBed) -> float:
     """Reduced-model mass above the spring, m1 + 3/4 m2 + 1/4 m3 (2.45)."""
     return tb.m1 + 0.75 * tb.m2 + 0.25 * tb.m3
@@ -44,21 +94,22 @@ def m_weight(tb: TestBed) -> float:
     return tb.m1 + tb.m2 + 0.5 * tb.m3
 
 
-def torque_law(k_v: float, x_h: float, x_f: float, phi: float, tb: TestBed, ctl: Controller) -> float:
-    """Knee torque making the leg a virtual spring (4.6) = (2.47) [N m].
+class VmcConstants:
+    """The parameter products (4.6) uses, computed once per controller parameter set."""
 
-    tau = 2 cos(phi/2) l1 [ (k_v (l0 - x_h + x_f) - m g)/m (m1 + 3/4 m2 + 1/4 m3) + (m1 + m2 + m3/2) g ]
-    """
-    g = tb.g
-    return (
-        2.0 * math.cos(0.5 * phi) * tb.l1
-        * ((k_v * (ctl.l0 - x_h + x_f) - ctl.m * g) / ctl.m * m_upper(tb) + m_weight(tb) * g)
-    )
+    __slots__ = ("two_l1", "l0", "m_g", "m_ratio", "w_g")
+
+    def __init__(self, tb: TestBed, ctl: Controller):
+        self.two_l1 = 2.0 * tb.l1
+        self.l0 = ctl.l0
+        self.m_g = ctl.m * tb.g
+        self.m_ratio = m_upper(tb) / ctl.m  # (2.45) mass over the template mass
+        self.w_g = m_weight(tb) * tb.g
 
 
-def force_from_torque(tau: float, dt: DriveTrain) -> float:
-    """Cable force at the drive-train end, F_des = tau / (r_p eta_c) (4.7) [N]."""
-    return tau / (dt.r_p * dt.eta_c)
+def inv_rp_eta_c(dt: DriveTrain) -> float:
+    """1 / (r_p eta_c), cable force per knee torque (4.7) [1/m]."""
+    return 1.0 / (dt.r_p * dt.eta_c)
 
 
 def amps_per_newton(dt: DriveTrain) -> float:
@@ -66,32 +117,20 @@ def amps_per_newton(dt: DriveTrain) -> float:
     return 1.0 / (dt.i_bs * dt.i_t * dt.eta_bs * dt.eta_t * dt.k_m)
 
 
-def current_from_force(f_des: float, dt: DriveTrain) -> float:
-    """Motor current, i_ff = F_des / (i_bs i_T eta_bs eta_T k_M) (4.8) [A]."""
-    return f_des * amps_per_newton(dt)
-
-
 def k0(ctl: Controller, g: float) -> float:
     """Base stiffness k0 = 2 m g / (l0 - x0) (4.10) [N/m]: the template rises exactly to l0."""
     return 2.0 * ctl.m * g / (ctl.l0 - ctl.x0)
 
 
-def delta_k(length: float, ctl: Controller) -> float:
-    """Energy-injection stiffness, Δk = 6 ΔW (L - x0)/(l0 - x0)^3 (4.11) [N/m], with L = x_h - x_f.
-
-    ∫ Δk(l) (l0 - l) dl from x0 to l0 = ΔW. Zero below x0 (never softens the base spring);
-    the caller applies it only while the leg lengthens.
-    """
-    s = length - ctl.x0
-    if s <= 0.0:
-        return 0.0
+def delta_k_gain(ctl: Controller) -> float:
+    """6 ΔW / (l0 - x0)^3, the slope of Δk over L - x0 (4.11) [N/m²]."""
     d = ctl.l0 - ctl.x0
-    return 6.0 * ctl.delta_w * s / (d * d * d)
+    return 6.0 * ctl.delta_w / (d * d * d)
 
 
-def clamp(x: float, lim: float) -> float:
-    """x limited to [-lim, lim]."""
-    return lim if x > lim else (-lim if x < -lim else x)
+def vmc_torque(k_v: float, x_h: float, x_f: float, phi: float, tb: TestBed, ctl: Controller) -> float:
+    """(4.6) from the parameter structs, for calculators and tests (the tick uses `torque_law`)."""
+    return torque_law(k_v, x_h - x_f, phi, VmcConstants(tb, ctl))
 
 
 # --------------------------------------------------------------------------- calculators for the constant schedule
@@ -167,11 +206,11 @@ def sea_deflection(x_bs: float, x_c2: float) -> float:
     return x_bs - x_c2
 
 
-def sea_force(x_bs: float, x_c2: float, dt: DriveTrain) -> float:
+def sea_force(x_bs: float, x_c2: float, k_sea: float, l_sea0: float) -> float:
     """Cable force from the spring deflection, F = k_sea (δ - l_sea0) (4.21) [N]."""
-    return dt.k_sea * (x_bs - x_c2 - dt.l_sea0)
+    return k_sea * (x_bs - x_c2 - l_sea0)
 
 
-def sea_deflection_des(f_des: float, dt: DriveTrain) -> float:
+def sea_deflection_des(f_des: float, k_sea: float, l_sea0: float) -> float:
     """Desired spring length for a desired force, δ_des = l_sea0 + F_des / k_sea (4.22) [m]."""
-    return dt.l_sea0 + f_des / dt.k_sea
+    return l_sea0 + f_des / k_sea

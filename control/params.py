@@ -230,10 +230,6 @@ class Controller(Params):
     thermal: Thermal
     sea: Sea
 
-    def k0(self, g: float) -> float:
-        """Base stiffness k0 = 2 m g / (l0 - x0) (4.10)."""
-        return 2.0 * self.m * g / (self.l0 - self.x0)
-
 
 # --------------------------------------------------------------------------- safety
 class Safety(Params):

@@ -10,42 +10,10 @@ can put them in words (hal.types.describe_status). The monitor does not latch: C
 from __future__ import annotations
 
 from control.params import Calibration, Safety
-
-FAULT_NONE = 0
-FAULT_NAN = 1  # a NaN or inf in a sensor value or in something computed from it
-FAULT_STALE = 2  # the sample sequence number stopped advancing (or no sample yet while running)
-FAULT_SEQ_GAP = 3  # the sequence number jumped too far or went backwards
-FAULT_TIME = 4  # the device timestamp did not advance with the sequence, or jumped too far
-FAULT_LINK = 5  # the backend reports a link/device problem in Sample.status
-FAULT_SENSOR_RANGE = 6  # an ADC voltage outside its input range (broken wire, wrong scaling)
-FAULT_RANGE_X_H = 7
-FAULT_RANGE_X_F = 8
-FAULT_RANGE_PHI = 9
-FAULT_RANGE_X_BS = 10
-FAULT_CABLE_FORCE = 11
-FAULT_CURRENT = 12  # measured motor current above its limit
-FAULT_ESTIMATE = 13  # no valid state estimate while the controller runs
-FAULT_STALL_LIMIT = 14  # too many push-phase stalls in one run
-FAULT_COMMAND = 15  # the computed command was not finite (never expected; last line of defence)
-
-FAULT_NAMES = {
-    FAULT_NONE: "none",
-    FAULT_NAN: "non-finite value",
-    FAULT_STALE: "stale sensor data",
-    FAULT_SEQ_GAP: "sample sequence gap",
-    FAULT_TIME: "device timestamp implausible",
-    FAULT_LINK: "link or device fault",
-    FAULT_SENSOR_RANGE: "sensor voltage out of range",
-    FAULT_RANGE_X_H: "hip height out of range",
-    FAULT_RANGE_X_F: "foot height out of range",
-    FAULT_RANGE_PHI: "knee angle out of range",
-    FAULT_RANGE_X_BS: "cable carriage out of range",
-    FAULT_CABLE_FORCE: "cable force limit",
-    FAULT_CURRENT: "motor current limit",
-    FAULT_ESTIMATE: "state estimate invalid",
-    FAULT_STALL_LIMIT: "push-phase stall limit",
-    FAULT_COMMAND: "non-finite current command",
-}
+from control.row import (  # noqa: F401 - the codes this module checks for (registry: control.row)
+    FAULT_CABLE_FORCE, FAULT_CURRENT, FAULT_LINK, FAULT_NAN, FAULT_NONE, FAULT_RANGE_PHI, FAULT_RANGE_X_BS,
+    FAULT_RANGE_X_F, FAULT_RANGE_X_H, FAULT_SENSOR_RANGE, FAULT_SEQ_GAP, FAULT_STALE, FAULT_TIME,
+)
 
 _FLOAT_FIELDS = ("t_dev", "u_pot", "u_lc_dt", "u_lc_grf", "u_imon", "u_pot_c2",
                  "acc_x", "acc_y", "acc_z", "gyr_x", "gyr_y", "gyr_z", "enc_m")
@@ -142,31 +110,32 @@ class SafetyMonitor:
 
     # ----------------------------------------------------------------- calibrated / estimated state
     def check_state(self, out) -> int:
-        """Ranges of x_f, x_h, φ, x_bs, cable force and measured current (from a TickOutput). Returns a fault code."""
+        """Ranges of x_f, x_h, φ, x_bs, cable force and measured current (from a TickOutput). Returns a fault code.
+
+        One comparison chain on the normal path; the table below names the first value outside its range."""
         p = self.p
-        x_f = out.x_f
-        if not (p.x_f_min <= x_f <= p.x_f_max):
-            self.reason = f"x_f = {x_f:.6g} m outside [{p.x_f_min:g}, {p.x_f_max:g}] m"
-            return FAULT_RANGE_X_F
-        f = out.f_dt
-        if not (-p.f_cable_max <= f <= p.f_cable_max):
-            self.reason = f"f_dt = {f:.6g} N beyond ±{p.f_cable_max:g} N"
-            return FAULT_CABLE_FORCE
-        i = out.i_meas
-        if not (-p.i_meas_max <= i <= p.i_meas_max):
-            self.reason = f"i_meas = {i:.6g} A beyond ±{p.i_meas_max:g} A"
-            return FAULT_CURRENT
-        x_bs = out.x_bs
-        if not (p.x_bs_min <= x_bs <= p.x_bs_max):
-            self.reason = f"x_bs = {x_bs:.6g} m outside [{p.x_bs_min:g}, {p.x_bs_max:g}] m"
-            return FAULT_RANGE_X_BS
-        if out.est_valid:
-            x_h = out.x_h
-            if not (p.x_h_min <= x_h <= p.x_h_max):
-                self.reason = f"x_h = {x_h:.6g} m outside [{p.x_h_min:g}, {p.x_h_max:g}] m"
-                return FAULT_RANGE_X_H
-            phi = out.phi
-            if not (p.phi_min <= phi <= p.phi_max):
-                self.reason = f"phi = {phi:.6g} rad outside [{p.phi_min:g}, {p.phi_max:g}] rad"
-                return FAULT_RANGE_PHI
-        return FAULT_NONE
+        x_f, f, i, x_bs = out.x_f, out.f_dt, out.i_meas, out.x_bs
+        if (p.x_f_min <= x_f <= p.x_f_max and -p.f_cable_max <= f <= p.f_cable_max
+                and -p.i_meas_max <= i <= p.i_meas_max and p.x_bs_min <= x_bs <= p.x_bs_max
+                and (not out.est_valid or (p.x_h_min <= out.x_h <= p.x_h_max and p.phi_min <= out.phi <= p.phi_max))):
+            return FAULT_NONE
+        for name, unit, code, limits, needs_estimate in _STATE_RANGES:
+            if needs_estimate and not out.est_valid:
+                continue
+            lo, hi = limits(p)
+            value = getattr(out, name)
+            if not (lo <= value <= hi):
+                self.reason = f"{name} = {value:.6g} {unit} outside [{lo:g}, {hi:g}] {unit}"
+                return code
+        return FAULT_NONE  # not reached: the chain above and the table check the same ranges
+
+
+# (TickOutput field, unit, fault code, its limits from Safety, only with a valid estimate), in the order they are named
+_STATE_RANGES = (
+    ("x_f", "m", FAULT_RANGE_X_F, lambda p: (p.x_f_min, p.x_f_max), False),
+    ("f_dt", "N", FAULT_CABLE_FORCE, lambda p: (-p.f_cable_max, p.f_cable_max), False),
+    ("i_meas", "A", FAULT_CURRENT, lambda p: (-p.i_meas_max, p.i_meas_max), False),
+    ("x_bs", "m", FAULT_RANGE_X_BS, lambda p: (p.x_bs_min, p.x_bs_max), False),
+    ("x_h", "m", FAULT_RANGE_X_H, lambda p: (p.x_h_min, p.x_h_max), True),
+    ("phi", "rad", FAULT_RANGE_PHI, lambda p: (p.phi_min, p.phi_max), True),
+)

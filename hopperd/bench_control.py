@@ -18,6 +18,7 @@ import sys
 import time
 
 from control import calibration as K
+from control import laws
 from control.core import ControlCore
 from control.estimator import encode_accel, encode_gyro
 from hal.types import Sample
@@ -100,19 +101,17 @@ def percentile(sorted_vals: list[int], q: float) -> float:
     return sorted_vals[k]
 
 
-def law_math_vs_numpy(reps: int = 20000) -> tuple[float, float]:
-    """Median-free quick figure: µs per evaluation of (4.6-4.8) with math floats vs numpy float64 scalars."""
+def law_math_vs_numpy(cfg, reps: int = 20000) -> tuple[float, float]:
+    """Median-free quick figure: µs per evaluation of the torque law (4.6), control.laws.torque_law, on plain
+    floats vs on numpy float64 scalars (why the hot path stays in floats and math)."""
     import numpy as np
 
-    def law(k_v, length, phi, c, sin_cos):
-        return 2 * 0.25 * sin_cos(0.5 * phi) * ((k_v * (0.5 - length) - 9.81) * 1.278 + 13.6) * c
-
+    vmc = laws.VmcConstants(cfg.testbed, cfg.controller)
     out = []
-    for vals, fn in (((65.4, 0.3, 1.2, 0.0265), math.cos),
-                     (tuple(np.float64(v) for v in (65.4, 0.3, 1.2, 0.0265)), np.cos)):
+    for k_v, length, phi in ((65.4, 0.3, 1.2), tuple(np.float64(v) for v in (65.4, 0.3, 1.2))):
         t0 = time.perf_counter_ns()
         for _ in range(reps):
-            law(*vals, fn)
+            laws.torque_law(k_v, length, phi, vmc)
         out.append((time.perf_counter_ns() - t0) / reps / 1000.0)
     return out[0], out[1]
 
@@ -159,7 +158,7 @@ def main(argv: list[str]) -> int:
     ts = sorted(times)
     med, p99, mx = percentile(ts, 0.5) / 1000, percentile(ts, 0.99) / 1000, ts[-1] / 1000
     p90 = percentile(ts, 0.9) / 1000
-    law_py, law_np = law_math_vs_numpy()
+    law_py, law_np = law_math_vs_numpy(cfg)
     print(f"hopperd bench control: {len(hop)} ticks of a synthetic hop at {cfg.loop.rate_hz:g} Hz "
           f"(pid {'on' if cfg.controller.pid.enabled else 'off'}, schedule {cfg.controller.schedule})")
     print(f"  per tick (calibrate + estimate + control + safety): median {med:.2f} us, p90 {p90:.2f} us, "

@@ -27,7 +27,7 @@ from hopperd import hostjitter
 from hopperd.lifecycle import Mode
 from hopperd.mailbox import I
 from hopperd.ring import TickRing
-from hopperd.rt_loop import ROW_COLUMNS
+from control.row import ROW_COLUMNS
 from hopperd.rt_setup import granted_dict
 from hopperd.supervisor import Supervisor
 

@@ -20,7 +20,7 @@ import numpy as np
 from hopperd import config as cfgmod
 from hopperd.lifecycle import Mode
 from hopperd.ring import TickRing
-from hopperd.rt_loop import ROW_COLUMNS, ROW_KINDS
+from control.row import ROW_COLUMNS, ROW_KINDS
 from hopperd.supervisor import Supervisor
 from logs.schema import StateEncoder
 

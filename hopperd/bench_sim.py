@@ -1,7 +1,6 @@
 """`hopperd bench sim`: the full simulated machine plus a controller in lock-step; real-time factor, warm-up, cost per substep.
 
-Uses control.core.ControlCore when it is importable, else the simulator's stand-in controller
-(sim_backend.standin; it says so). Prints medians and percentiles of the per-tick cost over
+The controller is the product's control.core.ControlCore. Prints medians and percentiles of the per-tick cost over
 repeated runs and ends with one JSON line:
 {"bench": "sim", "realtime_factor": ..., "warmup_s": ..., "substep_us": ...}.
 """
@@ -17,13 +16,8 @@ import numpy as np
 
 
 def _controller(cfg, dt):
-    try:
-        from control.core import ControlCore
-    except ImportError:
-        from sim_backend.standin import StandInController
+    from control.core import ControlCore
 
-        ctl = StandInController(cfg, dt)
-        return ctl, "stand-in (sim_backend.standin; control.core not importable)"
     core = ControlCore(cfg.testbed, cfg.drivetrain, cfg.calibration, cfg.estimator, cfg.controller, cfg.safety, dt)
     core.start()
     return (lambda s: core.tick(s).i_cmd), "control.core.ControlCore"

@@ -7,22 +7,7 @@ carries a reason. The table is pure data so the RT loop, the supervisor and the 
 
 from __future__ import annotations
 
-import enum
-
-
-class Mode(enum.IntEnum):
-    IDLE = 0
-    HOMING = 1
-    READY = 2
-    RUNNING = 3
-    STOPPING = 4
-    ESTOP = 5
-    FAULT = 6
-
-
-# Modes in which the drive may carry current (everything else commands exactly 0 A, disabled).
-POWERED = frozenset({Mode.HOMING, Mode.RUNNING, Mode.STOPPING})
-LATCHED = frozenset({Mode.ESTOP, Mode.FAULT})
+from control.row import LATCHED, POWERED, Mode  # noqa: F401 - the lifecycle's vocabulary, defined with the row
 
 # request -> {mode it is allowed in: mode it leads to}
 TRANSITIONS: dict[str, dict[Mode, Mode]] = {

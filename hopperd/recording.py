@@ -15,7 +15,7 @@ import msgspec
 from hopperd import __version__
 from hopperd import config as cfgmod
 from hopperd.ring import TickRing
-from hopperd.rt_loop import ROW_COLUMNS, ROW_KINDS
+from control.row import ROW_COLUMNS, ROW_KINDS
 
 
 def _recorder_main(ring_name: str, rec: dict, metadata: dict, inbox, outbox, slow_s: float, parent_pid: int) -> None:

@@ -20,7 +20,8 @@ from hopperd.lifecycle import Mode
 from control.params import Controller
 from hopperd.mailbox import Mailbox, Verb
 from hopperd.ring import TickRing
-from hopperd.rt_loop import ROW_COLUMNS, RtLoop
+from control.row import ROW_COLUMNS
+from hopperd.rt_loop import RtLoop
 from logs.reader import Recording, RecordingError
 from logs.replay import ReplayBackend
 

@@ -14,7 +14,7 @@ import time
 import numpy as np
 
 from hopperd.lifecycle import Mode
-from hopperd.rt_loop import ROW_COLUMNS
+from control.row import ROW_COLUMNS
 from hopperd import wire
 from hopperd.supervisor import _err, telemetry_of
 from logs.reader import Recording, RecordingError

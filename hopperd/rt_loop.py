@@ -20,34 +20,16 @@ import time
 
 import msgspec
 
-from control.core import ControlCore, TickOutput
+from control.core import ControlCore
+from control.row import (FAULT_HOMING, FAULT_LINK, FAULT_NAMES, FAULT_OVERRUN, OUT_COLUMNS, POWERED, ROW_COLUMNS,
+                         SAMPLE_COLUMNS, Mode, TickOutput)
 from control.params import Controller
 from hal.backend import Backend
 from hal.types import Command, Sample
 from hopperd.config import Config
-from hopperd.lifecycle import POWERED, Mode, TransitionError, next_mode
+from hopperd.lifecycle import TransitionError, next_mode
 from hopperd.mailbox import F, I, Mailbox, Verb
 from hopperd.ring import TickRing
-
-# Loop-level fault codes (the control core's own codes are positive and below 1000).
-FAULT_OVERRUN = 1001
-FAULT_HOMING = 1002
-
-_LOOP_COLUMNS = ("seq", "tick", "t", "wake_us", "compute_us", "overruns", "missed", "mode", "i_set", "enable", "estop",
-                 "params_seq")
-_SAMPLE_COLUMNS = tuple(n for n in Sample.__slots__)
-_OUT_COLUMNS = tuple(n for n in TickOutput.__slots__ if n not in ("fault_reason", "seq", "t_dev"))  # seq/t_dev: raw_*
-ROW_COLUMNS = _LOOP_COLUMNS + tuple(f"raw_{n}" for n in _SAMPLE_COLUMNS) + _OUT_COLUMNS
-
-
-def _kind(v) -> str:
-    return "bool" if isinstance(v, bool) else "int" if isinstance(v, int) else "float"
-
-
-_LOOP_KINDS = ("int", "int", "float", "float", "float", "int", "int", "int", "float", "bool", "int", "int")
-ROW_KINDS = (_LOOP_KINDS + tuple(_kind(getattr(Sample(), n)) for n in _SAMPLE_COLUMNS)
-             + tuple(_kind(getattr(TickOutput(), n)) for n in _OUT_COLUMNS))
-assert len(ROW_KINDS) == len(ROW_COLUMNS)
 
 _HOME_TARE, _HOME_SLACK = 0, 1
 
@@ -75,6 +57,7 @@ class RtLoop:
         self.wake_us = 0.0
         self.compute_us = 0.0
         self.t0_ns = 0
+        self._last_wake_ns = 0  # wake-up time of the previous tick (real time): the measured period
         self._estop_seen = mailbox.q[I.ESTOP_REQ]
         self._cmd_seen = mailbox.q[I.CMD_SEQ]
         self._estop_applied = 0
@@ -87,8 +70,8 @@ class RtLoop:
         lp = cfg.loop
         self._tare_ticks = max(1, int(round(lp.tare_time * cfg.loop.rate_hz)))
         self._tare_buf = [Sample() for _ in range(self._tare_ticks)]  # preallocated: homing runs in the loop too
-        self._get_sample = operator.attrgetter(*_SAMPLE_COLUMNS)
-        self._get_out = operator.attrgetter(*_OUT_COLUMNS)
+        self._get_sample = operator.attrgetter(*SAMPLE_COLUMNS)
+        self._get_out = operator.attrgetter(*OUT_COLUMNS)
         self.params_seq = 0  # parameter sets applied (a replay applies them at the same ticks)
         self._stats_every = int(cfg.loop.rate_hz) if hasattr(backend, "counters") else 0
 
@@ -121,7 +104,6 @@ class RtLoop:
     def _explain(self, reason: str, code: int) -> str:
         """Put a device fault in words: status bits by name (hal.types.STATUS_NAMES), the device code by the
         backend's FAULT_NAMES (e.g. 'current monitor mismatch'); fault path only."""
-        from control.core import FAULT_LINK, FAULT_NAMES  # noqa: PLC0415 - the fault path only
         from hal.types import describe_status  # noqa: PLC0415
 
         names = getattr(self.backend, "FAULT_NAMES", None) or getattr(type(self.backend), "FAULT_NAMES", None)
@@ -166,7 +148,13 @@ class RtLoop:
     # ----------------------------------------------------------------- the tick
     def tick(self, t_wake_ns: int, deadline_ns: int) -> None:
         box_q = self.box.q
-        t = self.n * self.dt if self.virtual else (t_wake_ns - self.t0_ns) * 1e-9
+        if self.virtual:
+            t = self.n * self.dt
+            period = self.dt
+        else:
+            t = (t_wake_ns - self.t0_ns) * 1e-9
+            period = (t_wake_ns - self._last_wake_ns) * 1e-9 if self._last_wake_ns else self.dt  # measured
+            self._last_wake_ns = t_wake_ns
         self.wake_us = (t_wake_ns - deadline_ns) * 1e-3
         s = self.backend.read()
         estop_req = box_q[I.ESTOP_REQ]
@@ -178,7 +166,7 @@ class RtLoop:
             self._estop_applied = estop_req
         if box_q[I.CMD_SEQ] != self._cmd_seen and box_q[I.CMD_AT_TICK] <= self.n:
             self._handle_command(t)
-        out = self.core.tick(s)
+        out = self.core.tick(s, period)
         if out.fault and self.mode != Mode.ESTOP and self.mode != Mode.FAULT:
             self._fault(out.fault, self._explain(out.fault_reason, s.code), t)
         mode = self.mode

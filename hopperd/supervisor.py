@@ -28,7 +28,7 @@ from hopperd import timing, wire
 from hopperd.lifecycle import LATCHED, POWERED, Mode, TransitionError, next_mode
 from hopperd.mailbox import I, Mailbox, Verb
 from hopperd.ring import TickRing
-from hopperd.rt_loop import ROW_COLUMNS
+from control.row import ROW_COLUMNS
 
 # Telemetry fields streamed to subscribers (a subset of the row; the recorder gets all of it).
 TELEMETRY_FIELDS = (

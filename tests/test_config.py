@@ -8,6 +8,7 @@ import sys
 
 import pytest
 
+from control import laws
 from hopperd import config as C
 
 # The thesis set-up as PHYSICS.md lists it (the specification the defaults must reproduce).
@@ -63,7 +64,7 @@ def test_derived_quantities_match_physics_page(cfg):
     assert cfg.testbed.l_max == pytest.approx(0.4330, abs=1e-4)
     assert cfg.drivetrain.i_bs == pytest.approx(314.16, abs=0.01)
     assert cfg.drivetrain.m_dt == pytest.approx(115, rel=0.01)
-    assert cfg.controller.k0(cfg.testbed.g) == pytest.approx(65.4, abs=0.01)
+    assert laws.k0(cfg.controller, cfg.testbed.g) == pytest.approx(65.4, abs=0.01)
 
 
 def test_shipped_file_is_the_commented_dump():

@@ -10,7 +10,7 @@ from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
 from control import calibration as K
-from control import safety as S
+from control import row as R
 from control.controller import FALL, PUSH
 from control.core import ControlCore, TickOutput, validate_controller
 from control.estimator import encode_accel, encode_gyro
@@ -185,17 +185,17 @@ def _bad(**fields):
 
 
 FAULT_CASES = [
-    ("link", _bad(status=STATUS_LINK_LOST), S.FAULT_LINK, "status"),
-    ("nan pot", _bad(u_pot=math.nan), S.FAULT_NAN, "u_pot"),
-    ("inf load cell", _bad(u_lc_dt=math.inf), S.FAULT_NAN, "u_lc_dt"),
-    ("nan accel", _bad(acc_x=math.nan), S.FAULT_NAN, "acc_x"),
-    ("nan gyro", _bad(gyr_z=-math.inf), S.FAULT_NAN, "gyr_z"),
-    ("nan t_dev", _bad(t_dev=math.nan), S.FAULT_NAN, "t_dev"),
-    ("seq gap", _bad(seq=10_000), S.FAULT_SEQ_GAP, "seq"),
-    ("seq backwards", _bad(seq=3), S.FAULT_SEQ_GAP, "seq"),
-    ("t_dev stuck", _bad(t_dev=0.0), S.FAULT_TIME, "t_dev"),
-    ("pot voltage", _bad(u_pot=5.5), S.FAULT_SENSOR_RANGE, "u_pot"),
-    ("monitor voltage", _bad(u_imon=-4.2), S.FAULT_SENSOR_RANGE, "u_imon"),
+    ("link", _bad(status=STATUS_LINK_LOST), R.FAULT_LINK, "status"),
+    ("nan pot", _bad(u_pot=math.nan), R.FAULT_NAN, "u_pot"),
+    ("inf load cell", _bad(u_lc_dt=math.inf), R.FAULT_NAN, "u_lc_dt"),
+    ("nan accel", _bad(acc_x=math.nan), R.FAULT_NAN, "acc_x"),
+    ("nan gyro", _bad(gyr_z=-math.inf), R.FAULT_NAN, "gyr_z"),
+    ("nan t_dev", _bad(t_dev=math.nan), R.FAULT_NAN, "t_dev"),
+    ("seq gap", _bad(seq=10_000), R.FAULT_SEQ_GAP, "seq"),
+    ("seq backwards", _bad(seq=3), R.FAULT_SEQ_GAP, "seq"),
+    ("t_dev stuck", _bad(t_dev=0.0), R.FAULT_TIME, "t_dev"),
+    ("pot voltage", _bad(u_pot=5.5), R.FAULT_SENSOR_RANGE, "u_pot"),
+    ("monitor voltage", _bad(u_imon=-4.2), R.FAULT_SENSOR_RANGE, "u_imon"),
 ]
 
 
@@ -216,7 +216,7 @@ def test_stale_sequence(cfg):
             assert o.fault == 0
         return core.tick(s)
     _, _, o = _run_fault(cfg, inject)
-    assert o.fault == S.FAULT_STALE and "unchanged" in o.fault_reason
+    assert o.fault == R.FAULT_STALE and "unchanged" in o.fault_reason
 
 
 def test_no_sample_while_running_is_stale(cfg):
@@ -224,21 +224,21 @@ def test_no_sample_while_running_is_stale(cfg):
     assert core.tick(Sample()).fault == 0  # idle before data: not a fault
     core.start()
     o = core.tick(Sample())
-    assert o.fault == S.FAULT_STALE and o.i_cmd == 0.0
+    assert o.fault == R.FAULT_STALE and o.i_cmd == 0.0
 
 
 def test_time_jump(cfg):
     _, _, o = _run_fault(cfg, _bad(t_dev=1000.0))
-    assert o.fault == S.FAULT_TIME
+    assert o.fault == R.FAULT_TIME
 
 
 STATE_CASES = [
-    ("foot high", dict(x_f=0.2225, length=0.3), {}, S.FAULT_RANGE_X_F, "x_f"),
-    ("hip high", dict(length=0.4), {"safety.x_h_max": 0.3}, S.FAULT_RANGE_X_H, "x_h"),
-    ("knee", dict(length=0.485), {}, S.FAULT_RANGE_PHI, "phi"),
-    ("carriage", dict(x_bs=0.5), {}, S.FAULT_RANGE_X_BS, "x_bs"),
-    ("cable force", dict(f_dt=1600.0), {}, S.FAULT_CABLE_FORCE, "f_dt"),
-    ("current", dict(i=13.0), {}, S.FAULT_CURRENT, "i_meas"),
+    ("foot high", dict(x_f=0.2225, length=0.3), {}, R.FAULT_RANGE_X_F, "x_f"),
+    ("hip high", dict(length=0.4), {"safety.x_h_max": 0.3}, R.FAULT_RANGE_X_H, "x_h"),
+    ("knee", dict(length=0.485), {}, R.FAULT_RANGE_PHI, "phi"),
+    ("carriage", dict(x_bs=0.5), {}, R.FAULT_RANGE_X_BS, "x_bs"),
+    ("cable force", dict(f_dt=1600.0), {}, R.FAULT_CABLE_FORCE, "f_dt"),
+    ("current", dict(i=13.0), {}, R.FAULT_CURRENT, "i_meas"),
 ]
 
 
@@ -263,7 +263,7 @@ def test_estimate_invalid_while_running(cfg):
     assert core.out.fault == 0 and not core.out.est_valid
     core.start()
     o = core.tick(feed.sample(acc=0.0))
-    assert o.fault == S.FAULT_ESTIMATE and o.i_cmd == 0.0
+    assert o.fault == R.FAULT_ESTIMATE and o.i_cmd == 0.0
 
 
 def test_stall_limit_fault(cfg):
@@ -275,7 +275,7 @@ def test_stall_limit_fault(cfg):
         o = core.tick(feed.sample())
         if o.fault:
             break
-    assert o.fault == S.FAULT_STALL_LIMIT and o.stall_count == 1
+    assert o.fault == R.FAULT_STALL_LIMIT and o.stall_count == 1
 
 
 def test_non_finite_command_is_caught(cfg):
@@ -284,16 +284,16 @@ def test_non_finite_command_is_caught(cfg):
     core.start()
     core.a_per_n = math.nan  # sabotage the feed-forward gain
     o = core.tick(feed.sample())
-    assert o.fault == S.FAULT_COMMAND and o.i_cmd == 0.0
+    assert o.fault == R.FAULT_COMMAND and o.i_cmd == 0.0
 
 
 def test_fault_latches_until_cleared_and_stops_the_controller(cfg):
     core, feed, o = _run_fault(cfg, _bad(u_pot=math.nan))
-    assert o.fault == S.FAULT_NAN
+    assert o.fault == R.FAULT_NAN
     reason = o.fault_reason
     for _ in range(20):
         o = core.tick(feed.sample())  # good data again
-    assert o.fault == S.FAULT_NAN and o.fault_reason == reason and o.i_cmd == 0.0
+    assert o.fault == R.FAULT_NAN and o.fault_reason == reason and o.i_cmd == 0.0
     core.start()  # starting while latched still gives no current
     assert core.tick(feed.sample()).i_cmd == 0.0
     core.clear_fault()
@@ -303,9 +303,12 @@ def test_fault_latches_until_cleared_and_stops_the_controller(cfg):
     assert core.tick(feed.sample()).i_cmd == 10.5
 
 
-def test_fault_names_cover_every_code():
-    codes = {v for k, v in vars(S).items() if k.startswith("FAULT_") and isinstance(v, int)}
-    assert codes == set(S.FAULT_NAMES)
+def test_the_registry_names_every_fault_code_once():
+    """control.row is the one registry: each FAULT_* constant there has a name, no two share a number."""
+    consts = {k: v for k, v in vars(R).items() if k.startswith("FAULT_") and isinstance(v, int)}
+    assert len(set(consts.values())) == len(consts), consts
+    assert set(consts.values()) == set(R.FAULT_NAMES)
+    assert R.fault_name(R.FAULT_RT_LOST) == "RT loop lost" and R.fault_name(4242) == "fault 4242"
 
 
 # --------------------------------------------------------------------------- thermal in the loop
@@ -472,9 +475,31 @@ def test_bench_main_prints_one_json_line(capsys):
     assert {"median_us", "p99_us", "max_us"} <= set(figures)
 
 
-def test_core_reexports_every_fault_code():
-    import control.core as core_mod
+# --------------------------------------------------------------------------- the measured period
+def test_timers_pid_and_i2t_integrate_the_measured_period(cfg):
+    """A tick that came 3 ms after the last one counts 3 ms (ros2_control's update period), not the nominal 1 ms."""
+    runs = {}
+    for period in (None, 0.003):
+        core, feed = core_for(cfg), Feeder(cfg)
+        settle(core, feed)
+        core.start()
+        core.tick(feed.sample(), None)
+        t0, used0 = core.out.t_phase, core.thermal.used
+        o = core.tick(feed.sample(), period)
+        runs[period] = (o.t_phase - t0, core.thermal.used - used0, o.i_cmd)
+    (dt_nom, used_nom, i_nom), (dt_late, used_late, i_late) = runs[None], runs[0.003]
+    assert dt_nom == pytest.approx(1e-3) and dt_late == pytest.approx(3e-3)
+    assert i_nom > cfg.controller.thermal.i_cont  # the budget fills at this current
+    assert used_late == pytest.approx(3.0 * used_nom, rel=1e-6)
 
-    for code, _ in S.FAULT_NAMES.items():
-        name = next(k for k, v in vars(S).items() if k.startswith("FAULT_") and v == code)
-        assert getattr(core_mod, name) == code and name in core_mod.__all__
+
+@pytest.mark.parametrize("period, counted", [(math.nan, 1e-3), (-0.002, 1e-3), (0.0, 1e-3), (math.inf, 0.02), (5.0, 0.02)])
+def test_an_implausible_period_counts_as_nominal_or_as_the_longest_sample_age(cfg, period, counted):
+    """NaN, zero or negative: the nominal dt; longer than safety.max_sample_age (0.02 s): that long, no more."""
+    core, feed = core_for(cfg), Feeder(cfg)
+    settle(core, feed)
+    core.start()
+    core.tick(feed.sample())
+    t0 = core.out.t_phase
+    o = core.tick(feed.sample(), period)
+    assert o.t_phase - t0 == pytest.approx(counted) and math.isfinite(o.i_cmd)

@@ -85,7 +85,7 @@ def run(est, traj, imu):
     res = []
     for psi, psi_dot, fx, fy, fz, gz, spike in traj:
         est.update(E.encode_accel(fx, imu), E.encode_accel(fy, imu), E.encode_accel(fz, imu),
-                   E.encode_gyro(gz, imu), 0.0)
+                   E.encode_gyro(gz, imu), 0.0, DT)
         res.append((est.psi, est.psi_dot, est.valid, est.spike))
     return res
 
@@ -135,10 +135,10 @@ def test_flight_accelerometer_is_gated(cfg):
     est = make(cfg)
     psi0 = math.acos(0.4)
     for _ in range(10):
-        est.update(E.encode_accel(math.cos(psi0), imu), E.encode_accel(math.sin(psi0), imu), 0, 0, 0.0)
+        est.update(E.encode_accel(math.cos(psi0), imu), E.encode_accel(math.sin(psi0), imu), 0, 0, 0.0, DT)
     assert est.psi == pytest.approx(psi0, abs=1e-3)
     for _ in range(300):  # flight: tiny specific force pointing somewhere else entirely
-        est.update(E.encode_accel(-0.03, imu), E.encode_accel(0.02, imu), 0, 0, 0.1)
+        est.update(E.encode_accel(-0.03, imu), E.encode_accel(0.02, imu), 0, 0, 0.1, DT)
         assert not est.accel_used
     assert est.psi == pytest.approx(psi0, abs=1e-3)
     assert not est.on_ground
@@ -148,10 +148,10 @@ def test_rate_step_that_persists_is_accepted(cfg):
     """A real rate change larger than the spike threshold is held for at most spike_max samples."""
     imu = cfg.calibration.imu
     est = make(cfg)
-    est.update(E.encode_accel(0.4, imu), E.encode_accel(math.sqrt(0.84), imu), 0, 0, 0.0)
+    est.update(E.encode_accel(0.4, imu), E.encode_accel(math.sqrt(0.84), imu), 0, 0, 0.0, DT)
     step = E.encode_gyro(8.0, imu)  # 8 rad/s jump in one tick
     for k in range(cfg.estimator.spike_max + 2):
-        est.update(0, 0, 0, step, 0.0)
+        est.update(0, 0, 0, step, 0.0, DT)
     assert est.psi_dot == pytest.approx(E.decode_gyro(step, imu))
 
 
@@ -159,14 +159,14 @@ def test_kinematics_and_flags(cfg):
     imu = cfg.calibration.imu
     est = make(cfg)
     psi = math.radians(30.2)  # within the margin of the knee stop (psi = 30 deg)
-    est.update(E.encode_accel(math.cos(psi), imu), E.encode_accel(math.sin(psi), imu), 0, 0, 0.05)
+    est.update(E.encode_accel(math.cos(psi), imu), E.encode_accel(math.sin(psi), imu), 0, 0, 0.05, DT)
     assert est.psi == pytest.approx(psi, abs=2e-3)
     assert est.phi == pytest.approx(math.pi - 2 * est.psi)  # (3.2)
     assert est.x_h == pytest.approx(0.05 + 0.5 * math.cos(est.psi))  # (3.3)
     assert est.at_knee_stop
     assert not est.on_ground
     w = E.encode_gyro(1.0, imu)
-    est.update(E.encode_accel(math.cos(psi), imu), E.encode_accel(math.sin(psi), imu), 0, w, 0.05)
+    est.update(E.encode_accel(math.cos(psi), imu), E.encode_accel(math.sin(psi), imu), 0, w, 0.05, DT)
     assert est.l_dot == pytest.approx(-0.5 * math.sin(est.psi) * E.decode_gyro(w, imu))
 
 
@@ -175,7 +175,7 @@ def test_foot_velocity_filtered_derivative(cfg):
     imu = cfg.calibration.imu
     ax, ay = E.encode_accel(0.4, imu), E.encode_accel(math.sqrt(0.84), imu)
     for k in range(400):
-        est.update(ax, ay, 0, 0, 0.5 * k * DT)  # foot rising at 0.5 m/s
+        est.update(ax, ay, 0, 0, 0.5 * k * DT, DT)  # foot rising at 0.5 m/s
     assert est.v_f == pytest.approx(0.5, rel=1e-6)
 
 
@@ -183,17 +183,17 @@ def test_nan_input_is_refused_not_propagated(cfg):
     est = make(cfg)
     imu = cfg.calibration.imu
     ax, ay = E.encode_accel(0.4, imu), E.encode_accel(math.sqrt(0.84), imu)
-    est.update(ax, ay, 0, 0, 0.0)
+    est.update(ax, ay, 0, 0, 0.0, DT)
     assert est.valid
-    assert est.update(math.nan, ay, 0, 0, 0.0) is False
+    assert est.update(math.nan, ay, 0, 0, 0.0, DT) is False
     assert not est.valid
-    assert est.update(ax, ay, 0, math.inf, 0.0) is False
-    assert est.update(ax, ay, 0, 0, math.nan) is False
-    assert est.update(ax, ay, 0, 0, 0.0) is True
+    assert est.update(ax, ay, 0, math.inf, 0.0, DT) is False
+    assert est.update(ax, ay, 0, 0, math.nan, DT) is False
+    assert est.update(ax, ay, 0, 0, 0.0, DT) is True
     assert math.isfinite(est.psi) and math.isfinite(est.v_f)
 
 
 def test_not_valid_until_the_accelerometer_gives_an_angle(cfg):
     est = make(cfg)
-    assert est.update(0, 0, 0, 0, 0.0) is False  # free fall at power-up: no attitude
+    assert est.update(0, 0, 0, 0, 0.0, DT) is False  # free fall at power-up: no attitude
     assert not est.valid

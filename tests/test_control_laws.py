@@ -22,11 +22,11 @@ def test_rest_sanity_figures(cfg):
     tb, ctl, dt = cfg.testbed, cfg.controller, cfg.drivetrain
     psi = L.psi_from_length(0.2, tb.l1)
     phi = L.phi_from_psi(psi)
-    tau = L.torque_law(L.k0(ctl, tb.g), 0.2, 0.0, phi, tb, ctl)
+    tau = L.vmc_torque(L.k0(ctl, tb.g), 0.2, 0.0, phi, tb, ctl)
     assert tau == pytest.approx(11.98, abs=0.005)
-    f_des = L.force_from_torque(tau, dt)
+    f_des = L.force_from_torque(tau, L.inv_rp_eta_c(dt))
     assert f_des == pytest.approx(391.5, abs=0.5)
-    assert L.current_from_force(f_des, dt) == pytest.approx(10.36, abs=0.01)
+    assert L.current_from_force(f_des, L.amps_per_newton(dt)) == pytest.approx(10.36, abs=0.01)
 
 
 def test_torque_law_hand_value_other_point(cfg):
@@ -38,13 +38,13 @@ def test_torque_law_hand_value_other_point(cfg):
     m_w = 1.102 + 0.135 + 0.15  # 1.387
     hand = 2 * sin_psi * 0.25 * ((100 * (0.5 - 0.35) - 9.81) * m_u + m_w * 9.81)
     phi = L.phi_from_psi(L.psi_from_length(length, tb.l1))
-    assert L.torque_law(100.0, 0.4, 0.05, phi, tb, ctl) == pytest.approx(hand, rel=1e-12)
+    assert L.vmc_torque(100.0, 0.4, 0.05, phi, tb, ctl) == pytest.approx(hand, rel=1e-12)
     assert hand == pytest.approx(7.2273, abs=1e-3)
 
 
 def test_force_and_current_chain_hand_values(cfg):
     dt = cfg.drivetrain
-    assert L.force_from_torque(1.0, dt) == pytest.approx(1 / (0.034 * 0.9))
+    assert L.force_from_torque(1.0, L.inv_rp_eta_c(dt)) == pytest.approx(1 / (0.034 * 0.9))
     # 1 / (314.159 * 15.1667 * 0.72 * 0.81 * 0.0136) = 0.026462 A/N
     assert L.amps_per_newton(dt) == pytest.approx(0.026462, rel=1e-4)
 
@@ -58,14 +58,14 @@ def test_geometry_3_2_3_3(cfg):
     assert L.phi_from_psi(math.radians(30)) == pytest.approx(math.radians(120))
     assert L.x_h_from_psi(0.1, math.radians(60), l1) == pytest.approx(0.1 + 0.25)
     # L_dot = -2 l1 sin psi psi_dot: at psi = 30 deg, psi_dot = -2 rad/s -> +0.5 m/s
-    assert L.l_dot_from_psi(math.radians(30), -2.0, l1) == pytest.approx(0.5)
+    assert L.l_dot_from_psi(math.radians(30), -2.0, 2 * l1) == pytest.approx(0.5)
 
 
 def test_delta_k_hand_value(cfg):
     ctl = cfg.controller  # delta_w = 5, x0 = 0.2, l0 = 0.5
-    assert L.delta_k(0.35, ctl) == pytest.approx(6 * 5 * 0.15 / 0.3**3)  # 166.67 N/m
-    assert L.delta_k(0.2, ctl) == 0.0
-    assert L.delta_k(0.1, ctl) == 0.0  # never softens below k0
+    assert L.delta_k(0.35, ctl.x0, L.delta_k_gain(ctl)) == pytest.approx(6 * 5 * 0.15 / 0.3**3)  # 166.67 N/m
+    assert L.delta_k(0.2, ctl.x0, L.delta_k_gain(ctl)) == 0.0
+    assert L.delta_k(0.1, ctl.x0, L.delta_k_gain(ctl)) == 0.0  # never softens below k0
 
 
 @settings(max_examples=60, deadline=None)
@@ -84,7 +84,7 @@ def test_delta_k_injects_exactly_delta_w(cfg, dw, x0, span):
     for k in range(n + 1):
         x = x0 + k * h
         w = 1 if k in (0, n) else (4 if k % 2 else 2)
-        acc += w * L.delta_k(x, ctl) * (l0 - x)
+        acc += w * L.delta_k(x, ctl.x0, L.delta_k_gain(ctl)) * (l0 - x)
     assert acc * h / 3 == pytest.approx(dw, rel=1e-9, abs=1e-12)
 
 
@@ -133,9 +133,9 @@ def test_pid_gain_model2_hand_value(cfg):
 def test_sea_force_and_set_point(cfg):
     dt = cfg.drivetrain  # k_sea 20000 N/m, l_sea0 0.05 m
     assert L.sea_deflection(0.30, 0.24) == pytest.approx(0.06)
-    assert L.sea_force(0.30, 0.24, dt) == pytest.approx(20000 * 0.01)
-    assert L.sea_deflection_des(200.0, dt) == pytest.approx(0.06)
-    assert L.sea_force(0.24 + L.sea_deflection_des(391.0, dt), 0.24, dt) == pytest.approx(391.0)
+    assert L.sea_force(0.30, 0.24, dt.k_sea, dt.l_sea0) == pytest.approx(20000 * 0.01)
+    assert L.sea_deflection_des(200.0, dt.k_sea, dt.l_sea0) == pytest.approx(0.06)
+    assert L.sea_force(0.24 + L.sea_deflection_des(391.0, dt.k_sea, dt.l_sea0), 0.24, dt.k_sea, dt.l_sea0) == pytest.approx(391.0)
 
 
 def test_clamp():

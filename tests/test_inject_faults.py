@@ -166,7 +166,8 @@ def test_the_loop_reports_a_device_fault_in_words(cfg, status, code, words):
     from hopperd.lifecycle import Mode
     from hopperd.mailbox import Mailbox
     from hopperd.ring import TickRing
-    from hopperd.rt_loop import ROW_COLUMNS, RtLoop
+    from control.row import ROW_COLUMNS
+    from hopperd.rt_loop import RtLoop
 
     class Reporting(SimBackend):  # the simulated plant behind a backend that names its device codes
         FAULT_NAMES = SERIAL_NAMES

@@ -15,7 +15,6 @@ from sim_backend import layout as L
 from sim_backend.machine import SimMachine
 from sim_backend.sensors import ACCEL_LSB_PER_G, GYRO_LSB_PER_DPS
 from sim_backend.simulate import simulate
-from sim_backend.standin import StandInController
 
 QUIET = {"pot_v": 0.0, "load_cell_v": 0.0, "current_monitor_v": 0.0, "accel_g": 0.0, "gyro_dps": 0.0,
          "gyro_bias_dps": 0.0, "spike_prob": 0.0}
@@ -209,9 +208,13 @@ def test_escon_faults_ripple_sag_drive_fault():
 
 # --------------------------------------------------------------------------- reproducibility
 def _run(seed):
+    from control.core import ControlCore
+
     cfg = C.load()
-    ctl = StandInController(cfg)
-    return simulate(cfg, ctl, 1.0, seed=seed)
+    core = ControlCore(cfg.testbed, cfg.drivetrain, cfg.calibration, cfg.estimator, cfg.controller, cfg.safety,
+                       1.0 / cfg.loop.rate_hz)
+    core.start()
+    return simulate(cfg, lambda s: core.tick(s).i_cmd, 1.0, seed=seed)
 
 
 def test_same_seed_same_trace_bit_identical():

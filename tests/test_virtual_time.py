@@ -13,7 +13,8 @@ from hopperd import timing
 from hopperd.lifecycle import Mode
 from hopperd.mailbox import I, Mailbox, Verb
 from hopperd.ring import TickRing
-from hopperd.rt_loop import FAULT_OVERRUN, ROW_COLUMNS, RtLoop
+from control.row import FAULT_OVERRUN, ROW_COLUMNS
+from hopperd.rt_loop import RtLoop
 from sim_backend.device import SimLinkBackend
 from sim_backend.virtual_device import SimLockstepLink, VirtualDevice
 
