@@ -231,6 +231,22 @@ class Controller(Params):
     sea: Sea
 
 
+# --------------------------------------------------------------------------- procedures (control.procedures)
+class Homing(Params):
+    tare_time: num("[s] drive off, sensors averaged for the tare", gt=0, le=60)
+    slack_current: num("[A] current that takes up the cable slack", ge=0, le=5)
+    slack_force: num("[N] cable force that means the slack is taken up", gt=0, le=500)
+    timeout: num("[s] homing faults if the slack is not taken up within this", gt=0, le=600)
+
+
+class Stopping(Params):
+    ramp: num("[A/s] rate at which the current ramps to zero", gt=0)
+    lower_current: num("[A] current that back-drives the screw to let the leg down", ge=-5, le=0)
+    rest_height: num("[m] the hip counts as down within this of its stop", gt=0, le=0.1)
+    rest_speed: num("[m/s] stopping ends when the hip moves slower than this on its stop", gt=0, le=1)
+    timeout: num("[s] stopping ends at the latest this long after the ramp", gt=0, le=600)
+
+
 # --------------------------------------------------------------------------- safety
 class Safety(Params):
     x_h_min: num("[m] hip height plausible range, low end", ge=-1, le=2)

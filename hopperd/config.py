@@ -21,7 +21,8 @@ import yaml
 from msgspec import Meta
 
 from hopperd.config_check import Problems, check_struct, cross_checks, describe, host_checks, unwrap
-from control.params import Calibration, Controller, DriveTrain, Estimator, Params, Safety, TestBed, flag, num
+from control.params import (Calibration, Controller, DriveTrain, Estimator, Homing, Params, Safety, Stopping, TestBed,
+                            flag, num)
 from sim_backend.params import Sim
 
 DEFAULT_CONFIG_NAME = "default_config.yaml"
@@ -40,15 +41,6 @@ class Loop(Params):
     pace: num("[-] virtual time only (sim.clock: lockstep): loop ticks per wall-clock period; 1 = real time, 4 = four times as fast (the physics is the same, only the wall clock between ticks shrinks)", gt=0, le=100)
     heartbeat_timeout_virtual: num("[s] the same in virtual time (sim.clock: lockstep), where a stalled host only delays the run: a loop that is alive but has not ticked for this long is hung", gt=0, le=60)
     ring_rows: num("[rows] shared-memory tick ring size (the recorder may lag this many ticks)", ge=64, le=1 << 22, kind=int)
-    tare_time: num("[s] homing: drive off, sensors averaged for the tare", gt=0, le=60)
-    slack_current: num("[A] homing: current that takes up the cable slack", ge=0, le=5)
-    slack_force: num("[N] homing: cable force that means the slack is taken up", gt=0, le=500)
-    homing_timeout: num("[s] homing faults if the slack is not taken up within this", gt=0, le=600)
-    stop_ramp: num("[A/s] stopping: rate at which the current ramps to zero", gt=0)
-    lower_current: num("[A] stopping: current that back-drives the screw to let the leg down", ge=-5, le=0)
-    rest_height: num("[m] stopping: the hip counts as down within this of its stop", gt=0, le=0.1)
-    rest_speed: num("[m/s] stopping ends when the hip moves slower than this on its stop", gt=0, le=1)
-    stop_timeout: num("[s] stopping ends at the latest after this", gt=0, le=600)
 
 
 class Serial(Params):
@@ -131,6 +123,8 @@ class Config(Params):
     estimator: Estimator
     controller: Controller
     safety: Safety
+    homing: Homing
+    stopping: Stopping
     loop: Loop
     hal: Hal
     sim: Sim

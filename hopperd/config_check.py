@@ -127,6 +127,16 @@ def check_value(path: str, value: Any, t, desc: str, out: Problems) -> None:
         out.add(problem)
 
 
+# Keys that moved to another place: a file written for an older hopperd gets told where they went.
+MOVED = {
+    "loop.tare_time": "homing.tare_time", "loop.slack_current": "homing.slack_current",
+    "loop.slack_force": "homing.slack_force", "loop.homing_timeout": "homing.timeout",
+    "loop.stop_ramp": "stopping.ramp", "loop.lower_current": "stopping.lower_current",
+    "loop.rest_height": "stopping.rest_height", "loop.rest_speed": "stopping.rest_speed",
+    "loop.stop_timeout": "stopping.timeout",
+}
+
+
 def check_struct(path: str, data: Any, t: mi.StructType, out: Problems) -> None:
     """Every key of `data` against the struct `t`: unknown keys (with a did-you-mean), missing ones, values."""
     if not isinstance(data, dict):
@@ -140,8 +150,10 @@ def check_struct(path: str, data: Any, t: mi.StructType, out: Problems) -> None:
         if out.full:  # counted only: the did-you-mean below is the costly part
             out.count()
             continue
+        moved = MOVED.get(f"{path}.{key}" if path else str(key))
         close = difflib.get_close_matches(str(key)[:100], names, n=1)
-        hint = f" (did you mean '{close[0]}'?)" if close else f" (allowed: {', '.join(names)})"
+        hint = (f" (moved to {moved})" if moved else f" (did you mean '{close[0]}'?)" if close
+                else f" (allowed: {', '.join(names)})")
         out.add(f"{path + '.' if path else ''}{describe(key) if not isinstance(key, str) else key[:100]}: "
                 f"unknown key{hint}")
     for f in t.fields:

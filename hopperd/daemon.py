@@ -119,8 +119,8 @@ async def run_sim(cfg: cfgmod.Config, duration: float, single_process: bool = Fa
                 print(_status_line(sup), flush=True)
             if sup.mode == Mode.RUNNING:
                 await sup.dispatch({"cmd": "stop"}, at_tick=0 if stop.is_set() else stop_tick)
-                lp = cfg.loop
-                await _wait_mode(sup, {Mode.READY}, 5.0 + lp.stop_timeout + cfg.controller.i_max / lp.stop_ramp)
+                sp = cfg.stopping
+                await _wait_mode(sup, {Mode.READY}, 5.0 + sp.timeout + cfg.controller.i_max / sp.ramp)
         except (RuntimeError, ApiError) as exc:
             problem = str(exc)
         print(_status_line(sup), flush=True)

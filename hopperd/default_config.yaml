@@ -141,6 +141,19 @@ safety:
   max_seq_gap: 10  # [samples] a jump in the sample sequence bigger than this is a fault
   max_sample_age: 0.02  # [s] largest device-time step between two samples the loop uses (bigger = implausible timestamp)
 
+homing:
+  tare_time: 0.5  # [s] drive off, sensors averaged for the tare
+  slack_current: 0.5  # [A] current that takes up the cable slack
+  slack_force: 5.0  # [N] cable force that means the slack is taken up
+  timeout: 3.0  # [s] homing faults if the slack is not taken up within this
+
+stopping:
+  ramp: 20.0  # [A/s] rate at which the current ramps to zero
+  lower_current: -1.5  # [A] current that back-drives the screw to let the leg down
+  rest_height: 0.005  # [m] the hip counts as down within this of its stop
+  rest_speed: 0.01  # [m/s] stopping ends when the hip moves slower than this on its stop
+  timeout: 5.0  # [s] stopping ends at the latest this long after the ramp
+
 loop:
   rate_hz: 1000.0  # [Hz] control loop rate
   rt_priority: 80  # [-] SCHED_FIFO priority of the RT loop (0 = do not ask)
@@ -153,15 +166,6 @@ loop:
   pace: 1.0  # [-] virtual time only (sim.clock: lockstep): loop ticks per wall-clock period; 1 = real time, 4 = four times as fast (the physics is the same, only the wall clock between ticks shrinks)
   heartbeat_timeout_virtual: 1.0  # [s] the same in virtual time (sim.clock: lockstep), where a stalled host only delays the run: a loop that is alive but has not ticked for this long is hung
   ring_rows: 16384  # [rows] shared-memory tick ring size (the recorder may lag this many ticks)
-  tare_time: 0.5  # [s] homing: drive off, sensors averaged for the tare
-  slack_current: 0.5  # [A] homing: current that takes up the cable slack
-  slack_force: 5.0  # [N] homing: cable force that means the slack is taken up
-  homing_timeout: 3.0  # [s] homing faults if the slack is not taken up within this
-  stop_ramp: 20.0  # [A/s] stopping: rate at which the current ramps to zero
-  lower_current: -1.5  # [A] stopping: current that back-drives the screw to let the leg down
-  rest_height: 0.005  # [m] stopping: the hip counts as down within this of its stop
-  rest_speed: 0.01  # [m/s] stopping ends when the hip moves slower than this on its stop
-  stop_timeout: 5.0  # [s] stopping ends at the latest after this
 
 hal:
   backend: "sim"  # hardware backend

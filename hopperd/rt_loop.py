@@ -21,18 +21,16 @@ import time
 import msgspec
 
 from control.core import ControlCore
+from control.procedures import DONE, FAILED, Homing, Stopping
 from control.row import (FAULT_HOMING, FAULT_LINK, FAULT_NAMES, FAULT_OVERRUN, OUT_COLUMNS, POWERED, ROW_COLUMNS,
-                         SAMPLE_COLUMNS, Mode, TickOutput)
+                         SAMPLE_COLUMNS, Mode)
 from control.params import Controller
 from hal.backend import Backend
-from hal.types import Command, Sample
+from hal.types import Command
 from hopperd.config import Config
 from hopperd.lifecycle import TransitionError, next_mode
 from hopperd.mailbox import F, I, Mailbox, Verb
 from hopperd.ring import TickRing
-
-_HOME_TARE, _HOME_SLACK = 0, 1
-
 
 class RtLoop:
     """One tick at a time (`tick()`), or forever on the clock (`run()`)."""
@@ -61,15 +59,11 @@ class RtLoop:
         self._estop_seen = mailbox.q[I.ESTOP_REQ]
         self._cmd_seen = mailbox.q[I.CMD_SEQ]
         self._estop_applied = 0
-        self._i_stop = 0.0  # current at which STOPPING began its ramp
-        self._mode_t = 0.0  # [s] time the current mode was entered
-        self._home_phase = _HOME_TARE
-        self._tare_n = 0
+        self.homing = Homing(cfg.homing, cfg.loop.rate_hz)
+        self.stopping = Stopping(cfg.stopping, cfg.testbed.x_hs)
+        self._tare = self.core.tare  # bound once: no allocation per homing tick
         self._overrun_times = [-math.inf] * cfg.loop.overrun_budget
         self._ov_i = 0
-        lp = cfg.loop
-        self._tare_ticks = max(1, int(round(lp.tare_time * cfg.loop.rate_hz)))
-        self._tare_buf = [Sample() for _ in range(self._tare_ticks)]  # preallocated: homing runs in the loop too
         self._get_sample = operator.attrgetter(*SAMPLE_COLUMNS)
         self._get_out = operator.attrgetter(*OUT_COLUMNS)
         self.params_seq = 0  # parameter sets applied (a replay applies them at the same ticks)
@@ -84,12 +78,10 @@ class RtLoop:
         if mode == Mode.RUNNING:
             self.core.start()
         elif mode == Mode.HOMING:
-            self._home_phase = _HOME_TARE
-            self._tare_n = 0
+            self.homing.begin(t)
         elif mode == Mode.STOPPING:
-            self._i_stop = self.cmd.i_set
+            self.stopping.begin(self.cmd.i_set, t)
         self.mode = mode
-        self._mode_t = t
         self.box.q[I.MODE_TICK] = self.n
         self.box.q[I.MODE] = int(mode)
 
@@ -174,9 +166,16 @@ class RtLoop:
         if mode == Mode.RUNNING:
             i_set = out.i_cmd
         elif mode == Mode.STOPPING:
-            i_set = self._stopping(out, t)
+            i_set = self.stopping.step(out.x_h, out.v_f + out.l_dot, t)
+            if self.stopping.outcome == DONE:
+                self._enter(Mode.READY, t)
         elif mode == Mode.HOMING:
-            i_set = self._homing(s, out, t)
+            homing = self.homing
+            i_set = homing.step(s, out.f_dt, t, self._tare)
+            if homing.outcome == DONE:
+                self._enter(Mode.READY, t)
+            elif homing.outcome == FAILED:
+                self._fault(FAULT_HOMING, homing.reason, t)
         else:
             i_set = 0.0
         powered = self.mode in POWERED  # the homing/stopping steps may have changed the mode
@@ -200,47 +199,6 @@ class RtLoop:
     def _publish_stats(self) -> None:
         """The backend's link counters (CRC errors, lost frames, ...) for the supervisor's status."""
         self.box.set_stats(msgspec.json.encode(self.backend.counters()))
-
-    def _stopping(self, out: TickOutput, t: float) -> float:
-        """Ramp the current to zero, then back-drive the screw gently until the hip rests on its stop (→ READY).
-
-        The screw's static friction holds the leg up at zero current, so "leg down" needs a small
-        negative current; it ends when the hip is on its stop and still, or after stop_timeout."""
-        lp = self.cfg.loop
-        dt_mode = t - self._mode_t
-        i0 = self._i_stop
-        ramp = abs(i0) / lp.stop_ramp
-        if dt_mode < ramp:
-            return i0 * (1.0 - dt_mode / ramp)
-        v_h = out.v_f + out.l_dot
-        down = out.x_h < self.cfg.testbed.x_hs + lp.rest_height and abs(v_h) < lp.rest_speed
-        if down or dt_mode > ramp + lp.stop_timeout:
-            self._enter(Mode.READY, t)
-            return 0.0
-        return lp.lower_current
-
-    def _homing(self, s, out: TickOutput, t: float) -> float:
-        """Tare with the drive off, then take up the cable slack with a small current (→ READY)."""
-        lp = self.cfg.loop
-        if self._home_phase == _HOME_TARE:
-            self._tare_buf[self._tare_n].copy_from(s)
-            self._tare_n += 1
-            if self._tare_n >= self._tare_ticks:
-                try:
-                    self.core.tare(self._tare_buf, x_f=0.0, f_dt=0.0)
-                except ValueError as exc:
-                    self._fault(FAULT_HOMING, f"homing: tare failed: {exc}", t)
-                    return 0.0
-                self._home_phase = _HOME_SLACK
-            return 0.0
-        if out.f_dt >= lp.slack_force:
-            self._enter(Mode.READY, t)
-            return 0.0
-        if t - self._mode_t > lp.homing_timeout:
-            self._fault(FAULT_HOMING, f"homing: cable force stayed below {lp.slack_force:g} N for "
-                                      f"{lp.homing_timeout:g} s (cable detached or drive off?)", t)
-            return 0.0
-        return lp.slack_current
 
     def _overrun(self, t: float, late_ns: int) -> None:
         """A tick so late that its successor's deadline had passed: count it, keep the worst; on the wall

@@ -1,0 +1,87 @@
+"""Homing and stopping (control.procedures) as the pure state machines they are: currents, outcomes, reasons."""
+
+from __future__ import annotations
+
+import pytest
+
+from control.procedures import BUSY, DONE, FAILED, Homing, Stopping
+from hal.types import Sample
+from hopperd import config as C
+
+
+@pytest.fixture(scope="module")
+def cfg():
+    return C.load()
+
+
+def _sample(seq: int) -> Sample:
+    s = Sample()
+    s.seq = seq
+    s.u_pot = 0.5 + 1e-3 * seq
+    return s
+
+
+def test_homing_tares_with_the_drive_off_then_takes_up_the_slack(cfg):
+    p, dt = cfg.homing, 1e-3
+    h = Homing(p, 1000.0)
+    tared: list = []
+    h.begin(0.0)
+    n_tare = int(round(p.tare_time / dt))
+    currents = [h.step(_sample(k), 0.0, k * dt, tared.append) for k in range(n_tare)]
+    assert currents == [0.0] * n_tare and len(tared) == 1
+    assert [s.seq for s in tared[0]] == list(range(n_tare))  # the samples themselves, in order
+    assert h.step(_sample(n_tare), 0.0, n_tare * dt, tared.append) == p.slack_current and h.outcome == BUSY
+    assert h.step(_sample(n_tare + 1), p.slack_force, (n_tare + 1) * dt, tared.append) == 0.0
+    assert h.outcome == DONE and len(tared) == 1
+
+
+def test_homing_fails_when_the_slack_stays_or_the_tare_refuses(cfg):
+    p = cfg.homing
+    h = Homing(p, 1000.0)
+    h.begin(10.0)
+    t = 10.0
+    while not h.tared:
+        h.step(_sample(0), 0.0, t, lambda samples: None)
+        t += 1e-3
+    assert h.step(_sample(1), 0.0, 10.0 + p.timeout, None) == p.slack_current  # at the timeout, not beyond
+    assert h.step(_sample(2), 0.0, 10.0 + p.timeout + 1e-3, None) == 0.0 and h.outcome == FAILED
+    assert f"below {p.slack_force:g} N for {p.timeout:g} s" in h.reason
+
+    def refuse(samples):
+        raise ValueError("tare: non-finite readings")
+
+    h.begin(0.0)
+    for k in range(len(h.samples)):
+        h.step(_sample(k), 0.0, k * 1e-3, refuse)
+    assert h.outcome == FAILED and h.reason == "homing: tare failed: tare: non-finite readings"
+    assert h.step(_sample(0), 100.0, 1.0, refuse) == 0.0  # over: no current until begun again
+
+
+def test_stopping_ramps_to_zero_then_lowers_until_the_hip_rests(cfg):
+    p, x_hs = cfg.stopping, cfg.testbed.x_hs
+    st = Stopping(p, x_hs)
+    st.begin(4.0, 2.0)
+    ramp = 4.0 / p.ramp
+    assert st.step(0.4, 0.0, 2.0) == pytest.approx(4.0)
+    assert st.step(0.4, 0.0, 2.0 + ramp / 2) == pytest.approx(2.0)
+    assert st.step(0.4, 0.0, 2.0 + ramp) == p.lower_current and st.outcome == BUSY
+    assert st.step(x_hs + p.rest_height / 2, 2 * p.rest_speed, 2.0 + ramp + 0.1) == p.lower_current  # still moving
+    assert st.step(x_hs + p.rest_height / 2, 0.0, 2.0 + ramp + 0.2) == 0.0 and st.outcome == DONE
+
+
+def test_stopping_ends_at_its_timeout_when_the_hip_never_rests(cfg):
+    p = cfg.stopping
+    st = Stopping(p, cfg.testbed.x_hs)
+    st.begin(0.0, 0.0)
+    assert st.step(0.4, 0.0, p.timeout) == p.lower_current
+    assert st.step(0.4, 0.0, p.timeout + 1e-3) == 0.0 and st.outcome == DONE
+
+
+def test_a_config_with_the_old_loop_keys_says_where_they_moved(tmp_path):
+    f = tmp_path / "old.yaml"
+    f.write_text("loop:\n  stop_ramp: 10.0\n  homing_timeout: 2.0\n")
+    with pytest.raises(C.ConfigError) as err:
+        C.load(f)
+    text = str(err.value)
+    assert "loop.stop_ramp: unknown key (moved to stopping.ramp)" in text
+    assert "loop.homing_timeout: unknown key (moved to homing.timeout)" in text
