@@ -7,6 +7,7 @@ import signal
 import sys
 import time
 
+from hopperd import clash
 from hopperd import config as cfgmod
 from hopperd.lifecycle import Mode
 from hopperd.mailbox import I
@@ -26,6 +27,8 @@ async def run_daemon(cfg: cfgmod.Config, single_process: bool = False, recorder_
     notifier = systemd.Notifier.from_env()  # also hides the notify variables from the child processes
     log = systemd.make_logger()
     sup = Supervisor(cfg, single_process=single_process, recorder_slow_s=recorder_slow_s, log=log)
+    if warning := clash.warning_at_start():
+        log(f"hopperd: {warning}")
     stop = asyncio.Event()
     await _until_signal(stop)
     watchdog = None
@@ -90,6 +93,8 @@ async def run_sim(cfg: cfgmod.Config, duration: float, single_process: bool = Fa
     Exit 0 only if the run ended READY and no FAULT happened at any point (the stop included); every
     fault's reason is printed."""
     sup = Supervisor(cfg, single_process=single_process)
+    if warning := clash.warning_at_start():
+        print(f"hopperd: {warning}", file=sys.stderr, flush=True)
     faults: list[str] = []
     sup.event_hooks.append(lambda ev: faults.append(ev["message"]) if ev["kind"] == "fault" else None)
     stop = asyncio.Event()

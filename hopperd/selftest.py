@@ -25,12 +25,11 @@ import numpy as np
 from hopperd import config as cfgmod
 from hopperd import hostjitter, timing
 from hopperd.harness import Daemon, wallclock_limits
-from hopperd.lifecycle import Mode
+from control.row import PUSH, Mode
 from logs import analysis
 from logs.reader import Recording
 
-PUSH, FALL = 1, 0
-MODE_RUNNING, MODE_ESTOP, MODE_FAULT = 3, 5, 6
+MODE_RUNNING, MODE_ESTOP, MODE_FAULT = Mode.RUNNING, Mode.ESTOP, Mode.FAULT
 # With the thesis' defaults the full machine rarely reaches x_h+ (above the stretched leg), so PUSH
 # ends by the stall timeout, and the descent in FALL is bimodal: a quick fall (hops every 2.5 s, apex
 # within ~1-2 %) or a slow creep against the screw's static friction (every ~3.3 s, apex within ~12 %).

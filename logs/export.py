@@ -10,12 +10,13 @@ from pathlib import Path
 
 import numpy as np
 
-from logs.recorder import McapFile
+from logs.mcap_file import McapFile
 from logs.schema import STATE, StateEncoder
 
 
-def write_trace(trace, path: str | Path, cfg=None, t_wall0: float = 0.0) -> Path:
-    """`trace`: a sim_backend Trace (its `arrays()`) or a dict of arrays with a `t` column [s]."""
+def write_trace(trace, path: str | Path, config_yaml: str | None = None, t_wall0: float = 0.0) -> Path:
+    """`trace`: a sim_backend Trace (its `arrays()`) or a dict of arrays with a `t` column [s]; `config_yaml`:
+    the configuration the trace was simulated with, as text (hopperd.config.dump_yaml), for the metadata."""
     arrays = trace.arrays() if hasattr(trace, "arrays") else dict(trace)
     names = [n for n, v in arrays.items() if v is not None and np.ndim(v) == 1]
     n = len(arrays["t"])
@@ -23,10 +24,8 @@ def write_trace(trace, path: str | Path, cfg=None, t_wall0: float = 0.0) -> Path
     kinds = ("int",) + tuple("int" if np.issubdtype(np.asarray(arrays[c]).dtype, np.integer) else "float" for c in names)
     rec = {"chunk_size": 1 << 20, "compression": "zstd"}
     meta = {"source": "simulated trace"}
-    if cfg is not None:
-        from hopperd import config as cfgmod  # noqa: PLC0415 - only for the metadata text
-
-        meta["config_yaml"] = cfgmod.dump_yaml(cfg)
+    if config_yaml is not None:
+        meta["config_yaml"] = config_yaml
     f = McapFile(Path(path), rec, columns, kinds, meta)
     enc = StateEncoder(columns, kinds)
     block = np.column_stack([np.arange(n)] + [np.asarray(arrays[c], float) for c in names])

@@ -15,69 +15,20 @@ keeps draining the ring, and the next file it opens names the rows that were not
 from __future__ import annotations
 
 import errno
-import os
 import shutil
 import time
 from datetime import datetime, timezone
 from pathlib import Path
 
 import numpy as np
-from mcap.writer import CompressionType, Writer
 
-from logs.schema import (EVENTS, LOOP_STATS, LOOP_STATS_FIELDS, EVENT_FIELDS, PARAMS, STATE, StateEncoder,
-                         object_schema, params_schema, state_schema)
+from control.row import POWERED
+from logs.mcap_file import McapFile
+from logs.schema import EVENT_FIELDS, EVENTS, LOOP_STATS, PARAMS, STATE, StateEncoder
 
-_COMPRESSION = {"zstd": CompressionType.ZSTD, "lz4": CompressionType.LZ4, "none": CompressionType.NONE}
-ACTIVE_MODES = {1, 3, 4}  # HOMING, RUNNING, STOPPING (lifecycle.Mode values; logs does not import hopperd)
+ACTIVE_MODES = sorted(int(m) for m in POWERED)  # a run is recorded while the drive may carry current
 LINGER_S = 2.0
 FLUSH_S = 1.0
-
-
-class McapFile:
-    """One open recording file with its channels registered."""
-
-    def __init__(self, path: Path, rec: dict, columns, kinds, metadata: dict[str, str]):
-        self.path = path
-        self.stream = open(path, "wb")
-        self.writer = Writer(self.stream, chunk_size=int(rec["chunk_size"]), compression=_COMPRESSION[rec["compression"]])
-        self.writer.start(profile="", library=f"hopperd {metadata.get('version', '')}")
-        w = self.writer
-        s_state = w.register_schema("hopperd.State", "jsonschema", state_schema(columns, kinds))
-        s_stats = w.register_schema("hopperd.LoopStats", "jsonschema", object_schema("hopperd.LoopStats", LOOP_STATS_FIELDS))
-        s_ev = w.register_schema("hopperd.Event", "jsonschema", object_schema("hopperd.Event", EVENT_FIELDS))
-        s_par = w.register_schema("hopperd.Params", "jsonschema", params_schema())
-        self.ch = {
-            STATE: w.register_channel(STATE, "json", s_state),
-            LOOP_STATS: w.register_channel(LOOP_STATS, "json", s_stats),
-            EVENTS: w.register_channel(EVENTS, "json", s_ev),
-            PARAMS: w.register_channel(PARAMS, "json", s_par),
-        }
-        w.add_metadata("hopperd", metadata)
-        self.seq = {k: 0 for k in self.ch}
-        self.t_open = time.monotonic()
-        self.messages = 0
-
-    def add(self, topic: str, log_time_ns: int, data: bytes) -> None:
-        self.writer.add_message(self.ch[topic], log_time=log_time_ns, data=data, publish_time=log_time_ns,
-                                sequence=self.seq[topic])
-        self.seq[topic] += 1
-        self.messages += 1
-
-    def size(self) -> int:
-        return self.stream.tell()
-
-    def flush(self) -> None:
-        self.writer.flush()  # finishes the open chunk and writes it out
-        self.stream.flush()
-        os.fsync(self.stream.fileno())
-
-    def close(self) -> None:
-        try:
-            self.writer.finish()
-            self.stream.flush()
-            os.fsync(self.stream.fileno())
-        finally:
-            self.stream.close()
 
 
 class Recorder:
@@ -304,7 +255,7 @@ class Recorder:
             return
         modes = rows[:, self.i_mode]
         now = time.monotonic()
-        is_active = np.isin(modes, list(ACTIVE_MODES))
+        is_active = np.isin(modes, ACTIVE_MODES)
         active = bool(is_active.any())
         # A run begins where an active mode follows an inactive one; only that opens a file by itself,
         # so an operator's `record stop` in the middle of a run is respected.

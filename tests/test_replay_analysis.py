@@ -65,7 +65,7 @@ def test_analysis_of_a_recorded_simulator_trace_matches_the_trace(tmp_path):
     core.start()
     tr = simulate(cfg, lambda s: core.tick(s).i_cmd, 6.0)
     path = tmp_path / "trace.mcap"
-    write_trace(tr, path, cfg)
+    write_trace(tr, path, C.dump_yaml(cfg))
     state = Recording(path).state()
     hs = analysis.hops(state, contact_height=0.0)
     # the simulator's own account: take-offs where the ground force ends, apex of x_h in each flight

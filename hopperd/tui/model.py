@@ -9,8 +9,10 @@ import collections
 import math
 import time
 
-MODES = ("IDLE", "HOMING", "READY", "RUNNING", "STOPPING", "ESTOP", "FAULT")
-PHASES = {1: "PUSH", 0: "FALL"}
+from control.row import FALL, PUSH, Mode
+
+MODES = tuple(m.name for m in Mode)
+PHASES = {PUSH: "PUSH", FALL: "FALL"}
 
 # Telemetry older than this (while connected) is shown as stale: at the 50 Hz stream that is
 # 25 missed messages, far beyond jitter, well inside an operator's reaction time.
