@@ -221,7 +221,12 @@ def _estop_when(work: Path, name: str, cond, what: str) -> Result:
     try:
         rig.begin(f"selftest: {name}")
         rig.hop_for(1.0)
-        rig.d.wait_for(lambda: cond(rig.d.status()["telemetry"]), 30, what, poll=0.001)
+        # a FAULT before the moment came ends the wait at once (it is reported below, not waited out)
+        rig.d.wait_for(lambda: (st := rig.d.status())["mode"] != "RUNNING" or cond(st["telemetry"]), 30, what,
+                       poll=0.001)
+        if rig.d.status()["mode"] != "RUNNING":
+            mode, rec = rig.end()
+            return Result(name, False, f"the run ended in {mode} before the e-stop could be given" + _faults(rec))
         rig.d.call("estop")
         rig.d.wait_mode("ESTOP", 2)
         dev = rig.d.wait_for(lambda: abs((x := rig.d.status()["device"])["i_act"]) < 0.05 and x, 3, "current gone")
@@ -310,10 +315,10 @@ def ground_step(work: Path, step: float) -> Result:
     rig = Rig(work)
     try:
         rig.begin(f"selftest: ground step {step:+.2f} m")
-        rig.hop_for(12.0)
+        rig.hop_for(9.0)  # three hops or more: the first is dropped, the rest are the undisturbed apex
         t_step = rig.t()
         rig.d.call("inject", name="ground_height", value=step)
-        rig.hop_for(16.0)
+        rig.hop_for(12.0)  # four hops or more after the step: recovery is judged within five
         mode, rec = rig.end()
     finally:
         rig.close()
