@@ -176,3 +176,33 @@ def test_at_pace_the_deadlines_come_sooner_and_loop_time_stays_n_dt(virtual_loop
     fast = RtLoop(cfgmod.load(overrides=cfgmod.merge(VIRTUAL, {"loop": {"pace": 4.0}})), loop.backend, loop.box,
                   loop.ring)
     assert fast.wall_period_ns * 4 == fast.period_ns and fast.dt == loop.dt
+
+
+def test_the_core_integrates_the_measured_period_on_the_wall_clock_and_n_dt_in_virtual_time(virtual_loop):
+    """ros2_control's update(period): a wake-up 3 ms after the last one is a 3 ms tick for the core."""
+    from control.core import ControlCore
+
+    loop, _ = virtual_loop
+    periods = []
+
+    class PeriodsSeen(ControlCore):
+        __slots__ = ()
+
+        def tick(self, s, period=None):
+            periods.append(period)
+            return super().tick(s, period)
+
+    c = loop.cfg
+    loop.core = PeriodsSeen(c.testbed, c.drivetrain, c.calibration, c.estimator, c.controller, c.safety, loop.dt)
+    t = time.monotonic_ns()
+    for step in (0, 1_000_000, 3_000_000):  # virtual time: the wake-ups do not matter
+        t += step
+        loop.tick(t, t)
+    assert periods == [loop.dt] * 3
+    loop.virtual = False
+    loop.t0_ns = t
+    for step in (1_000_000, 3_000_000, 1_000_000):
+        t += step
+        loop.tick(t, t)
+    assert periods[3] == loop.dt  # the first wall-clock tick has no predecessor: nominal
+    assert periods[4:] == [pytest.approx(3e-3), pytest.approx(1e-3)]
