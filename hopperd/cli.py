@@ -25,18 +25,19 @@ def _cmd_config_check(args) -> int:
     return 0
 
 
+# `hopperd bench NAME` -> the module of hopperd.bench that measures it
+BENCHMARKS = {"control": "control_core", "sim": "sim", "loop": "loop", "serial": "serial_backend",
+              "canopen": "canopen_backend", "recorder": "recorder"}
+
+
 def _cmd_bench(args) -> int:
-    """`hopperd bench NAME [ARGS]` runs `hopperd.bench_NAME.main(ARGS)`; each ends by printing one JSON line."""
+    """`hopperd bench NAME [ARGS]` runs `main(ARGS)` of NAME's module in hopperd.bench; each ends by printing one JSON line."""
     import importlib
 
-    try:
-        mod = importlib.import_module(f"hopperd.bench_{args.name}")
-    except ModuleNotFoundError as exc:
-        if exc.name != f"hopperd.bench_{args.name}":
-            raise
-        print(f"hopperd: no benchmark named {args.name!r}", file=sys.stderr)
+    if args.name not in BENCHMARKS:
+        print(f"hopperd: no benchmark named {args.name!r}; known: {', '.join(BENCHMARKS)}", file=sys.stderr)
         return 2
-    return mod.main(args.args)
+    return importlib.import_module(f"hopperd.bench.{BENCHMARKS[args.name]}").main(args.args)
 
 
 def _load_with_sets(args, extra: dict | None = None) -> cfgmod.Config:
@@ -154,7 +155,7 @@ def _cmd_replay(args) -> int:
         import asyncio
 
         from hopperd.client import default_sim_socket
-        from hopperd.replay_server import ReplayServer
+        from hopperd.tools.replay_server import ReplayServer
 
         path = args.socket or default_sim_socket().replace("sim", "replay")
         srv = ReplayServer(args.file, path, rate=args.rate, loop=args.loop, t_start=args.start, duration=args.duration)
@@ -176,13 +177,13 @@ def _cmd_tui(args) -> int:
 
 
 def _cmd_install_service(args) -> int:
-    from hopperd.install import main as install_main
+    from hopperd.tools.install import main as install_main
 
     return install_main(args)
 
 
 def _cmd_selftest(args) -> int:
-    from hopperd.selftest import main as selftest_main
+    from hopperd.tools.selftest import main as selftest_main
 
     return selftest_main(args.scenarios + (["--keep", args.keep] if args.keep else []))
 
@@ -287,7 +288,7 @@ def build_parser() -> argparse.ArgumentParser:
     prp.set_defaults(func=_cmd_replay)
 
     pb = sub.add_parser("bench", help="run a benchmark; it ends by printing one JSON line of its figures")
-    pb.add_argument("name", help="control, sim, loop, ...")
+    pb.add_argument("name", help=", ".join(BENCHMARKS))
     pb.add_argument("args", nargs=argparse.REMAINDER, help="the benchmark's own options (see hopperd bench NAME -h)")
     pb.set_defaults(func=_cmd_bench)
     return p

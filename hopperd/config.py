@@ -22,7 +22,7 @@ from msgspec import Meta
 
 from hopperd.config_check import Problems, check_struct, cross_checks, describe, host_checks, unwrap
 from control.params import Calibration, Controller, DriveTrain, Estimator, Params, Safety, TestBed, flag, num
-from sim_backend.params import Sim
+from sim_backend.physics.params import Sim
 
 DEFAULT_CONFIG_NAME = "default_config.yaml"
 

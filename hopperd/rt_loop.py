@@ -329,15 +329,15 @@ def make_backend(cfg: Config, spec: dict) -> Backend:
     """The configured backend, built inside the RT process."""
     kind = spec["kind"]
     if kind == "sim_virtual":
-        from sim_backend.virtual_device import SimLockstepLink
+        from sim_backend.devices.lockstep_device import SimLockstepLink
 
         return SimLockstepLink(spec["name"], cfg)
     if kind == "sim_link":
-        from sim_backend.device import SimLinkBackend
+        from sim_backend.devices.wallclock_device import SimLinkBackend
 
         return SimLinkBackend(spec["name"], cfg)
     if kind == "sim":
-        from sim_backend.backend import SimBackend
+        from sim_backend.devices.lockstep_backend import SimBackend
 
         return SimBackend(cfg)
     if kind == "serial":

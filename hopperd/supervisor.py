@@ -173,15 +173,15 @@ class Supervisor:
         or in its own process in real time like the hardware, behind shared memory (sim.clock: wallclock) or
         behind the DAQ-bridge firmware's host build on a pty (hal.backend: serial, port: sim)."""
         if self.cfg.hal.backend == "sim" and timing.profile(self.cfg) == timing.VIRTUAL:
-            from sim_backend.virtual_device import VirtualDevice
+            from sim_backend.devices.lockstep_device import VirtualDevice
 
             self.device = VirtualDevice(self.cfg)
         elif self.cfg.hal.backend == "sim":
-            from sim_backend.device import SimDevice
+            from sim_backend.devices.wallclock_device import SimDevice
 
             self.device = SimDevice(self.cfg)
         elif self._emulated_bridge():
-            from sim_backend.bridge_device import BridgeDevice
+            from sim_backend.devices.daq_bridge_process import BridgeDevice
 
             status = os.path.join(os.path.dirname(os.path.abspath(self.cfg.api.socket_path)), "bridge-status.json")
             self.device = BridgeDevice(self.cfg, status_path=status)

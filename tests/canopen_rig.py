@@ -13,7 +13,7 @@ from hal import cia402 as co
 from hal.can_loopback import LoopbackBus
 from hal.canopen_backend import CanopenBackend
 from hal.types import Command
-from sim_backend.cia402_drive import Cia402Drive
+from sim_backend.devices.cia402_drive import Cia402Drive
 
 GROUP = "239.255.67.1"
 DEADLINE = 5.0  # [s] bound on every wait; a pass takes milliseconds

@@ -1,3 +1,3 @@
 """The daemon harness for tests (it lives in the package because `hopperd selftest` uses it too)."""
 
-from hopperd.harness import Daemon  # noqa: F401
+from hopperd.tools.harness import Daemon  # noqa: F401

@@ -9,7 +9,7 @@ import pytest
 
 from hopperd import config as cfgmod
 from hopperd.supervisor import device_realtime
-from sim_backend.bridge_device import BridgeDevice
+from sim_backend.devices.daq_bridge_process import BridgeDevice
 
 pytestmark = pytest.mark.skipif(os.geteuid() != 0, reason="SCHED_FIFO needs root (CI runs as root)")
 

@@ -16,7 +16,7 @@ from hal import cia402 as co
 from hal.canopen_backend import CanopenBackend, CanopenError
 from hal.types import STATUS_DEVICE_FAULT, STATUS_LINK_LOST
 from hopperd import config as C
-from sim_backend.cia402_drive import Cia402Drive
+from sim_backend.devices.cia402_drive import Cia402Drive
 from tests.canopen_rig import command, free_channel, tick_until
 
 CONSUMER = 0.05  # [s] long enough for a loaded machine in the checks that are not about it

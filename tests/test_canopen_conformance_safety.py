@@ -15,7 +15,7 @@ import pytest
 from hal import cia402 as co
 from hal.canopen_backend import CanopenBackend
 from hopperd import config as C
-from sim_backend.cia402_od import SIGNATURE_LOAD, SIGNATURE_SAVE
+from sim_backend.devices.cia402_od import SIGNATURE_LOAD, SIGNATURE_SAVE
 from tests.canopen_rig import (CONSUMER_TIME, HB_PERIOD, HOST_ID, SYNC_PERIOD, CanopenRig, wait_for)
 
 

@@ -435,7 +435,7 @@ def test_any_input_gives_a_bounded_finite_current_or_a_fault(cfg, rows, mode, pi
 # --------------------------------------------------------------------------- the benchmark's recorded-like input
 def test_synthetic_hop_runs_clean_and_estimates_within_a_degree(cfg):
     """The benchmark's input: no faults, the schedule switches every hop, ψ within 1° RMS away from impacts."""
-    from hopperd import bench_control as B
+    from hopperd.bench import control_core as B
 
     rest = 300
     samples = B.synth_samples(cfg, 3000, DT, seed=3, rest=rest)
@@ -463,7 +463,7 @@ def test_synthetic_hop_runs_clean_and_estimates_within_a_degree(cfg):
 def test_bench_main_prints_one_json_line(capsys):
     import json
 
-    from hopperd import bench_control as B
+    from hopperd.bench import control_core as B
 
     assert B.main(["--ticks", "300"]) == 0
     last = capsys.readouterr().out.strip().splitlines()[-1]

@@ -496,7 +496,7 @@ def test_saturated_imu_readings_match_the_reference(recorded):
 # --------------------------------------------------------------------------- regenerating the recording
 def write_fixture(path: Path = FIXTURE) -> None:
     """Record the scenarios with the tick in this tree (run only on a known-good tick)."""
-    from hopperd import bench_control as B
+    from hopperd.bench import control_core as B
 
     cfg = C.load()
     stored = {k: v for k, v in C.to_dict(cfg).items()

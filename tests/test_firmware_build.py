@@ -6,7 +6,7 @@ import pytest
 
 from hal.bridge_firmware import host
 from hopperd import config as C
-from sim_backend.bridge_device import BridgeDevice
+from sim_backend.devices.daq_bridge_process import BridgeDevice
 
 
 def test_the_build_is_cached_and_keyed_by_its_flags(tmp_path, monkeypatch):

@@ -9,9 +9,9 @@ import pytest
 
 from hal.types import Command
 from hopperd import config as C
-from sim_backend import layout as L
-from sim_backend.backend import SimBackend
-from sim_backend.device import FAULT_NAMES, SimDevice
+from sim_backend.physics import layout as L
+from sim_backend.devices.lockstep_backend import SimBackend
+from sim_backend.devices.wallclock_device import FAULT_NAMES, SimDevice
 from sim_backend.faults import FAULTS, PLANT_FAULTS, check_fault
 
 BAD_NUMBERS = [math.nan, math.inf, -math.inf, 10**5000, "1.0", None, True, [1.0]]
@@ -200,7 +200,7 @@ def test_virtual_time_device_refuses_bad_values_and_restores_a_diverged_plant(cf
     """sim.clock: lockstep — the plant steps in the RT process; injections and reset_plant reach it between ticks."""
     import threading
 
-    from sim_backend.virtual_device import SimLockstepLink, VirtualDevice
+    from sim_backend.devices.lockstep_device import SimLockstepLink, VirtualDevice
 
     dev = VirtualDevice(cfg)
     dev.start()

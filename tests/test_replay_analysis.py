@@ -57,7 +57,7 @@ def test_analysis_of_a_recorded_simulator_trace_matches_the_trace(tmp_path):
     """Analysis through MCAP (the recording path) reports the hops the simulator's own trace has."""
     from control.core import ControlCore
     from logs.export import write_trace
-    from sim_backend.simulate import simulate
+    from sim_backend.physics.simulate import simulate
 
     cfg = C.load(overrides={"sim": {"drivetrain": "ideal_torque"},
                             "controller": {"delta_w": 3.0, "i_m_plus": 0.0, "i_m_minus": 0.0, "i_max": 50.0}})
@@ -82,7 +82,7 @@ def test_replay_serves_the_recording_as_telemetry(recorded_run, tmp_path):
     import asyncio
     import json
 
-    from hopperd.replay_server import ReplayServer
+    from hopperd.tools.replay_server import ReplayServer
 
     sock = str(tmp_path / "replay.sock")
 

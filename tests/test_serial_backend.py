@@ -27,7 +27,7 @@ from hal.types import (
     Sample,
 )
 from hopperd import config as C
-from sim_backend.daq_bridge import FirmwareBridge, FirstOrderDrive
+from sim_backend.devices.daq_bridge import FirmwareBridge, FirstOrderDrive
 
 SENSORS = dict(u_pot=1.25, u_lc_dt=-0.4321, u_lc_grf=0.05)
 
@@ -588,7 +588,7 @@ class _FakeLockstepPlant:
 
 
 def test_lockstep_backend_plugs_in_as_the_device_model():
-    from sim_backend.daq_bridge import LockstepBackendModel
+    from sim_backend.devices.daq_bridge import LockstepBackendModel
 
     plant = _FakeLockstepPlant()
     cfg = _cfg()

@@ -9,8 +9,8 @@ import pytest
 
 from hal.types import STATUS_LINK_LOST, Command
 from hopperd import config as C
-from sim_backend.backend import SimBackend
-from sim_backend.device import SimDevice, SimLinkBackend
+from sim_backend.devices.lockstep_backend import SimBackend
+from sim_backend.devices.wallclock_device import SimDevice, SimLinkBackend
 
 
 @pytest.fixture()

@@ -10,7 +10,7 @@ import numpy as np
 import pytest
 
 from hopperd import config as C
-from sim_backend.simulate import simulate
+from sim_backend.physics.simulate import simulate
 
 core_mod = pytest.importorskip("control.core")
 

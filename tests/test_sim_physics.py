@@ -8,10 +8,10 @@ import numpy as np
 import pytest
 
 from hopperd import config as C
-from sim_backend import layout as L
-from sim_backend import plant
-from sim_backend.machine import SimMachine
-from sim_backend.pack import ideal_torque_gain
+from sim_backend.physics import layout as L
+from sim_backend.physics import plant
+from sim_backend.physics.machine import SimMachine
+from sim_backend.physics.pack import ideal_torque_gain
 
 
 def _cfg(**sim):

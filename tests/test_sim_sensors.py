@@ -11,10 +11,10 @@ import numpy as np
 import pytest
 
 from hopperd import config as C
-from sim_backend import layout as L
-from sim_backend.machine import SimMachine
-from sim_backend.sensors import ACCEL_LSB_PER_G, GYRO_LSB_PER_DPS
-from sim_backend.simulate import simulate
+from sim_backend.physics import layout as L
+from sim_backend.physics.machine import SimMachine
+from sim_backend.physics.sensors import ACCEL_LSB_PER_G, GYRO_LSB_PER_DPS
+from sim_backend.physics.simulate import simulate
 from sim_backend.standin import StandInController
 
 QUIET = {"pot_v": 0.0, "load_cell_v": 0.0, "current_monitor_v": 0.0, "accel_g": 0.0, "gyro_dps": 0.0,
@@ -224,8 +224,8 @@ def test_same_seed_same_trace_bit_identical():
 REF_SCRIPT = r"""
 import json, sys
 from hopperd import config as C
-from sim_backend import layout as L
-from sim_backend.machine import SimMachine
+from sim_backend.physics import layout as L
+from sim_backend.physics.machine import SimMachine
 m = SimMachine(C.load())
 m.command(8.0, True)
 rows = []

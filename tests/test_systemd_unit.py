@@ -10,7 +10,8 @@ import uuid
 
 import pytest
 
-from hopperd import cli, install
+from hopperd import cli
+from hopperd.tools import install
 from hopperd import config as cfgmod
 
 

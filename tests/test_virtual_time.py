@@ -14,8 +14,8 @@ from hopperd.lifecycle import Mode
 from hopperd.mailbox import I, Mailbox, Verb
 from hopperd.ring import TickRing
 from hopperd.rt_loop import FAULT_OVERRUN, ROW_COLUMNS, RtLoop
-from sim_backend.device import SimLinkBackend
-from sim_backend.virtual_device import SimLockstepLink, VirtualDevice
+from sim_backend.devices.wallclock_device import SimLinkBackend
+from sim_backend.devices.lockstep_device import SimLockstepLink, VirtualDevice
 
 VIRTUAL = {"hal": {"backend": "sim"}, "sim": {"clock": "lockstep"}}
 

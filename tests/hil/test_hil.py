@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import pytest
 
-from hopperd import selftest
+from hopperd.tools import selftest
 
 
 @pytest.mark.parametrize("name", list(selftest.SCENARIOS))

@@ -1,4 +1,4 @@
-"""Runs the simulated EPOS4 (sim_backend.cia402_drive) as a process of its own on the loopback CAN bus (`python -m`).
+"""Runs the simulated EPOS4 (sim_backend.devices.cia402_drive) as a process of its own on the loopback CAN bus (`python -m`).
 
 Prints "ready" once the drive listens, then polls until interrupted; `hopperd bench canopen`
 starts it so that the backend's figures include a real process boundary.
@@ -11,7 +11,7 @@ import sys
 
 from hal import cia402 as co
 from hal.can_loopback import LoopbackBus
-from sim_backend.cia402_drive import Cia402Drive
+from sim_backend.devices.cia402_drive import Cia402Drive
 
 
 def main(argv: list[str] | None = None) -> int:

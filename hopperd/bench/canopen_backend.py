@@ -23,8 +23,13 @@ import time
 
 import can
 
+import sim_backend
+
 from hal import cia402 as co
 from hopperd import config as cfgmod
+
+# `python -m sim_backend...` must find the same sources as this process, installed or run from a checkout
+_SOURCE_ROOT = os.path.dirname(os.path.dirname(os.path.abspath(sim_backend.__file__)))
 
 
 def _pct(xs: list[float], q: float) -> float:
@@ -51,11 +56,11 @@ def end_to_end(cfg, ticks: int) -> dict:
         channel = f"239.255.67.1:{s.getsockname()[1]}"
     c = cfg.hal.canopen
     drive = subprocess.Popen(
-        [sys.executable, "-m", "sim_backend.cia402_process", "--channel", channel, "--node-id", str(c.node_id),
+        [sys.executable, "-m", "sim_backend.devices.cia402_process", "--channel", channel, "--node-id", str(c.node_id),
          "--rated-torque", repr(c.rated_torque), "--theta-m", repr(cfg.drivetrain.theta_m),
          "--d-m", repr(cfg.drivetrain.d_m), "--tau-i", repr(cfg.sim.escon.tau_i),
          "--increments-per-rev", str(c.increments_per_rev)],
-        stdout=subprocess.PIPE, text=True, cwd=os.path.dirname(os.path.dirname(os.path.abspath(__file__))))
+        stdout=subprocess.PIPE, text=True, cwd=_SOURCE_ROOT)
     try:
         drive.stdout.readline()
         backend = CanopenBackend.from_config(cfg, bus=LoopbackBus(channel))

@@ -2,7 +2,7 @@
 
 The daemon's serial backend opens the pty exactly as it opens the real bridge's /dev/ttyACM0,
 and the firmware's C core (hal/bridge_firmware) answers it: framing, CRC, handshake, set-value
-scaling and the command watchdog run as at the rig (`sim_backend.daq_bridge.FirmwareBridge`).
+scaling and the command watchdog run as at the rig (`sim_backend.devices.daq_bridge.FirmwareBridge`).
 The handle (`BridgeDevice`, owned by the supervisor or a test) talks to the process over a
 pipe: fault injection into the plant (as SimDevice.inject) or onto the wire (bitflip,
 truncate, concat, garbage, silence, hold, loss, unplug), and the true plant state for tests.
@@ -14,7 +14,7 @@ import multiprocessing as mp
 import os
 import threading
 
-from sim_backend.wire_faults import KINDS as WIRE_FAULTS
+from sim_backend.devices.wire_faults import KINDS as WIRE_FAULTS
 
 
 def _device_main(cfg, conn, status_path: str, linger: float) -> None:  # pragma: no cover - runs in the child
@@ -23,9 +23,9 @@ def _device_main(cfg, conn, status_path: str, linger: float) -> None:  # pragma:
     import json
     import time
 
-    from sim_backend.backend import SimBackend
-    from sim_backend.daq_bridge import FirmwareBridge, LockstepBackendModel
-    from sim_backend.device import drop_realtime
+    from sim_backend.devices.lockstep_backend import SimBackend
+    from sim_backend.devices.daq_bridge import FirmwareBridge, LockstepBackendModel
+    from sim_backend.devices.wallclock_device import drop_realtime
 
     try:
         plant = SimBackend(cfg)

@@ -15,11 +15,11 @@ import struct
 import numba
 
 from hal.types import Sample
-from sim_backend import layout as L
-from sim_backend import kernel
+from sim_backend.physics import layout as L
+from sim_backend.physics import kernel
 from sim_backend.faults import PLANT_FAULTS, check_fault
-from sim_backend.pack import pack_params, rest_pose
-from sim_backend.sensors import seed_state
+from sim_backend.physics.pack import pack_params, rest_pose
+from sim_backend.physics.sensors import seed_state
 
 # Physical bounds of the plant state: outside them (or non-finite) the simulation has diverged.
 # (name, low, high); "x_bs_max" as a bound means the screw travel p[P_X_BS_MAX].

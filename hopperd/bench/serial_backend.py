@@ -22,7 +22,7 @@ from hal import serial_protocol as P
 from hal.serial_backend import SerialBackend
 from hal.types import Command
 from hopperd import config as cfgmod
-from sim_backend.daq_bridge import FirmwareBridge
+from sim_backend.devices.daq_bridge import FirmwareBridge
 
 
 def _pct(xs, q):

@@ -14,9 +14,9 @@ import math
 
 from hal.backend import Backend
 from hal.types import STATUS_LINK_LOST, Capabilities, Command, Sample
-from sim_backend import layout as L
+from sim_backend.physics import layout as L
 from sim_backend.faults import PLANT_FAULTS, check_fault
-from sim_backend.machine import SimMachine, Watchdog
+from sim_backend.physics.machine import SimMachine, Watchdog
 
 DEVICE_FAULTS = ("freeze", "nan", "link_drop")
 

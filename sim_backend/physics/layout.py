@@ -6,7 +6,7 @@ and works on their single record (`b[0].x_h`, `p[0].k_c`): records are passed by
 without reference counting, which keeps a substep at tens of nanoseconds (array arguments
 to branchy helpers cost atomic refcount operations on every call). The Python side reads and
 writes the same memory as a flat float64 view through the B_* / P_* field indices below.
-The order of SAMPLE_FIELDS / TRUE_FIELDS is also the shared-memory layout of `sim_backend.device`.
+The order of SAMPLE_FIELDS / TRUE_FIELDS is also the shared-memory layout of `sim_backend.devices.wallclock_device`.
 """
 
 from __future__ import annotations

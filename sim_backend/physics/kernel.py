@@ -11,9 +11,9 @@ import math
 
 from numba import njit
 
-from sim_backend.layout import DT_IDEAL, SCHEME_EULER
-from sim_backend.plant import advance_multirate, energy, forces, leg_geometry, substep, thigh_angle
-from sim_backend.sensors import sense
+from sim_backend.physics.layout import DT_IDEAL, SCHEME_EULER
+from sim_backend.physics.plant import advance_multirate, energy, forces, leg_geometry, substep, thigh_angle
+from sim_backend.physics.sensors import sense
 
 # Columns of a recorded trace row (see `record`); simulate.Trace names them.
 TRACE_COLUMNS = ("t", "x_h", "x_f", "v_h", "v_f", "phi", "x_bs", "f_cable", "f_grf", "i_cmd", "i_act")

@@ -1,7 +1,7 @@
 """The equations of motion of the test bed (PHYSICS.md §2), compiled with numba; one definition for every path.
 
 Every function here is `@njit(cache=True, error_model="numpy", fastmath={"contract", "arcp", "nsz"})` over the buffer record `b` and the parameter
-record `p` (fields in `sim_backend.layout`). The same functions run un-jitted (`.py_func`, or the whole
+record `p` (fields in `sim_backend.physics.layout`). The same functions run un-jitted (`.py_func`, or the whole
 module under NUMBA_DISABLE_JIT=1) as the pure-Python reference path the tests compare with.
 Nothing here allocates: accelerations and forces come back as tuples of floats.
 
@@ -23,8 +23,8 @@ import math
 
 from numba import njit
 
-from sim_backend.jitcache import invalidate_stale_cache
-from sim_backend.layout import DT_FULL, DT_IDEAL, GROUND_CUBIC, LAYOUT_SEA, SCHEME_SYNC, SCREW_STRIBECK
+from sim_backend.physics.jitcache import invalidate_stale_cache
+from sim_backend.physics.layout import DT_FULL, DT_IDEAL, GROUND_CUBIC, LAYOUT_SEA, SCHEME_SYNC, SCREW_STRIBECK
 
 invalidate_stale_cache()
 

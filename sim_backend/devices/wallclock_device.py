@@ -41,7 +41,7 @@ import numpy as np
 from hal.backend import Backend
 from hal.types import STATUS_LINK_LOST, Capabilities, Command, Sample
 
-from sim_backend import layout as L
+from sim_backend.physics import layout as L
 from sim_backend.faults import FAULTS, check_fault
 
 MAGIC = 4.8505e9  # "HPPR"-ish marker so a wrong segment is recognised
@@ -154,7 +154,7 @@ def _device_main(shm_name: str, cfg, seed, parent_pid: int = 0) -> None:  # prag
     ORPHAN_LINGER seconds later so no simulated device is left running for ever."""
     import os
 
-    from sim_backend.machine import SimMachine, Watchdog
+    from sim_backend.physics.machine import SimMachine, Watchdog
 
     shm = _attach(shm_name)
     w = np.ndarray((N_WORDS,), dtype=np.float64, buffer=shm.buf)
@@ -309,7 +309,7 @@ class SimDevice:
         of its physical bounds (always with `force`); the device clock and sample sequence run on, device
         faults (freeze, nan, link_drop) stay as injected. Returns why it was restored ('' = sane, untouched).
         Call it from a reset of the test bed."""
-        from sim_backend.machine import describe_insane
+        from sim_backend.physics.machine import describe_insane
         answer = self._request(RESET_PLANT, 1.0 if force else 0.0, timeout, "reset_plant")
         if answer == 0.0:
             return ""

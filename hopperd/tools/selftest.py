@@ -24,7 +24,7 @@ import numpy as np
 
 from hopperd import config as cfgmod
 from hopperd import hostjitter, timing
-from hopperd.harness import Daemon, wallclock_limits
+from hopperd.tools.harness import Daemon, wallclock_limits
 from hopperd.lifecycle import Mode
 from logs import analysis
 from logs.reader import Recording

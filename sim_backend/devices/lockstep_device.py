@@ -8,7 +8,7 @@ shared-memory blocks (and the same code) as the wall-clock device.
 
 So the plant's clock is the loop's tick count: a stalled host delays the run but can never make
 data stale or change the physics, and the same seed and config give the same run. The device
-watchdog runs on that clock too. The wall-clock device (`sim_backend.device`, `sim.clock:
+watchdog runs on that clock too. The wall-clock device (`sim_backend.devices.wallclock_device`, `sim.clock:
 wallclock`) stays the choice where real-time behaviour is the point (HIL, the loop benchmark).
 """
 
@@ -19,8 +19,8 @@ from multiprocessing import shared_memory
 
 from hal.backend import Backend
 from hal.types import Command, Sample
-from sim_backend.backend import SimBackend
-from sim_backend.device import (C_HEARTBEAT, C_INJ_ACK, C_INJ_SEQ, C_STATE, C_TICKS, MAGIC, N_WORDS, OFF_CTRL,
+from sim_backend.devices.lockstep_backend import SimBackend
+from sim_backend.devices.wallclock_device import (C_HEARTBEAT, C_INJ_ACK, C_INJ_SEQ, C_STATE, C_TICKS, MAGIC, N_WORDS, OFF_CTRL,
                                 STATE_RUNNING, STATE_STOPPED, VERSION, SimDevice, answer_reset, attach_segment,
                                 decode_injection, publish_true)
 

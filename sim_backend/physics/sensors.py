@@ -13,7 +13,7 @@ import math
 import numpy as np
 from numba import njit
 
-from sim_backend.layout import LAYOUT_SEA
+from sim_backend.physics.layout import LAYOUT_SEA
 
 # MPU-6050 datasheet sensitivities (register-selected full scale -> LSB per unit).
 ACCEL_LSB_PER_G = {2: 16384.0, 4: 8192.0, 8: 4096.0, 16: 2048.0}

@@ -18,7 +18,7 @@ from __future__ import annotations
 from collections import deque
 
 from hal import cia402 as co
-from sim_backend.cia402_od import ABORT_NOT_MAPPABLE, ABORT_PDO_LENGTH, ABORT_UNSUPPORTED_ACCESS, PDO_COUNT, Entry
+from sim_backend.devices.cia402_od import ABORT_NOT_MAPPABLE, ABORT_PDO_LENGTH, ABORT_UNSUPPORTED_ACCESS, PDO_COUNT, Entry
 
 SYNCHRONOUS_MAX = 240
 EVENT_TYPES = (254, 255)

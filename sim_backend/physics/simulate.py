@@ -13,9 +13,9 @@ from typing import Callable, Iterable
 
 import numpy as np
 
-from sim_backend import kernel
-from sim_backend import layout as L
-from sim_backend.machine import SimMachine, entry_point
+from sim_backend.physics import kernel
+from sim_backend.physics import layout as L
+from sim_backend.physics.machine import SimMachine, entry_point
 
 
 @dataclass

@@ -40,8 +40,8 @@ def main(argv: list[str]) -> int:
 
     t0 = time.perf_counter()
     from hopperd import config as C
-    from sim_backend.machine import SimMachine
-    from sim_backend.simulate import simulate
+    from sim_backend.physics.machine import SimMachine
+    from sim_backend.physics.simulate import simulate
 
     cfg = C.load()
     if args.set:

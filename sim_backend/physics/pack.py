@@ -14,9 +14,9 @@ import numpy as np
 
 from control.params import Calibration, DriveTrain, TestBed
 from hal.types import STATUS_DEVICE_FAULT, STATUS_OK
-from sim_backend import layout as L
-from sim_backend.params import Sim, Stribeck
-from sim_backend.sensors import ACCEL_LSB_PER_G, GYRO_LSB_PER_DPS
+from sim_backend.physics import layout as L
+from sim_backend.physics.params import Sim, Stribeck
+from sim_backend.physics.sensors import ACCEL_LSB_PER_G, GYRO_LSB_PER_DPS
 
 
 def substeps_per_tick(sim: Sim, dt_tick: float) -> int:

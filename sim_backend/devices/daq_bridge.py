@@ -10,7 +10,7 @@ This module is only the rest of the rig around it:
 * the ESCON's set-value input (`EsconInput`): 12-bit analog input (or PWM duty at 0.1 %)
   and its ESCON Studio map back to amperes, which may differ from the host's (misconfigured);
 * the USB cable: a pty; the host opens `bridge.port` with pyserial exactly as /dev/ttyACM0;
-  faults on that wire, outside the firmware (`sim_backend.wire_faults`), and `unplug()` (the
+  faults on that wire, outside the firmware (`sim_backend.devices.wire_faults`), and `unplug()` (the
   master side closed; the board keeps running, so its watchdog can be seen cutting the current).
 
 Device model (pluggable): any object with ``step(i_set, enable, dt) -> sample`` where
@@ -38,7 +38,7 @@ from hal import escon
 from hal import serial_protocol as P
 from hal.bridge_firmware.host import HostFirmware
 from hal.types import Command, Sample
-from sim_backend.wire_faults import WireFaults
+from sim_backend.devices.wire_faults import WireFaults
 
 _I32_MAX, _I16_MAX = 0x7FFFFFFF, 0x7FFF
 _SAMPLE_ENC = P.FRAME_LEN[P.T_SAMPLE] + 1  # COBS bytes of a sample frame between its delimiters

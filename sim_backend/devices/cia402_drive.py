@@ -3,8 +3,8 @@
 CiA 301: NMT with boot-up; Reset Node restores every object to its stored value (factory, or
 what 0x1010 saved) and the power stage to SWITCH ON DISABLED; Reset Communication restores the
 communication area 0x1000-0x1FFF; in STOPPED only NMT and heartbeat work (no SDO, PDO, SYNC,
-EMCY). SDO server with expedited and segmented transfer (sim_backend.cia402_od), RPDO / TPDO 1-4
-with the CiA 301 mapping rules and transmission types (sim_backend.cia402_pdo), heartbeat
+EMCY). SDO server with expedited and segmented transfer (sim_backend.devices.cia402_od), RPDO / TPDO 1-4
+with the CiA 301 mapping rules and transmission types (sim_backend.devices.cia402_pdo), heartbeat
 producer 0x1017 and consumer 0x1016, EMCY on 0x1014 with the error register 0x1001 and the
 history 0x1003, and EMCY 0x0000 whenever an error clears.
 
@@ -20,7 +20,7 @@ stops while its RPDO stream goes on re-enables the drive within one SYNC (transi
 The motor behind it is a first-order current loop (time constant `tau_i`) driving the rotor
 inertia with viscous damping: J dw/dt = tau - d_m w; 0x6064 counts `increments_per_rev` per
 turn. Fault injection: `inject_fault(code)` and `inject_bus_error()` (a socketcan-style
-bus-off error frame). Run in a thread (`start()`/`stop()`) or as a process (sim_backend.cia402_process).
+bus-off error frame). Run in a thread (`start()`/`stop()`) or as a process (sim_backend.devices.cia402_process).
 """
 
 from __future__ import annotations
@@ -33,8 +33,8 @@ import can
 
 from hal import cia402 as co
 from hal.can_loopback import CAN_ERR_BUSOFF
-from sim_backend import cia402_pdo as pdo
-from sim_backend.cia402_od import ABORT_STORE, PDO_COUNT, Entry, SdoServer, build_od
+from sim_backend.devices import cia402_pdo as pdo
+from sim_backend.devices.cia402_od import ABORT_STORE, PDO_COUNT, Entry, SdoServer, build_od
 
 EMCY_COMMUNICATION = 0x8100  # CiA 301: communication, generic (NMT stopped / reset communication)
 EMCY_PDO_LENGTH = 0x8210  # CiA 301: PDO not processed due to length error
