@@ -24,6 +24,7 @@ _MODULE_TIER = {
     "test_replay_analysis": "process",
     "test_sim_command": "process",
     "test_recording_failures": "process",
+    "test_cli_errors": "process",
     "test_serial_daemon": "realtime",
     "test_bridge_device": "realtime",
     "test_canopen_kill": "realtime",
@@ -44,10 +45,18 @@ def pytest_collection_modifyitems(config, items):
             item.add_marker(getattr(pytest.mark, tier))
 
 
+@pytest.fixture(scope="module")
+def cfg():
+    """The shipped configuration (frozen, so one per module); a module that needs other values defines its own."""
+    from hopperd import config
+
+    return config.load()
+
+
 @pytest.fixture
-def rig(cfg):
-    """CANopen tests: a running simulated drive and an opened backend on a private loopback channel, with the
-    test module's `cfg`."""
+def drive_and_backend(cfg):
+    """CANopen backend tests: a running simulated drive and an opened backend on a private loopback channel, with
+    the test module's `cfg`."""
     from tests.canopen_rig import free_channel, make_backend, make_drive
 
     ch = free_channel()
@@ -59,3 +68,13 @@ def rig(cfg):
     backend._bus.shutdown()
     drive.stop()
     drive.bus.shutdown()
+
+
+@pytest.fixture
+def rig(cfg):
+    """CANopen conformance tests: the simulated drive with the `canopen` package as an independent master."""
+    from tests.canopen_rig import CanopenRig
+
+    r = CanopenRig(cfg)
+    yield r
+    r.close()

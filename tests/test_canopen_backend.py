@@ -29,8 +29,8 @@ def _enabled(s) -> bool:
     return s.ready and s.status == 0
 
 
-def test_open_configures_the_drive_and_leaves_it_disabled(cfg, rig):
-    drive, backend = rig
+def test_open_configures_the_drive_and_leaves_it_disabled(cfg, drive_and_backend):
+    drive, backend = drive_and_backend
     c = cfg.hal.canopen
     assert drive.nmt == co.HB_OPERATIONAL
     assert drive.state == co.SWITCH_ON_DISABLED and backend.state == co.SWITCH_ON_DISABLED
@@ -55,8 +55,8 @@ def test_open_configures_the_drive_and_leaves_it_disabled(cfg, rig):
     assert drive.state == co.SWITCH_ON_DISABLED and drive.applied_target == 0
 
 
-def test_enable_reaches_operation_enabled_and_commands_current_in_cst(cfg, rig):
-    drive, backend = rig
+def test_enable_reaches_operation_enabled_and_commands_current_in_cst(cfg, drive_and_backend):
+    drive, backend = drive_and_backend
     s = tick_until(backend, command(True, 2.0), lambda s: backend.state == co.OPERATION_ENABLED)
     assert drive.state == co.OPERATION_ENABLED
     # 2 A * 0.0136 N m/A = 0.0272 N m = 2000 per mille of 0.0136 N m
@@ -93,8 +93,8 @@ def test_torque_scaling_uses_k_m_and_rated_torque(cfg):
         drive.bus.shutdown()
 
 
-def test_disable_quick_stops_then_disables_voltage(rig):
-    drive, backend = rig
+def test_disable_quick_stops_then_disables_voltage(drive_and_backend):
+    drive, backend = drive_and_backend
     tick_until(backend, command(True, 3.0), lambda s: drive.applied_target == 3000)
     tick_until(backend, command(False, 3.0), lambda s: backend.state == co.SWITCH_ON_DISABLED)
     assert drive.quick_stops == 1  # operation enabled -> quick stop active -> switch on disabled
@@ -102,8 +102,8 @@ def test_disable_quick_stops_then_disables_voltage(rig):
     assert backend.read().status == 0  # a requested stop is no fault
 
 
-def test_emcy_fault_reports_the_code_and_needs_an_enable_edge_to_reset(rig):
-    drive, backend = rig
+def test_emcy_fault_reports_the_code_and_needs_an_enable_edge_to_reset(drive_and_backend):
+    drive, backend = drive_and_backend
     tick_until(backend, command(True, 1.0), lambda s: drive.applied_target == 1000)
     drive.inject_fault(co.EMCY_OVERCURRENT)
     s = tick_until(backend, command(True, 1.0), lambda s: s.status & STATUS_DEVICE_FAULT)
@@ -121,8 +121,8 @@ def test_emcy_fault_reports_the_code_and_needs_an_enable_edge_to_reset(rig):
     assert drive.emcy_sent == [co.EMCY_OVERCURRENT, co.EMCY_NO_ERROR]
 
 
-def test_persistent_fault_is_reset_once_and_stays_a_fault(rig):
-    drive, backend = rig
+def test_persistent_fault_is_reset_once_and_stays_a_fault(drive_and_backend):
+    drive, backend = drive_and_backend
     drive.inject_fault(0x3210, persistent=True)  # DC link over-voltage, still present
     tick_until(backend, command(False), lambda s: s.status & STATUS_DEVICE_FAULT and s.code == 0x3210)
     for _ in range(50):
@@ -132,8 +132,8 @@ def test_persistent_fault_is_reset_once_and_stays_a_fault(rig):
     assert backend.controlword == co.CW_FAULT_RESET  # one rising edge, then held: no reset storm
 
 
-def test_bus_off_error_frame_is_a_bus_error(rig):
-    drive, backend = rig
+def test_bus_off_error_frame_is_a_bus_error(drive_and_backend):
+    drive, backend = drive_and_backend
     tick_until(backend, command(True, 1.0), lambda s: backend.state == co.OPERATION_ENABLED)
     drive.inject_bus_error()
     s = tick_until(backend, command(True, 1.0), lambda s: s.status & STATUS_BUS_ERROR)
@@ -193,17 +193,17 @@ def test_failed_sends_and_receives_are_bus_errors_never_exceptions(cfg):
         drive.bus.shutdown()
 
 
-def test_silent_drive_is_link_lost(rig):
-    drive, backend = rig
+def test_silent_drive_is_link_lost(drive_and_backend):
+    drive, backend = drive_and_backend
     tick_until(backend, command(False), lambda s: s.status == 0)
     drive.stop()
     s = tick_until(backend, command(False), lambda s: s.status & STATUS_LINK_LOST)
     assert not s.status & STATUS_DEVICE_FAULT
 
 
-def test_hung_loop_stops_the_heartbeat_and_the_drive_faults(rig):
+def test_hung_loop_stops_the_heartbeat_and_the_drive_faults(drive_and_backend):
     """The loop stops calling write(): no heartbeat, the drive's consumer puts it in FAULT (0x6007 = 1); EMCY 0x8130."""
-    drive, backend = rig
+    drive, backend = drive_and_backend
     tick_until(backend, command(True, 2.0), lambda s: drive.applied_target == 2000)
     assert wait_for(lambda: drive.heartbeat_losses == 1)
     assert drive.state == co.FAULT and drive.fault_code == co.EMCY_HEARTBEAT
@@ -218,8 +218,8 @@ def test_hung_loop_stops_the_heartbeat_and_the_drive_faults(rig):
     assert drive.state != co.OPERATION_ENABLED and s.status & STATUS_DEVICE_FAULT
 
 
-def test_close_disables_and_stops_the_heartbeat_watch(rig):
-    drive, backend = rig
+def test_close_disables_and_stops_the_heartbeat_watch(drive_and_backend):
+    drive, backend = drive_and_backend
     tick_until(backend, command(True, 2.0), lambda s: backend.state == co.OPERATION_ENABLED)
     backend.close()
     backend.close()  # twice is fine

@@ -14,15 +14,7 @@ import canopen
 import pytest
 
 from hal import cia402 as co
-from hopperd import config as C
-from tests.canopen_rig import DEADLINE, CanopenRig, wait_for
-
-
-@pytest.fixture
-def rig():
-    r = CanopenRig(C.load())
-    yield r
-    r.close()
+from tests.canopen_rig import DEADLINE, wait_for
 
 
 def _state(node) -> int:

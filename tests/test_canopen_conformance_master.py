@@ -68,9 +68,9 @@ def test_open_refuses_a_drive_that_does_not_hold_the_fault_reaction(cfg):
         drive.bus.shutdown()
 
 
-def test_heartbeat_loss_with_commands_still_flowing_latches_until_a_new_enable_edge(cfg, rig):
+def test_heartbeat_loss_with_commands_still_flowing_latches_until_a_new_enable_edge(cfg, drive_and_backend):
     """Point 11 with this master: write() goes on (RPDO 0x000F + SYNC each tick) but the heartbeat stops."""
-    drive, backend = rig
+    drive, backend = drive_and_backend
     tick_until(backend, command(True, 2.0), lambda s: drive.applied_target == 2000)
     t_last_hb = backend._t_hb_next - backend._hb_period  # when the last heartbeat went out
     backend._t_hb_next = float("inf")  # the heartbeat stops; nothing else does
@@ -88,8 +88,8 @@ def test_heartbeat_loss_with_commands_still_flowing_latches_until_a_new_enable_e
     tick_until(backend, command(True, 2.0), lambda s: drive.applied_target == 2000 and s.status == 0)
 
 
-def test_a_drive_reset_node_is_a_device_fault_and_the_drive_stays_off(rig):
-    drive, backend = rig
+def test_a_drive_reset_node_is_a_device_fault_and_the_drive_stays_off(drive_and_backend):
+    drive, backend = drive_and_backend
     tick_until(backend, command(True, 2.0), lambda s: drive.applied_target == 2000)
     backend._bus.send(can.Message(arbitration_id=co.COB_NMT, data=[co.NMT_RESET_NODE, drive.node_id],
                                   is_extended_id=False))
@@ -100,16 +100,16 @@ def test_a_drive_reset_node_is_a_device_fault_and_the_drive_stays_off(rig):
            lambda s: s.status & STATUS_DEVICE_FAULT and drive.state != co.OPERATION_ENABLED)
 
 
-def test_nmt_stopped_by_another_master_faults_the_drive_and_the_link_is_lost(rig):
-    drive, backend = rig
+def test_nmt_stopped_by_another_master_faults_the_drive_and_the_link_is_lost(drive_and_backend):
+    drive, backend = drive_and_backend
     tick_until(backend, command(True, 2.0), lambda s: drive.applied_target == 2000)
     backend._bus.send(can.Message(arbitration_id=co.COB_NMT, data=[co.NMT_STOP, drive.node_id], is_extended_id=False))
     tick_until(backend, command(True, 2.0), lambda s: s.status & STATUS_LINK_LOST)
     assert drive.nmt == co.HB_STOPPED and drive.state == co.FAULT and drive.torque_actual == 0  # 0x6007 = 1
 
 
-def test_emcy_code_reaches_the_sample_and_its_register_is_standard(rig):
-    drive, backend = rig
+def test_emcy_code_reaches_the_sample_and_its_register_is_standard(drive_and_backend):
+    drive, backend = drive_and_backend
     tick_until(backend, command(True, 1.0), lambda s: drive.applied_target == 1000)
     drive.inject_fault(co.EMCY_OVERCURRENT)
     s = tick_until(backend, command(True, 1.0), lambda s: s.status & STATUS_DEVICE_FAULT)
@@ -120,8 +120,8 @@ def test_emcy_code_reaches_the_sample_and_its_register_is_standard(rig):
 
 
 @pytest.mark.parametrize("option", [1, 2, 5, 6])
-def test_disable_ends_in_switch_on_disabled_for_every_epos4_quick_stop_option(rig, option):
-    drive, backend = rig
+def test_disable_ends_in_switch_on_disabled_for_every_epos4_quick_stop_option(drive_and_backend, option):
+    drive, backend = drive_and_backend
     backend.sdo_write(co.OD_QUICK_STOP_OPTION, 0, option, 2)
     tick_until(backend, command(True, 3.0), lambda s: drive.applied_target == 3000)
     tick_until(backend, command(False), lambda s: backend.state == co.SWITCH_ON_DISABLED)

@@ -19,13 +19,6 @@ from sim_backend.devices.cia402_od import SIGNATURE_LOAD, SIGNATURE_SAVE
 from tests.canopen_rig import (CONSUMER_TIME, HB_PERIOD, HOST_ID, SYNC_PERIOD, CanopenRig, wait_for)
 
 
-@pytest.fixture
-def rig():
-    r = CanopenRig(C.load())
-    yield r
-    r.close()
-
-
 def _abort_code(call) -> int:
     with pytest.raises(canopen.SdoAbortedError) as exc:
         call()

@@ -10,7 +10,6 @@ from hypothesis import strategies as st
 
 from hal import cia402 as co
 from hal.can_loopback import LoopbackBus, parse_channel
-from hopperd import config as C
 from tests.canopen_rig import free_channel, make_drive
 
 
@@ -95,11 +94,6 @@ def _pair():
 def teardown_module():
     for bus in _buses:
         bus.shutdown()
-
-
-@pytest.fixture
-def cfg():
-    return C.load()
 
 
 def test_drive_sdo_server_speaks_standard_sdo_to_the_canopen_package(cfg):

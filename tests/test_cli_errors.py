@@ -11,10 +11,9 @@ import pytest
 
 from hopperd import cli
 
-pytestmark = pytest.mark.process  # each case runs the CLI as a process (tiers: tests/conftest.py)
-
 # (arguments with {missing}, {garbage}, {empty}, {stale} for paths, exit code, text the message must contain)
 CASES = {
+    "bench_unknown": (["bench", "nosuch"], 2, "no benchmark named 'nosuch'; known: control, sim, loop"),
     "replay_set_not_controller": (["replay", "{garbage}", "--set", "badkey=1"], 2,
                                   "badkey: only controller.* parameters can be changed in a replay"),
     "replay_set_unknown_key": (["replay", "{garbage}", "--set", "controller.delta_ww=1"], 2,
@@ -84,3 +83,16 @@ def test_a_bug_keeps_its_traceback(monkeypatch, tmp_path):
     monkeypatch.setattr(cli, "_cmd_analyze", bug)
     with pytest.raises(KeyError):
         cli.main(["analyze", str(tmp_path / "x.mcap")])
+
+
+@pytest.mark.parametrize("name", sorted(cli.BENCHMARKS))
+def test_every_benchmark_name_reaches_a_module_with_main(name, capsys):
+    """`hopperd bench NAME` finds its module in hopperd.bench, and its help names the command it is run as."""
+    import importlib
+
+    mod = importlib.import_module(f"hopperd.bench.{cli.BENCHMARKS[name]}")
+    assert callable(mod.main)
+    with pytest.raises(SystemExit) as exc:
+        mod.main(["--help"])
+    assert exc.value.code == 0
+    assert f"usage: hopperd bench {name}" in capsys.readouterr().out

@@ -48,11 +48,6 @@ def _get(cfg, dotted):
     return obj
 
 
-@pytest.fixture(scope="module")
-def cfg():
-    return C.load()
-
-
 @pytest.mark.parametrize("key", sorted(DOCUMENTED))
 def test_default_equals_documented_value(cfg, key):
     assert _get(cfg, key) == pytest.approx(DOCUMENTED[key], rel=1e-9), key

@@ -21,11 +21,6 @@ DT = 1e-3
 G = 9.81
 
 
-@pytest.fixture(scope="module")
-def cfg():
-    return C.load()
-
-
 def core_for(cfg):
     return ControlCore(cfg.testbed, cfg.drivetrain, cfg.calibration, cfg.estimator, cfg.controller, cfg.safety, DT)
 

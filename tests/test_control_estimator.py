@@ -9,15 +9,9 @@ import pytest
 
 from control import estimator as E
 from control.params import Imu
-from hopperd import config as C
 
 DT = 1e-3
 G = 9.81
-
-
-@pytest.fixture(scope="module")
-def cfg():
-    return C.load()
 
 
 @pytest.mark.parametrize("rng, lsb", [(2, 16384), (4, 8192), (8, 4096), (16, 2048)])

@@ -11,11 +11,6 @@ DT = 1e-3
 G = 9.81
 
 
-@pytest.fixture(scope="module")
-def cfg():
-    return C.load()
-
-
 def sched_for(cfg, **over):
     c = C.replace(cfg, {f"controller.{k}": v for k, v in over.items()}).controller
     return Schedule(c, G)

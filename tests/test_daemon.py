@@ -18,7 +18,7 @@ import pytest
 from hopperd import config as cfgmod
 from hopperd import hostjitter
 from hopperd.client import Client, DaemonError
-from tests.daemon_fixture import Daemon
+from hopperd.tools.harness import Daemon
 
 _LOOP = cfgmod.load().loop
 

@@ -8,18 +8,12 @@ import re
 import pytest
 
 from hal.types import Command
-from hopperd import config as C
 from sim_backend.physics import layout as L
 from sim_backend.devices.lockstep_backend import SimBackend
 from sim_backend.devices.wallclock_device import FAULT_NAMES, SimDevice
 from sim_backend.faults import FAULTS, PLANT_FAULTS, check_fault
 
 BAD_NUMBERS = [math.nan, math.inf, -math.inf, 10**5000, "1.0", None, True, [1.0]]
-
-
-@pytest.fixture(scope="module")
-def cfg():
-    return C.load()
 
 
 def _drive(be, cmd, n, i_set=0.0, enable=False):
@@ -126,6 +120,7 @@ def test_reset_plant_leaves_a_sane_plant_alone(cfg):
     assert be.reset_plant(force=True) == "forced" and be.machine.p[L.P_SAG] == cfg.sim.escon.sag_fraction
 
 
+@pytest.mark.process  # starts the wall-clock device process (no timing judged)
 def test_wall_clock_device_refuses_bad_values_and_resets_its_plant(cfg):
     with SimDevice(cfg) as dev:
         with pytest.raises(ValueError, match=r"ripple = nan refused"):

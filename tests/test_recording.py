@@ -14,7 +14,7 @@ from mcap.reader import make_reader
 from hopperd import config as cfgmod
 from hopperd import hostjitter
 from logs.reader import Recording, repair
-from tests.daemon_fixture import Daemon
+from hopperd.tools.harness import Daemon
 
 
 _PY_TYPES = {"number": (int, float), "integer": (int,), "boolean": (bool,), "string": (str,)}

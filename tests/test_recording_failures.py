@@ -11,7 +11,7 @@ from mcap.reader import make_reader
 
 from hopperd.client import DaemonError
 from logs.reader import Recording
-from tests.daemon_fixture import Daemon
+from hopperd.tools.harness import Daemon
 
 root_only = pytest.mark.skipif(os.geteuid() != 0, reason="mounting a read-only or tiny tmpfs needs root (CI runs as root)")
 

@@ -9,7 +9,7 @@ from hopperd import config as C
 from hopperd.replay import replay
 from logs import analysis
 from logs.reader import Recording
-from tests.daemon_fixture import Daemon
+from hopperd.tools.harness import Daemon
 
 
 @pytest.fixture(scope="module")

@@ -6,7 +6,7 @@ import time
 
 import pytest
 
-from tests.daemon_fixture import Daemon
+from hopperd.tools.harness import Daemon
 
 # The bridge's 5 ms command watchdog is the rig's value; on this shared VM whole processes stall
 # for several ms now and then, so the tests give it 50 ms (the watchdog logic is the same).

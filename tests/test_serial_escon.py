@@ -9,12 +9,6 @@ from hypothesis import given
 from hypothesis import strategies as st
 
 from hal import escon
-from hopperd import config as C
-
-
-@pytest.fixture(scope="module")
-def cfg():
-    return C.load()
 
 
 def _analog(cfg):

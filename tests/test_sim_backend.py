@@ -13,11 +13,6 @@ from sim_backend.devices.lockstep_backend import SimBackend
 from sim_backend.devices.wallclock_device import SimDevice, SimLinkBackend
 
 
-@pytest.fixture()
-def cfg():
-    return C.load()
-
-
 def test_lockstep_write_advances_one_tick(cfg):
     be = SimBackend(cfg)
     with be:
@@ -92,6 +87,7 @@ def _drive(link, cmd, n, i_set=4.0):
         time.sleep(0.001)
 
 
+@pytest.mark.realtime  # the wall-clock device process, paced by the wall clock
 def test_device_streams_samples_and_obeys_commands(device):
     cfg = device.cfg
     link = SimLinkBackend(device.name, cfg)
@@ -116,6 +112,7 @@ def test_device_streams_samples_and_obeys_commands(device):
         assert device.stats()["error"] is False
 
 
+@pytest.mark.realtime  # the wall-clock device process, paced by the wall clock
 def test_device_fault_injection(device):
     cfg = device.cfg
     link = SimLinkBackend(device.name, cfg)

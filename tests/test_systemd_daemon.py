@@ -9,7 +9,7 @@ import socket
 import threading
 import time
 
-from tests.daemon_fixture import Daemon
+from hopperd.tools.harness import Daemon
 
 WATCHDOG_USEC = 400_000  # pings every 0.2 s; systemd would kill the service after 0.4 s without one
 

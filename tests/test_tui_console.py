@@ -12,7 +12,7 @@ from hopperd.tui.app import HopperConsole, main
 from hopperd.tui.widgets.dialogs import ConfirmScreen, NoteScreen
 from hopperd.tui.widgets.events import EventLog
 from hopperd.tui.widgets.params import ParamPanel
-from tests.daemon_fixture import Daemon
+from hopperd.tools.harness import Daemon
 from tests.tui_helpers import CALM, bring_to, until
 
 

@@ -7,7 +7,7 @@ import os
 import signal
 
 from hopperd.tui.app import HopperConsole
-from tests.daemon_fixture import Daemon
+from hopperd.tools.harness import Daemon
 from tests.tui_helpers import CALM, descendants, until
 
 
