@@ -11,7 +11,7 @@ from __future__ import annotations
 
 import math
 
-from sim_backend.physics.sensors import ACCEL_LSB_PER_G, GYRO_LSB_PER_DPS
+from control.estimator import ACCEL_LSB_PER_G, GYRO_LSB_PER_DPS  # the MPU-6050 datasheet tables, defined once
 
 PUSH, FALL = 1, 2
 

@@ -10,10 +10,10 @@ import sys
 import numpy as np
 import pytest
 
+from control.estimator import ACCEL_LSB_PER_G, GYRO_LSB_PER_DPS
 from hopperd import config as C
 from sim_backend.physics import layout as L
 from sim_backend.physics.machine import SimMachine
-from sim_backend.physics.sensors import ACCEL_LSB_PER_G, GYRO_LSB_PER_DPS
 from sim_backend.physics.simulate import simulate
 from sim_backend.standin import StandInController
 

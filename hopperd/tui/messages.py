@@ -13,14 +13,6 @@ class LinkChanged(Message):
         self.connected, self.detail = connected, detail
 
 
-class TelemetryReceived(Message):
-    """One line of the daemon's telemetry stream."""
-
-    def __init__(self, line: dict) -> None:
-        super().__init__()
-        self.line = line
-
-
 class DaemonEvent(Message):
     """One event of the daemon's event log (fault, transition, parameter change, operator action)."""
 

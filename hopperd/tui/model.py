@@ -9,7 +9,6 @@ import collections
 import math
 import time
 
-MODES = ("IDLE", "HOMING", "READY", "RUNNING", "STOPPING", "ESTOP", "FAULT")
 PHASES = {1: "PUSH", 0: "FALL"}
 
 # Telemetry older than this (while connected) is shown as stale: at the 50 Hz stream that is

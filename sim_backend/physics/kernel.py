@@ -104,16 +104,6 @@ def tick_record(ba, pa, rec, k):
 
 
 @njit(cache=True, error_model="numpy", fastmath={"contract", "arcp", "nsz"})
-def run_const(ba, pa, n_ticks, rec):
-    """n_ticks ticks under the current command, recording each (tests and benchmarks of the plant alone)."""
-    b = ba[0]
-    p = pa[0]
-    for k in range(n_ticks):
-        tick_rec(b, p)
-        record_rec(b, rec, k)
-
-
-@njit(cache=True, error_model="numpy", fastmath={"contract", "arcp", "nsz"})
 def settle(ba, pa):
     """Outputs and sensors of the present state without advancing (after a reset)."""
     outputs(ba[0], pa[0], 0.0)

@@ -74,8 +74,6 @@ B_DTYPE = np.dtype([(n, np.int64 if n in INT_B_FIELDS else np.float64) for n in 
 # struct format of SAMPLE_BLOCK (little-endian, as numpy lays out the record on every supported host)
 SAMPLE_BLOCK_FORMAT = "<" + "".join("q" if n in INT_B_FIELDS else "d" for n in SAMPLE_BLOCK)
 P_DTYPE = np.dtype([(n, np.float64) for n in P_NAMES])
-B_SIZE = len(B_NAMES)
-P_SIZE = len(P_NAMES)
 
 # Flat indices for the Python side: B_X_H, P_K_C, ...
 globals().update({f"B_{n.upper()}": i for i, n in enumerate(B_NAMES)})
@@ -109,7 +107,6 @@ SCHEME_EULER, SCHEME_SYNC = 0.0, 1.0
 # hal.types.Sample fields the buffer carries under the same name (seq and t_dev come from seq and t).
 SAMPLE_FIELDS = ("u_pot", "u_lc_dt", "u_lc_grf", "u_imon", "acc_x", "acc_y", "acc_z",
                  "gyr_x", "gyr_y", "gyr_z", "u_pot_c2", "enc_m")
-INT_SAMPLE_FIELDS = frozenset(("acc_x", "acc_y", "acc_z", "gyr_x", "gyr_y", "gyr_z", "enc_m"))
 
 # The "real machine" quantities exposed to tests and to the trace (buffer field names).
 TRUE_FIELDS = ("t", "x_h", "x_f", "v_h", "v_f", "phi", "x_bs", "v_bs", "x_c2", "f_cable", "f_grf",

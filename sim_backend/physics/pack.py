@@ -12,11 +12,11 @@ import math
 
 import numpy as np
 
+from control.estimator import ACCEL_LSB_PER_G, GYRO_LSB_PER_DPS  # the MPU-6050 datasheet tables, defined once
 from control.params import Calibration, DriveTrain, TestBed
 from hal.types import STATUS_DEVICE_FAULT, STATUS_OK
 from sim_backend.physics import layout as L
 from sim_backend.physics.params import Sim, Stribeck
-from sim_backend.physics.sensors import ACCEL_LSB_PER_G, GYRO_LSB_PER_DPS
 
 
 def substeps_per_tick(sim: Sim, dt_tick: float) -> int:

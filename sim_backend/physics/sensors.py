@@ -15,9 +15,6 @@ from numba import njit
 
 from sim_backend.physics.layout import LAYOUT_SEA
 
-# MPU-6050 datasheet sensitivities (register-selected full scale -> LSB per unit).
-ACCEL_LSB_PER_G = {2: 16384.0, 4: 8192.0, 8: 4096.0, 16: 2048.0}
-GYRO_LSB_PER_DPS = {250: 131.0, 500: 65.5, 1000: 32.8, 2000: 16.4}
 INT16_MIN, INT16_MAX = -32768.0, 32767.0
 
 _GOLDEN = np.uint64(0x9E3779B97F4A7C15)

@@ -1,4 +1,4 @@
-"""The Python API for people and scripts: simulate(config, controller, duration, seed) -> Trace, and its batch form.
+"""The Python API for people and scripts: simulate(config, controller, duration, seed) -> Trace.
 
 The controller is any callable `controller(sample) -> i_set [A]` called once per control tick
 with the raw `hal.types.Sample` of the previous tick; the drive is enabled throughout. The
@@ -9,7 +9,7 @@ the controller call, one store and the sample refresh.
 from __future__ import annotations
 
 from dataclasses import dataclass, field
-from typing import Callable, Iterable
+from typing import Callable
 
 import numpy as np
 
@@ -82,20 +82,3 @@ def _record_initial(m: SimMachine, rec: np.ndarray) -> None:
     b = m.ba[0]
     for j, name in enumerate(kernel.TRACE_COLUMNS):
         rec[0, j] = b["i_set" if name == "i_cmd" else name]
-
-
-def simulate_batch(configs: Iterable, controller_factory: Callable, duration: float,
-                   seeds: Iterable[int] | None = None) -> list[Trace]:
-    """simulate() over many parameter sets (sweeps). `controller_factory(config)` returns either a
-    controller callable or a (controller, phase_of) pair, fresh for each run; runs are
-    independent and deterministic (run k uses seeds[k], default the config's sim.seed)."""
-    configs = list(configs)
-    seeds = list(seeds) if seeds is not None else [None] * len(configs)
-    if len(seeds) != len(configs):
-        raise ValueError(f"{len(configs)} configs but {len(seeds)} seeds")
-    out = []
-    for cfg, seed in zip(configs, seeds):
-        made = controller_factory(cfg)
-        ctl, phase_of = made if isinstance(made, tuple) else (made, None)
-        out.append(simulate(cfg, ctl, duration, seed, phase_of=phase_of))
-    return out
