@@ -8,6 +8,7 @@ import numpy as np
 import pytest
 
 from hopperd import config as C
+from sim_backend.physics import kernel
 from sim_backend.physics import layout as L
 from sim_backend.physics import plant
 from sim_backend.physics.machine import SimMachine
@@ -219,6 +220,30 @@ def test_motor_force_efficiency_depends_on_power_direction():
     assert plant.motor_force(5.0, 0.1, p) == pytest.approx(5 * k * m.p[L.P_ETA_F])  # motor does work
     assert plant.motor_force(5.0, -0.1, p) == pytest.approx(5 * k * m.p[L.P_ETA_B])  # back-driven
     assert plant.motor_force(-5.0, -0.1, p) == pytest.approx(-5 * k * m.p[L.P_ETA_F])
+
+
+# (x_h, x_f) of a reset: the rest pose (None), a folded leg with the foot lifted (was 2138 N of
+# pre-stretch when psi0 came from the rest pose), a nearly stretched leg (was 17 mm of slack)
+RESET_POSES = [None, (0.25, 0.10), (0.40, 0.0)]
+
+
+@pytest.mark.parametrize("layout", ["load_cell", "series_elastic"])
+@pytest.mark.parametrize("pose", RESET_POSES, ids=["rest", "folded", "stretched"])
+def test_reset_leaves_the_cable_just_taut_at_any_pose(pose, layout):
+    """(3.24) after a full reset to any pose: F_cable = 0 (no pre-stretch) and a 1 um pull of the cable's
+    carriage gives k_c * 1 um at once (no slack)."""
+    cfg = C.load(overrides={"drivetrain": {"layout": layout}})
+    m = SimMachine(cfg)
+    if pose is not None:
+        m.reset(x_h=pose[0], x_f=pose[1])
+        assert (m.b[L.B_X_H], m.b[L.B_X_F]) == pose
+    assert m.b[L.B_F_CABLE] == pytest.approx(0.0, abs=1e-6), f"pre-stretched: F_cable {m.b[L.B_F_CABLE]:.6g} N at t = 0"
+    end = L.B_X_C2 if layout == "series_elastic" else L.B_X_BS
+    m.b[end] += 1e-6
+    kernel.settle(m.ba, m.pa)
+    k_c = cfg.drivetrain.k_c
+    assert m.b[L.B_F_CABLE] == pytest.approx(k_c * 1e-6, rel=1e-3), (
+        f"slack: a 1 um pull gives {m.b[L.B_F_CABLE]:.4g} N, a taut cable {k_c * 1e-6:.4g} N")
 
 
 def test_series_elastic_layout_spring_carries_the_cable_force():

@@ -11,7 +11,7 @@ import math
 
 from numba import njit
 
-from sim_backend.physics.layout import DT_IDEAL, SCHEME_EULER
+from sim_backend.physics.layout import DT_IDEAL, LAYOUT_SEA, SCHEME_EULER
 from sim_backend.physics.plant import advance_multirate, energy, forces, leg_geometry, substep, thigh_angle
 from sim_backend.physics.sensors import sense
 
@@ -101,6 +101,19 @@ def tick_record(ba, pa, rec, k):
     b = ba[0]
     tick_rec(b, pa[0])
     record_rec(b, rec, k)
+
+
+@njit(cache=True, error_model="numpy", fastmath={"contract", "arcp", "nsz"})
+def take_up_cable(ba, pa):
+    """Set the cable's rest angle psi0 so the cable is just taut in the present state: no stretch, no slack.
+
+    (3.24) with the stretch x_end - r_p (psi0 - psi) = 0: psi0 = psi + x_end / r_p, psi from the
+    present leg length and x_end the cable's carriage (the second one in the series-elastic layout).
+    """
+    b = ba[0]
+    p = pa[0]
+    x_end = b.x_c2 if p.layout == LAYOUT_SEA else b.x_bs
+    p.psi0 = thigh_angle(b.x_h - b.x_f, p) + x_end / p.r_p
 
 
 @njit(cache=True, error_model="numpy", fastmath={"contract", "arcp", "nsz"})

@@ -9,7 +9,6 @@ here too so the lock-step backend and the wall-clock device share it.
 
 from __future__ import annotations
 
-import math
 import struct
 
 import numba
@@ -83,19 +82,20 @@ class SimMachine:
               v_h: float = 0.0, v_f: float = 0.0, x_bs: float = 0.0) -> None:
         """Back to t = 0 at rest (the static equilibrium) or at the pose given; new seed if given.
 
-        The cable's rest angle psi0 is that of the pose at reset: the cable is just taut there.
+        The drive train is reset with the leg: the cable's rest angle psi0 is set from the state at
+        reset (pose and carriage), so the cable starts just taut there, neither pre-stretched nor slack.
         """
         if seed is not None:
             self.seed = seed
-        b, p = self.b, self.p
+        b = self.b
         b[:] = 0.0
         x_h0, x_f0 = rest_pose(self.pa)
         b[L.B_X_H] = x_h0 if x_h is None else x_h
         b[L.B_X_F] = x_f0 if x_f is None else x_f
-        p[L.P_PSI0] = math.acos(max(-1.0, min(1.0, (x_h0 - x_f0) / (2.0 * p[L.P_L1]))))
         b[L.B_V_H] = v_h
         b[L.B_V_F] = v_f
         b[L.B_X_BS] = b[L.B_X_C2] = x_bs
+        kernel.take_up_cable(self.ba, self.pa)
         b[L.B_RNG_HI], b[L.B_RNG_LO] = seed_state(self.seed)
         kernel.settle(self.ba, self.pa)
         self._fill()

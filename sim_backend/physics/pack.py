@@ -87,7 +87,7 @@ def pack_params(tb: TestBed, dt: DriveTrain, cal: Calibration, sim: Sim, dt_tick
     p[L.P_R_P] = dt.r_p
     p[L.P_ETA_C] = dt.eta_c
     p[L.P_K_C] = dt.k_c
-    p[L.P_PSI0] = 0.0  # set from the rest pose by `rest_pose`
+    p[L.P_PSI0] = 0.0  # set at each reset, from the pose (kernel.take_up_cable)
     p[L.P_K_FORCE] = dt.k_m * n_gear
     p[L.P_ETA_F] = dt.eta_t * dt.eta_fwd
     p[L.P_ETA_B] = 1.0 / (dt.eta_t * dt.eta_back)
