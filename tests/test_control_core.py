@@ -21,11 +21,6 @@ DT = 1e-3
 G = 9.81
 
 
-@pytest.fixture(scope="module")
-def cfg():
-    return C.load()
-
-
 def core_for(cfg):
     return ControlCore(cfg.testbed, cfg.drivetrain, cfg.calibration, cfg.estimator, cfg.controller, cfg.safety, DT)
 
@@ -438,7 +433,7 @@ def test_any_input_gives_a_bounded_finite_current_or_a_fault(cfg, rows, mode, pi
 # --------------------------------------------------------------------------- the benchmark's recorded-like input
 def test_synthetic_hop_runs_clean_and_estimates_within_a_degree(cfg):
     """The benchmark's input: no faults, the schedule switches every hop, ψ within 1° RMS away from impacts."""
-    from hopperd import bench_control as B
+    from hopperd.bench import control_core as B
 
     rest = 300
     samples = B.synth_samples(cfg, 3000, DT, seed=3, rest=rest)
@@ -466,7 +461,7 @@ def test_synthetic_hop_runs_clean_and_estimates_within_a_degree(cfg):
 def test_bench_main_prints_one_json_line(capsys):
     import json
 
-    from hopperd import bench_control as B
+    from hopperd.bench import control_core as B
 
     assert B.main(["--ticks", "300"]) == 0
     last = capsys.readouterr().out.strip().splitlines()[-1]

@@ -9,9 +9,8 @@ import collections
 import math
 import time
 
-from control.row import FALL, PUSH, Mode
+from control.row import FALL, PUSH
 
-MODES = tuple(m.name for m in Mode)
 PHASES = {PUSH: "PUSH", FALL: "FALL"}
 
 # Telemetry older than this (while connected) is shown as stale: at the 50 Hz stream that is

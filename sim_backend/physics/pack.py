@@ -12,11 +12,11 @@ import math
 
 import numpy as np
 
+from control.estimator import ACCEL_LSB_PER_G, GYRO_LSB_PER_DPS  # the MPU-6050 datasheet tables, defined once
 from control.params import Calibration, DriveTrain, TestBed
 from hal.types import STATUS_DEVICE_FAULT, STATUS_OK
-from sim_backend import layout as L
-from sim_backend.params import Sim, Stribeck
-from sim_backend.sensors import ACCEL_LSB_PER_G, GYRO_LSB_PER_DPS
+from sim_backend.physics import layout as L
+from sim_backend.physics.params import Sim, Stribeck
 
 
 def substeps_per_tick(sim: Sim, dt_tick: float) -> int:
@@ -87,7 +87,7 @@ def pack_params(tb: TestBed, dt: DriveTrain, cal: Calibration, sim: Sim, dt_tick
     p[L.P_R_P] = dt.r_p
     p[L.P_ETA_C] = dt.eta_c
     p[L.P_K_C] = dt.k_c
-    p[L.P_PSI0] = 0.0  # set from the rest pose by `rest_pose`
+    p[L.P_PSI0] = 0.0  # set at each reset, from the pose (kernel.take_up_cable)
     p[L.P_K_FORCE] = dt.k_m * n_gear
     p[L.P_ETA_F] = dt.eta_t * dt.eta_fwd
     p[L.P_ETA_B] = 1.0 / (dt.eta_t * dt.eta_back)
