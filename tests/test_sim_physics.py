@@ -10,7 +10,7 @@ import pytest
 from hopperd import config as C
 from sim_backend.physics import kernel
 from sim_backend.physics import layout as L
-from sim_backend.physics import plant
+from sim_backend.physics import friction, plant
 from sim_backend.physics.machine import SimMachine
 from sim_backend.physics.pack import ideal_torque_gain
 
@@ -187,7 +187,7 @@ def test_g_of_l_hand_value():
 
 
 def test_stribeck_and_brake_hand_values():
-    s = plant.stribeck
+    s = friction.stribeck
     assert s(0.0, 5, 4, 5, 0.001, 1, 800) == 0.0
     # v = v_s: (4 + 1 e^-1) tanh(0.8) + 5 v_s
     assert s(0.001, 5, 4, 5, 0.001, 1, 800) == pytest.approx((4 + math.exp(-1)) * math.tanh(0.8) + 0.005)
@@ -196,8 +196,8 @@ def test_stribeck_and_brake_hand_values():
     cfg = _cfg(friction={"screw_model": "brake"})
     m = SimMachine(cfg)
     # (3.21): tanh(30 v) k_bsv / exp(80 v)
-    assert plant.screw_friction(-0.05, m.pa[0]) == pytest.approx(math.tanh(-1.5) * 10 / math.exp(-4))
-    assert plant.screw_friction(0.05, m.pa[0]) == pytest.approx(math.tanh(1.5) * 10 / math.exp(4))
+    assert friction.screw_friction(-0.05, m.pa[0]) == pytest.approx(math.tanh(-1.5) * 10 / math.exp(-4))
+    assert friction.screw_friction(0.05, m.pa[0]) == pytest.approx(math.tanh(1.5) * 10 / math.exp(4))
 
 
 def test_contacts_are_one_sided():

@@ -12,7 +12,7 @@ import hashlib
 from pathlib import Path
 
 _HERE = Path(__file__).resolve().parent
-KERNEL_SOURCES = ("layout.py", "plant.py", "sensors.py", "kernel.py")
+KERNEL_SOURCES = ("layout.py", "friction.py", "plant.py", "energy.py", "sensors.py", "kernel.py")
 
 
 def invalidate_stale_cache() -> bool:

@@ -12,7 +12,8 @@ import math
 from numba import njit
 
 from sim_backend.physics.layout import DT_IDEAL, LAYOUT_SEA, SCHEME_EULER
-from sim_backend.physics.plant import advance_multirate, energy, forces, leg_geometry, substep, thigh_angle
+from sim_backend.physics.energy import energy
+from sim_backend.physics.plant import advance_multirate, forces, leg_geometry, substep, thigh_angle
 from sim_backend.physics.sensors import sense
 
 # Columns of a recorded trace row (see `record`); simulate.Trace names them.
@@ -125,5 +126,5 @@ def settle(ba, pa):
 
 @njit(cache=True, error_model="numpy", fastmath={"contract", "arcp", "nsz"})
 def energy_of(ba, pa):
-    """plant.energy of the present state [J]."""
+    """energy.energy of the present state [J]."""
     return energy(ba[0], pa[0])

@@ -184,7 +184,7 @@ class SimMachine:
         return {name: float(self.ba[0][name]) for name in L.TRUE_FIELDS}
 
     def energy(self) -> float:
-        """Mechanical energy of the plant now [J] (plant.energy)."""
+        """Mechanical energy of the plant now [J] (physics.energy)."""
         return float(kernel.energy_of(self.ba, self.pa))
 
 

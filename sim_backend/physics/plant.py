@@ -3,7 +3,8 @@
 Every function here is `@njit(cache=True, error_model="numpy", fastmath={"contract", "arcp", "nsz"})` over the buffer record `b` and the parameter
 record `p` (fields in `sim_backend.physics.layout`). The same functions run un-jitted (`.py_func`, or the whole
 module under NUMBA_DISABLE_JIT=1) as the pure-Python reference path the tests compare with.
-Nothing here allocates: accelerations and forces come back as tuples of floats.
+Nothing here allocates: accelerations and forces come back as tuples of floats. The friction laws
+are in `sim_backend.physics.friction`, the energy bookkeeping in `sim_backend.physics.energy`.
 
 Two integrators over the same equations (§2.6): `substep`, semi-implicit Euler at one rate
 (sim.integrator = euler, drivetrain_substeps = 1: the 10 us reference path), and
@@ -24,66 +25,13 @@ import math
 from numba import njit
 
 from sim_backend.physics.jitcache import invalidate_stale_cache
-from sim_backend.physics.layout import DT_FULL, DT_IDEAL, GROUND_CUBIC, LAYOUT_SEA, SCHEME_SYNC, SCREW_STRIBECK
+from sim_backend.physics.friction import carriage_friction, carriage_friction_and_slope, smooth_sign, stribeck
+from sim_backend.physics.layout import DT_FULL, DT_IDEAL, GROUND_CUBIC, LAYOUT_SEA, SCHEME_SYNC
 
 invalidate_stale_cache()
 
-# tanh(x) == +-1.0 exactly in float64 for |x| > 19.1, exp(-x) < 5e-18 for x > 40: skipping
-# them there changes no bit of the force and saves most of a substep's cost while moving.
-_TANH_SAT = 20.0
-_EXP_CUT = 40.0
 # Numerical guard only: keeps c = sqrt(l1^2 - L^2/4) real if a stop is driven through.
 _C2_FLOOR = 1e-8
-
-
-@njit(cache=True, error_model="numpy", fastmath={"contract", "arcp", "nsz"})
-def smooth_sign(x):
-    """tanh(x) = sign(x) (1 - e) / (1 + e), e = exp(-2|x|); exactly +-1 where it saturates.
-
-    The identity costs one exp (~8 ns) where libm's tanh costs ~22 ns, and tanh runs up to four
-    times a substep (the friction places and the efficiency switch). Its rounding error is
-    below 2.3e-16 absolute (one ulp of 1.0), against libm's tanh within 3e-16 relative.
-    """
-    if x > _TANH_SAT:
-        return 1.0
-    if x < -_TANH_SAT:
-        return -1.0
-    e = math.exp(-2.0 * abs(x))
-    t = (1.0 - e) / (1.0 + e)
-    return t if x >= 0.0 else -t
-
-
-@njit(cache=True, error_model="numpy", fastmath={"contract", "arcp", "nsz"})
-def stribeck_s(v, sgn, f_s, f_c, f_v, v_s, delta):
-    """(3.30) with the sign term sgn = tanh(gain v) given (places on one velocity share it)."""
-    r = abs(v) / v_s
-    if delta != 1.0:
-        r = r**delta
-    st = math.exp(-r) if r < _EXP_CUT else 0.0
-    return (f_c + (f_s - f_c) * st) * sgn + f_v * v
-
-
-@njit(cache=True, error_model="numpy", fastmath={"contract", "arcp", "nsz"})
-def stribeck(v, f_s, f_c, f_v, v_s, delta, gain):
-    """Continuous Stribeck friction (3.30): (F_c + (F_s - F_c) exp(-|v/v_s|^delta)) tanh(gain v) + F_v v."""
-    return stribeck_s(v, smooth_sign(gain * v), f_s, f_c, f_v, v_s, delta)
-
-
-@njit(cache=True, error_model="numpy", fastmath={"contract", "arcp", "nsz"})
-def screw_friction(v, p):
-    """Ball-screw friction: Stribeck (3.19) or the backwards brake (3.21) F = tanh(30 v) k_bsv / exp(80 v)."""
-    return screw_friction_s(v, smooth_sign(p.tanh_gain * v), p)
-
-
-@njit(cache=True, error_model="numpy", fastmath={"contract", "arcp", "nsz"})
-def screw_friction_s(v, sgn, p):
-    """screw_friction with the Stribeck sign term sgn = tanh(gain v) given (the brake model has its own)."""
-    if p.screw_model == SCREW_STRIBECK:
-        return stribeck_s(v, sgn, p.screw_fs, p.screw_fc, p.screw_fv, p.screw_vs, p.screw_delta)
-    e = p.brake_exp * v
-    if e < -_EXP_CUT:  # numerical guard: the brake is ~1e17 x k_bsv there already
-        e = -_EXP_CUT
-    return smooth_sign(p.brake_tanh * v) * p.k_bsv * math.exp(-e)
 
 
 @njit(cache=True, error_model="numpy", fastmath={"contract", "arcp", "nsz"})
@@ -186,39 +134,6 @@ def motor_force_s(i_act, sgn, p):
     s = sgn if f >= 0.0 else -sgn
     w = 0.5 * (1.0 + s)
     return f * (p.eta_b + (p.eta_f - p.eta_b) * w)
-
-
-@njit(cache=True, error_model="numpy", fastmath={"contract", "arcp", "nsz"})
-def carriage_friction(v_bs, sgn, p):
-    """Friction on the drive-train carriage: guide Stribeck (3.30) + ball screw (3.19)/(3.21); sgn = tanh(gain v_bs)."""
-    return (stribeck_s(v_bs, sgn, p.dt_fs, p.dt_fc, p.dt_fv, p.dt_vs, p.dt_delta)
-            + screw_friction_s(v_bs, sgn, p))
-
-
-@njit(cache=True, error_model="numpy", fastmath={"contract", "arcp", "nsz"})
-def stribeck_and_slope(v, sgn, f_s, f_c, f_v, v_s, delta, gain):
-    """stribeck_s (3.30) and its derivative in v (exact for delta = 1; otherwise without the
-    Stribeck-curve term, an estimate good enough for the linearly implicit update)."""
-    r = abs(v) / v_s
-    if delta != 1.0:
-        r = r**delta
-    st = math.exp(-r) if r < _EXP_CUT else 0.0
-    amp = f_c + (f_s - f_c) * st
-    d = amp * gain * (1.0 - sgn * sgn) + f_v
-    if delta == 1.0:
-        d -= (f_s - f_c) * st * abs(sgn) / v_s
-    return amp * sgn + f_v * v, d
-
-
-@njit(cache=True, error_model="numpy", fastmath={"contract", "arcp", "nsz"})
-def carriage_friction_and_slope(v_bs, sgn, p):
-    """carriage_friction and its derivative in v_bs (the brake model's own slope left out: an estimate)."""
-    g = p.tanh_gain
-    f, d = stribeck_and_slope(v_bs, sgn, p.dt_fs, p.dt_fc, p.dt_fv, p.dt_vs, p.dt_delta, g)
-    if p.screw_model == SCREW_STRIBECK:
-        f2, d2 = stribeck_and_slope(v_bs, sgn, p.screw_fs, p.screw_fc, p.screw_fv, p.screw_vs, p.screw_delta, g)
-        return f + f2, d + d2
-    return f + screw_friction_s(v_bs, sgn, p), d
 
 
 @njit(cache=True, error_model="numpy", fastmath={"contract", "arcp", "nsz"})
@@ -465,56 +380,3 @@ def advance_multirate(b, p, t0):
             if not sea:
                 b.v_c2 = b.v_bs
                 b.x_c2 = b.x_bs
-
-
-@njit(cache=True, error_model="numpy", fastmath={"contract", "arcp", "nsz"})
-def energy(b, p):
-    """Mechanical energy of the leg and drive-train [J]: kinetic, gravity (height 0 = x = 0) and every
-    spring's potential (stops, ground, cable, series spring). The potentials are written out
-    independently of `forces`: the energy-conservation test checks one against the other.
-
-    Semi-implicit Euler is the leapfrog scheme with the velocities half a step ahead of the
-    positions; the energy is evaluated with velocities synchronised to the positions,
-    v(t) = v_stored + (h/2) a(x, v), else it shows an O(h) oscillation inside stiff contacts
-    that is not an energy error of the trajectory.
-    """
-    a_h, a_f, a_bs, a_c2, _t, _fc, _fg, _fk, _fh, _fs = forces(b, p)
-    hh = 0.5 * p.h
-    x_h = b.x_h
-    x_f = b.x_f
-    v_h = b.v_h + hh * a_h
-    v_f = b.v_f + hh * a_f
-    ll, c, c2 = leg_geometry(x_h, x_f, p)
-    gg, _gp = g_of_l(ll, c2, p)
-    ld = v_h - v_f
-    e = 0.5 * (p.m11 * v_h * v_h + 2.0 * p.m12 * v_h * v_f + p.m22 * v_f * v_f + gg * ld * ld)
-    e += p.w_h * x_h + p.w_f * x_f
-    if x_h < p.x_hs:
-        e += 0.5 * p.k_g * (p.x_hs - x_h) ** 2
-    if ll > p.l_max:
-        e += 0.5 * p.k_ks * (ll - p.l_max) ** 2
-    if ll < p.l_min:
-        e += 0.5 * p.k_stop * (p.l_min - ll) ** 2
-    if x_f > p.x_f_max:
-        e += 0.5 * p.k_stop * (x_f - p.x_f_max) ** 2
-    pen = p.h_g - x_f
-    if pen > 0.0 and p.foot_clamp == 0.0:
-        if p.ground_model == GROUND_CUBIC:
-            e += 0.25 * p.a_g * pen**4
-        else:
-            e += 0.5 * p.k_g * pen * pen
-    if p.dt_mode == DT_FULL:
-        x_bs = b.x_bs
-        e += 0.5 * p.m_dt * (b.v_bs + hh * a_bs) ** 2
-        sea = p.layout == LAYOUT_SEA
-        x_end = b.x_c2 if sea else x_bs
-        st = x_end - p.r_p * (p.psi0 - thigh_angle(ll, p))
-        if st > 0.0:
-            e += 0.5 * p.k_c * st * st
-        if sea:
-            e += 0.5 * p.m_sea * (b.v_c2 + hh * a_c2) ** 2 + 0.5 * p.k_sea * (x_bs - b.x_c2) ** 2
-        if x_bs < 0.0:
-            e += 0.5 * p.k_stop * x_bs * x_bs
-        elif x_bs > p.x_bs_max:
-            e += 0.5 * p.k_stop * (x_bs - p.x_bs_max) ** 2
-    return e
