@@ -279,7 +279,7 @@ def make_backend(cfg: Config, spec: dict) -> Backend:
 
         return SimLockstepLink(spec["name"], cfg)
     if kind == "sim_link":
-        from sim_backend.devices.wallclock_device import SimLinkBackend
+        from sim_backend.devices.wallclock_link import SimLinkBackend
 
         return SimLinkBackend(spec["name"], cfg)
     if kind == "sim":

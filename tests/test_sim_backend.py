@@ -10,7 +10,8 @@ import pytest
 from hal.types import STATUS_LINK_LOST, Command
 from hopperd import config as C
 from sim_backend.devices.lockstep_backend import SimBackend
-from sim_backend.devices.wallclock_device import SimDevice, SimLinkBackend
+from sim_backend.devices.wallclock_device import SimDevice
+from sim_backend.devices.wallclock_link import SimLinkBackend
 
 
 def test_lockstep_write_advances_one_tick(cfg):

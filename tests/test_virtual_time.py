@@ -15,7 +15,7 @@ from hopperd.mailbox import I, Mailbox, Verb
 from hopperd.ring import TickRing
 from control.row import FAULT_OVERRUN, ROW_COLUMNS
 from hopperd.rt_loop import RtLoop
-from sim_backend.devices.wallclock_device import SimLinkBackend
+from sim_backend.devices.wallclock_link import SimLinkBackend
 from sim_backend.devices.lockstep_device import SimLockstepLink, VirtualDevice
 
 VIRTUAL = {"hal": {"backend": "sim"}, "sim": {"clock": "lockstep"}}

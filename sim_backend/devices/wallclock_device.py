@@ -5,8 +5,8 @@ a process that steps the plant in real time (1 kHz, absolute deadlines), publish
 Sample and the true plant state into shared memory, and reads the newest Command from it. Its
 drive has the device-side watchdog: Command.seq not advancing for sim.watchdog_timeout ->
 drive disabled until commands resume with enable — so a killed control process can never
-leave current flowing. `SimLinkBackend` is the control process's `hal.Backend`: it attaches by
-name, `read()` copies the newest sample without blocking, `write()` posts the command.
+leave current flowing. The control process's `hal.Backend` on it is
+`sim_backend.devices.wallclock_link.SimLinkBackend`.
 
 Shared-memory layout (one float64 array, every word written whole, so no word is torn):
 
@@ -38,8 +38,7 @@ from multiprocessing import resource_tracker, shared_memory
 
 import numpy as np
 
-from hal.backend import Backend
-from hal.types import STATUS_LINK_LOST, Capabilities, Command, Sample
+from hal.types import Sample
 
 from sim_backend.physics import layout as L
 from sim_backend.faults import FAULTS, check_fault
@@ -60,7 +59,7 @@ STATE_STARTING, STATE_RUNNING, STATE_STOPPED = 0.0, 1.0, 2.0
 # inject(name, value) names the device understands, by code (the order of faults.FAULTS); then the reset request.
 FAULT_NAMES = tuple(FAULTS)
 RESET_PLANT = len(FAULT_NAMES)
-_INT_FIELDS = frozenset(("seq", "acc_x", "acc_y", "acc_z", "gyr_x", "gyr_y", "gyr_z", "enc_m", "status", "code"))
+INT_SAMPLE_FIELDS = frozenset(("seq", "acc_x", "acc_y", "acc_z", "gyr_x", "gyr_y", "gyr_z", "enc_m", "status", "code"))
 _READ_TRIES = 4
 
 
@@ -121,7 +120,7 @@ def answer_reset(w: np.ndarray, why: str, last_restore: tuple[int, float]) -> No
     w[OFF_CTRL + C_INJ_VALUE] = 0.0 if not why else (float(k + 1) if k >= 0 else -1.0)
 
 
-def _seq_read(words: np.ndarray, lock: int, n: int, dst: np.ndarray) -> bool:
+def seq_read(words: np.ndarray, lock: int, n: int, dst: np.ndarray) -> bool:
     """Copy words[lock+1 : lock+1+n] into dst if a consistent (untorn) snapshot was seen."""
     for _ in range(_READ_TRIES):
         s1 = words[lock]
@@ -181,7 +180,7 @@ def _device_main(shm_name: str, cfg, seed, parent_pid: int = 0) -> None:  # prag
             if time.monotonic() > orphan_end:
                 break
             # newest command (a torn or missing one keeps the previous: the watchdog sees no new seq)
-            if not link_drop and _seq_read(w, OFF_CMD, 3, cmd_buf):
+            if not link_drop and seq_read(w, OFF_CMD, 3, cmd_buf):
                 cmd_seq, cmd_i, cmd_en = int(cmd_buf[0]), float(cmd_buf[1]), cmd_buf[2] != 0.0
             enable = wd.update(cmd_seq, cmd_en, m.mv[L.B_T])
             m.command(cmd_i if enable else 0.0, enable)
@@ -336,7 +335,7 @@ class SimDevice:
     def truth(self) -> dict:
         """The real machine's state as the device last published it (x_h, x_f, i_act, f_cable, ...,
         drive_enabled, watchdog_tripped)."""
-        _seq_read(self._w, OFF_TRUE, len(TRUE_NAMES), self._true)
+        seq_read(self._w, OFF_TRUE, len(TRUE_NAMES), self._true)
         return dict(zip(TRUE_NAMES, self._true.tolist()))
 
     def stats(self) -> dict:
@@ -344,63 +343,3 @@ class SimDevice:
         w = self._w
         return {"ticks": int(w[c + C_TICKS]), "overruns": int(w[c + C_OVERRUNS]),
                 "heartbeat": int(w[c + C_HEARTBEAT]), "error": bool(w[c + C_ERROR])}
-
-
-class SimLinkBackend(Backend):
-    """The control process's side of a SimDevice: non-blocking read of the newest sample, write posts the command."""
-
-    def __init__(self, name: str, cfg):
-        self.capabilities = Capabilities(
-            name="sim-link", lockstep=False, has_current_monitor=True, has_encoder=True,
-            has_sea_pot=cfg.drivetrain.layout == "series_elastic", device_watchdog=True,
-        )
-        self._name = name
-        self._link_timeout = cfg.sim.device.link_timeout
-        self._shm = None
-        self._w = None
-        self._buf = np.zeros(len(SAMPLE_NAMES))
-        self._mv = memoryview(self._buf)
-        self._sample = Sample()
-        self._hb = -1.0
-        self._t_hb = 0.0
-
-    def open(self) -> None:
-        if self._shm is None:
-            self._shm, self._w = attach_segment(self._name)
-            self._t_hb = time.monotonic()
-
-    def read(self) -> Sample:
-        w, s, mv = self._w, self._sample, self._mv
-        if _seq_read(w, OFF_SAMPLE, len(SAMPLE_NAMES), self._buf):
-            for j, name in enumerate(SAMPLE_NAMES):
-                v = mv[j]
-                if name in _INT_FIELDS and v == v:
-                    v = int(v)
-                elif name == "ready":
-                    v = v != 0.0
-                setattr(s, name, v)
-        hb = w[OFF_CTRL + C_HEARTBEAT]
-        now = time.monotonic()
-        if hb != self._hb:
-            self._hb = hb
-            self._t_hb = now
-        if now - self._t_hb > self._link_timeout:
-            s.status |= STATUS_LINK_LOST
-        return s
-
-    def write(self, cmd: Command) -> None:
-        w, k = self._w, OFF_CMD
-        w[k] += 1.0
-        w[k + 1] = cmd.seq
-        w[k + 2] = cmd.i_set
-        w[k + 3] = 1.0 if cmd.enable else 0.0
-        w[k] += 1.0
-
-    def close(self) -> None:
-        if self._shm is not None:
-            off = Command()
-            off.seq = int(self._w[OFF_CMD + 1]) + 1
-            self.write(off)  # disable on the way out
-            self._w = None
-            self._shm.close()
-            self._shm = None
