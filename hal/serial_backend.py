@@ -30,17 +30,15 @@ the one unpack tuple per frame that Python itself makes (nothing is retained).
 
 from __future__ import annotations
 
-import array
-import fcntl
 import math
 import os
 import struct
-import termios
 import time
 
 from hal import escon
 from hal import serial_protocol as P
 from hal.backend import Backend
+from hal.tty import PortReader
 from hal.types import (
     STATUS_BUS_ERROR,
     STATUS_DEVICE_FAULT,
@@ -58,8 +56,6 @@ FAULT_MONITOR = 3  # ESCON monitor current disagrees with the set value (persist
 
 FAULT_NAMES = {FAULT_WATCHDOG: "bridge watchdog tripped", FAULT_NOT_READY: "drive not ready", FAULT_MONITOR: "current monitor mismatch"}
 
-_RX_SIZE = 1 << 14  # 16 KiB: ~270 sample frames, a 0.27 s stall of the loop
-_RX_READS = 8  # at most this many reads per tick (drain a backlog without looping forever)
 _U32 = 0xFFFFFFFF
 _HALF = 0x80000000
 _UV = 1e-6
@@ -90,17 +86,14 @@ class SerialBackend(Backend):
         self._link_timeout = float(serial.link_timeout)
         self._ready_timeout = float(serial.ready_timeout)
         self._wd_us = max(1, int(round(serial.watchdog_timeout * 1e6)))
-        self._window = max(1, int(round(serial.loss_window * self.rate_hz)))
-        self._loss_limit = serial.loss_budget * self._window
+        self._loss = P.LossWindow(max(1, int(round(serial.loss_window * self.rate_hz))))
+        self._loss_limit = serial.loss_budget * self._loss.window
         self.monitor = escon.MonitorCheck(serial.monitor_tolerance, max(1, math.ceil(serial.monitor_persistence * self.rate_hz - 1e-9)))
         self.capabilities = Capabilities(name="serial", lockstep=False, has_current_monitor=True)
         self.sample = Sample()
         self._ser = None
         self._fd = -1
-        self._rx = bytearray(_RX_SIZE)
-        self._rx_list = [self._rx]
-        self._inq = array.array("i", [0])  # TIOCINQ result: bytes the tty holds for us
-        self._ring = bytearray(self._window)  # 1 = that sequence number never arrived intact
+        self._reader = None  # hal.tty.PortReader of the open port
         self._dec = P.FrameDecoder(self._on_frame)
         self._enc = P.FrameEncoder(P.COMMAND)
         self.ack = None  # HELLO_ACK fields of the session
@@ -120,8 +113,7 @@ class SerialBackend(Backend):
         self._last_seq = -1
         self._t_wrap = 0
         self._t_us_last = 0
-        self._ring[:] = bytes(self._window)
-        self._ring_sum = 0
+        self._loss.reset()
         self._now = 0.0
         self._t_valid = 0.0  # host time of the newest valid sample
         self._link_lost = False
@@ -150,7 +142,7 @@ class SerialBackend(Backend):
             "corrupt": d.corrupt, "missing": self.missing, "out_of_order": self.out_of_order,
             "resyncs": self.resyncs, "unexpected": self.unexpected, "bytes_rx": self.bytes_rx,
             "tx_frames": self.tx_frames, "tx_dropped": self.tx_dropped, "link_losses": self.link_losses,
-            "io_errors": self.io_errors, "loss_in_window": self._ring_sum, "window": self._window,
+            "io_errors": self.io_errors, "loss_in_window": self._loss.lost, "window": self._loss.window,
         }
 
     # ------------------------------------------------------------------ lifecycle
@@ -166,10 +158,8 @@ class SerialBackend(Backend):
                                               exclusive=True)
         except (serial.SerialException, OSError, ValueError) as exc:
             raise SerialLinkError(f"cannot open DAQ bridge port {self.port}: {exc}") from None
-        try:
-            self._fd = self._ser.fileno()
-        except Exception:  # URL handlers (loop://, socket://) have no plain fd
-            self._fd = -1
+        self._reader = PortReader(self._ser)
+        self._fd = self._reader.fd
         try:
             self._ser.reset_input_buffer()
             self._handshake()
@@ -177,19 +167,8 @@ class SerialBackend(Backend):
             self.close()
             raise
 
-    def _hello(self) -> bytes:
-        c = self.cfg
-        analog = c.setpoint == "analog"
-        return P.HELLO.pack(
-            P.T_HELLO, P.PROTOCOL_VERSION, int(round(self.rate_hz)),
-            P.SETPOINT_ANALOG if analog else P.SETPOINT_PWM, int(round(self.i_max * 1000)),
-            int(round(c.analog_v_at_minus_imax * 1000)), int(round(c.analog_v_at_plus_imax * 1000)),
-            int(round(c.pwm_duty_at_minus_imax * P.DUTY_SCALE)), int(round(c.pwm_duty_at_plus_imax * P.DUTY_SCALE)),
-            int(round(c.pwm_hz)), self._wd_us,
-        )
-
     def _handshake(self) -> None:
-        hello = P.frame(self._hello())
+        hello = P.frame(P.hello_payload(self.cfg, self.rate_hz, self._wd_us))
         t0 = self._clock()
         deadline = t0 + self.cfg.handshake_timeout
         next_hello = t0
@@ -240,16 +219,14 @@ class SerialBackend(Backend):
             if last >= 0:
                 d = (seq - last) & _U32
                 if d == 0 or d >= _HALF:
-                    if ((last - seq) & _U32) < self._window:
+                    if ((last - seq) & _U32) < self._loss.window:
                         self.out_of_order += 1
                         return
                     self.resyncs += 1  # far backwards: the bridge restarted its counter
                 elif d > 1:
-                    self._mark_missing(last, d - 1)
-            ring = self._ring
-            i = seq % self._window
-            self._ring_sum -= ring[i]
-            ring[i] = 0
+                    self.missing += d - 1
+                    self._loss.missing(last, d - 1)
+            self._loss.arrived(seq)
             self._last_seq = seq
             self._latest = f
             self._t_valid = self._now
@@ -275,57 +252,13 @@ class SerialBackend(Backend):
         else:
             self.unexpected += 1
 
-    def _mark_missing(self, last: int, gap: int) -> None:
-        self.missing += gap
-        ring = self._ring
-        w = self._window
-        if gap >= w:
-            ring[:] = b"\x01" * w  # not per tick: only after a loss of a whole window
-            self._ring_sum = w
-            return
-        s = (last + 1) % w
-        for _ in range(gap):
-            if not ring[s]:
-                ring[s] = 1
-                self._ring_sum += 1
-            s += 1
-            if s == w:
-                s = 0
-
     def _pump(self, now: float) -> None:
         """Read every byte available (bounded) and decode it."""
         self._now = now
         if self._dead:
             return
-        fd = self._fd
         try:
-            for _ in range(_RX_READS):
-                if fd >= 0:
-                    # Ask first, read only what is there: a read() that finds the tty empty waits for
-                    # the kernel's flip-buffer worker to finish (n_tty_read -> tty_buffer_flush_work),
-                    # which stalled the tick 1-3 ms whenever that worker was not scheduled at once.
-                    fcntl.ioctl(fd, termios.TIOCINQ, self._inq, True)
-                    if not self._inq[0]:
-                        break
-                    try:
-                        n = os.readv(fd, self._rx_list)
-                    except BlockingIOError:
-                        n = 0
-                    if n <= 0:
-                        break
-                    self.bytes_rx += n
-                    self._dec.feed(self._rx, n)
-                    if n < _RX_SIZE:
-                        break
-                else:
-                    k = self._ser.in_waiting
-                    if not k:
-                        break
-                    data = self._ser.read(min(k, _RX_SIZE))
-                    self.bytes_rx += len(data)
-                    self._dec.feed(data, len(data))
-                    if len(data) < _RX_SIZE:
-                        break
+            self.bytes_rx += self._reader.pump(self._dec.feed)
         except SerialLinkError:
             raise
         except Exception:
@@ -372,7 +305,7 @@ class SerialBackend(Backend):
                 self.link_losses += 1
         else:
             self._link_lost = False
-        if self._ring_sum > self._loss_limit:
+        if self._loss.lost > self._loss_limit:
             status |= STATUS_LOSS_BUDGET
         if self._fault_code:
             status |= STATUS_DEVICE_FAULT

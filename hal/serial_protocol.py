@@ -345,3 +345,55 @@ def decode_all(wire: bytes) -> tuple[list[bytes], FrameDecoder]:
     dec = FrameDecoder(lambda buf, n: got.append(bytes(buf[:n])))
     dec.feed(wire, len(wire))
     return got, dec
+
+
+def hello_payload(serial, rate_hz: float, watchdog_us: int) -> bytes:
+    """The HELLO the host opens a session with, from the `hal.serial` config section and the loop rate."""
+    analog = serial.setpoint == "analog"
+    return HELLO.pack(
+        T_HELLO, PROTOCOL_VERSION, int(round(rate_hz)), SETPOINT_ANALOG if analog else SETPOINT_PWM,
+        int(round(serial.setpoint_i_max * 1000)),
+        int(round(serial.analog_v_at_minus_imax * 1000)), int(round(serial.analog_v_at_plus_imax * 1000)),
+        int(round(serial.pwm_duty_at_minus_imax * DUTY_SCALE)), int(round(serial.pwm_duty_at_plus_imax * DUTY_SCALE)),
+        int(round(serial.pwm_hz)), watchdog_us,
+    )
+
+
+class LossWindow:
+    """Which of the last `window` sample sequence numbers never arrived intact (the frame-loss budget).
+
+    A ring of one byte per sequence number (seq mod window): `arrived(seq)` clears its slot,
+    `missing(last, gap)` marks the `gap` numbers after `last`; `lost` is how many are marked now.
+    Allocated once; per frame it touches one byte (a whole window only after a loss that long).
+    """
+
+    __slots__ = ("window", "ring", "lost")
+
+    def __init__(self, window: int):
+        self.window = window
+        self.ring = bytearray(window)
+        self.lost = 0
+
+    def reset(self) -> None:
+        self.ring[:] = bytes(self.window)
+        self.lost = 0
+
+    def arrived(self, seq: int) -> None:
+        i = seq % self.window
+        self.lost -= self.ring[i]
+        self.ring[i] = 0
+
+    def missing(self, last: int, gap: int) -> None:
+        ring, w = self.ring, self.window
+        if gap >= w:
+            ring[:] = b"\x01" * w
+            self.lost = w
+            return
+        s = (last + 1) % w
+        for _ in range(gap):
+            if not ring[s]:
+                ring[s] = 1
+                self.lost += 1
+            s += 1
+            if s == w:
+                s = 0

@@ -1,9 +1,8 @@
 """A simulated maxon EPOS4 (CiA 301 + CiA 402, Cyclic Synchronous Torque) on a python-can bus, as strict as the drive.
 
-CiA 301: NMT with boot-up; Reset Node restores every object to its stored value (factory, or
-what 0x1010 saved) and the power stage to SWITCH ON DISABLED; Reset Communication restores the
-communication area 0x1000-0x1FFF; in STOPPED only NMT and heartbeat work (no SDO, PDO, SYNC,
-EMCY). SDO server with expedited and segmented transfer (sim_backend.devices.cia402_od), RPDO / TPDO 1-4
+CiA 301: NMT with boot-up; Reset Node restores every object to its stored value (factory, or what 0x1010
+saved) and the power stage to SWITCH ON DISABLED; Reset Communication restores the communication area
+0x1000-0x1FFF; in STOPPED only NMT and heartbeat work (no SDO, PDO, SYNC, EMCY). SDO server with expedited and segmented transfer (sim_backend.devices.cia402_od), RPDO / TPDO 1-4
 with the CiA 301 mapping rules and transmission types (sim_backend.devices.cia402_pdo), heartbeat
 producer 0x1017 and consumer 0x1016, EMCY on 0x1014 with the error register 0x1001 and the
 history 0x1003, and EMCY 0x0000 whenever an error clears.
@@ -17,10 +16,9 @@ Reset Communication (fault code 0x8100 there). Legal by the letter, and the reas
 hal.canopen_backend sets 0x6007 = 1: with 0x6007 = 3 and 0x605A = 5/6 a host whose heartbeat
 stops while its RPDO stream goes on re-enables the drive within one SYNC (transition 16).
 
-The motor behind it is a first-order current loop (time constant `tau_i`) driving the rotor
-inertia with viscous damping: J dw/dt = tau - d_m w; 0x6064 counts `increments_per_rev` per
-turn. Fault injection: `inject_fault(code)` and `inject_bus_error()` (a socketcan-style
-bus-off error frame). Run in a thread (`start()`/`stop()`) or as a process (sim_backend.devices.cia402_process).
+Motor: a first-order current loop (`tau_i`) on the rotor, J dw/dt = tau - d_m w; 0x6064 counts `increments_per_rev`
+a turn. Faults: `inject_fault(code)`, `inject_bus_error()` (socketcan-style bus-off frame). Runs in a thread
+(`start()`/`stop()`) or as a process (sim_backend.devices.cia402_process).
 """
 
 from __future__ import annotations
