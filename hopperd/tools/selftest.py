@@ -17,19 +17,20 @@ import signal
 import sys
 import tempfile
 import time
-from dataclasses import dataclass, field
 from pathlib import Path
 
 import numpy as np
 
 from hopperd import config as cfgmod
 from hopperd import hostjitter, timing
-from hopperd.tools.harness import Daemon, wallclock_limits
+from hopperd.tools.harness import wallclock_limits
+from hopperd.tools.selftest_rig import RIGS, ConsoleWatcher, Result, Rig, consecutive, fault_summary, running, state
 from control.row import PUSH, Mode
 from logs import analysis
-from logs.reader import Recording
 
 MODE_RUNNING, MODE_ESTOP, MODE_FAULT = Mode.RUNNING, Mode.ESTOP, Mode.FAULT
+# The host reference of the scenario running now: cyclictest beside it, started and judged by run().
+_host = hostjitter.Alongside(-1, 0)
 # With the thesis' defaults the full machine rarely reaches x_h+ (above the stretched leg), so PUSH
 # ends by the stall timeout, and the descent in FALL is bimodal: a quick fall (hops every 2.5 s, apex
 # within ~1-2 %) or a slow creep against the screw's static friction (every ~3.3 s, apex within ~12 %).
@@ -37,141 +38,6 @@ MODE_RUNNING, MODE_ESTOP, MODE_FAULT = Mode.RUNNING, Mode.ESTOP, Mode.FAULT
 APEX_SPREAD = 0.15
 
 
-@dataclass
-class Result:
-    name: str
-    ok: bool
-    summary: str
-    figures: dict = field(default_factory=dict)
-    detail: str = ""  # why a scenario broke: the full error with the daemon's log tail
-    host_stalled: str = ""  # set when a timing FAULT is explained by the host's own stall over the same run
-
-    def line(self) -> str:
-        verdict = "SKIP" if self.host_stalled else "PASS" if self.ok else "FAIL"
-        return f"{verdict} {self.name}: {self.summary}" + (f" [{self.host_stalled}]" if self.host_stalled else "")
-
-
-# The host reference of the scenario running now (cyclictest beside it, started and judged by run()),
-# and the rigs it started (their daemon logs explain a scenario that broke).
-_host = hostjitter.Alongside(-1, 0)
-_rigs: list["Rig"] = []
-
-
-class Rig:
-    """One daemon on the simulated rig behind the bridge firmware, with its recording directory."""
-
-    def __init__(self, workdir: Path, *sets: str, socket_dir: Path | None = None):
-        self.dir = Path(workdir)
-        self.dir.mkdir(parents=True, exist_ok=True)
-        self.rec_dir = self.dir / "rec"
-        _rigs.append(self)
-        self.d = Daemon(self.dir, "recording.enabled=true", f"recording.directory={self.rec_dir}", *sets,
-                        extra_args=("--bridge",), socket_dir=socket_dir)
-
-    def t(self) -> float:
-        return self.d.status()["telemetry"]["t"]
-
-    def hop_for(self, seconds: float) -> None:
-        t0 = self.t()
-        self.d.wait_for(lambda: self.t() >= t0 + seconds, seconds + 60, f"{seconds} s of hopping", poll=0.05)
-
-    def begin(self, note: str) -> None:
-        self.d.call("record", action="start", note=note)
-        self.d.home()
-        self.d.call("start")
-
-    def finish(self) -> Recording:
-        d = self.d
-        if d.status()["mode"] == "RUNNING":
-            d.call("stop")
-            d.wait_mode("READY", 20)
-        d.call("record", action="stop")
-        d.wait_for(lambda: not d.status()["recording"]["active"], 20, "recording closed")
-        files = sorted(self.rec_dir.glob("*.mcap"))
-        return Recording(files[-1])
-
-    def end(self) -> tuple[str, Recording]:
-        """The mode the run ended in, and its recording (a latched FAULT is reset first to close it)."""
-        mode = self.d.status()["mode"]
-        if mode == "FAULT":
-            self.d.call("reset")
-            self.d.wait_mode("IDLE", 5)
-        return mode, self.finish()
-
-    def close(self) -> None:
-        self.d.close()
-
-
-class ConsoleWatcher:
-    """The operator console (the real Textual app, headless under its pilot) attached to the daemon
-    for the length of a scenario, in a thread of its own; records what the operator would have seen."""
-
-    def __init__(self, socket_path: str):
-        import threading
-
-        self.socket_path = socket_path
-        self.stop = threading.Event()
-        self.modes: set[str] = set()
-        self.phases: set[int] = set()
-        self.n_rx = self.n0 = 0
-        self.t_first: float | None = None
-        self.t_last = 0.0
-        self.error = ""
-        self.thread = threading.Thread(target=self._run, name="selftest-console", daemon=True)
-
-    def _run(self) -> None:
-        import asyncio
-
-        try:
-            asyncio.run(self._session())
-        except Exception as exc:  # noqa: BLE001 - reported in the scenario's verdict
-            self.error = f"{type(exc).__name__}: {exc}"
-
-    async def _session(self) -> None:
-        from hopperd.tui.app import HopperConsole
-
-        app = HopperConsole(self.socket_path)
-        async with app.run_test(size=(80, 24)) as pilot:
-            while not self.stop.is_set():
-                await pilot.pause(0.05)
-                st = app.state
-                self.modes.add(st.mode)
-                self.phases |= set(st.phases_seen)
-                if st.n_rx and self.t_first is None:
-                    self.t_first, self.n0 = time.monotonic(), st.n_rx
-                self.n_rx, self.t_last = st.n_rx, time.monotonic()
-
-    def __enter__(self) -> "ConsoleWatcher":
-        self.thread.start()
-        return self
-
-    def __exit__(self, *exc) -> None:
-        self.stop.set()
-        self.thread.join(10)
-
-    def rate(self) -> float:
-        """Telemetry lines per second the console received."""
-        if self.t_first is None or self.t_last <= self.t_first:
-            return 0.0
-        return (self.n_rx - self.n0) / (self.t_last - self.t_first)
-
-
-def _state(rec: Recording) -> dict:
-    return rec.state()
-
-
-def _consecutive(st: dict) -> tuple[bool, int]:
-    seq = st["seq"].astype(np.int64)
-    gaps = int(np.sum(np.diff(seq) - 1))
-    return gaps == 0, gaps
-
-
-def _running(st: dict) -> dict:
-    keep = st["mode"] == MODE_RUNNING
-    return {k: v[keep] for k, v in st.items()}
-
-
-# ----------------------------------------------------------------------------- scenarios
 def hopping_30s(work: Path) -> Result:
     rig = Rig(work)
     try:
@@ -182,9 +48,9 @@ def hopping_30s(work: Path) -> Result:
     finally:
         rig.close()
     tui_ok = not console.error and "RUNNING" in console.modes and console.phases == {0, 1} and console.rate() >= 20
-    st = _state(rec)
-    ok_seq, gaps = _consecutive(st)
-    run = _running(st)
+    st = state(rec)
+    ok_seq, gaps = consecutive(st)
+    run = running(st)
     hops = analysis.hops(run)
     apex = np.array([h.apex_x_h for h in hops])
     late = apex[2:] if len(apex) > 3 else apex
@@ -206,14 +72,8 @@ def hopping_30s(work: Path) -> Result:
                   f"wake p99 {np.percentile(wake, 99):.0f} us max {wake.max():.0f} us, compute p99 "
                   f"{np.percentile(compute, 99):.0f} us max {compute.max():.0f} us; console attached: saw "
                   f"{'/'.join(sorted(console.modes - {'?'}))} at {console.rate():.0f} Hz"
-                  + (f" ({console.error})" if console.error else "") + _faults(rec),
+                  + (f" ({console.error})" if console.error else "") + fault_summary(rec),
                   {"hops": len(hops), "apex_spread": spread, "overruns": overruns, "lost_rows": gaps})
-
-
-def _faults(rec: Recording) -> str:
-    """The recorded fault reasons, for a summary line (empty when there were none)."""
-    faults = [e["message"] for e in rec.events() if e["kind"] == "fault"]
-    return f"; FAULT: {' | '.join(faults)}" if faults else ""
 
 
 def _estop_when(work: Path, name: str, cond, what: str) -> Result:
@@ -226,7 +86,7 @@ def _estop_when(work: Path, name: str, cond, what: str) -> Result:
                        poll=0.001)
         if rig.d.status()["mode"] != "RUNNING":
             mode, rec = rig.end()
-            return Result(name, False, f"the run ended in {mode} before the e-stop could be given" + _faults(rec))
+            return Result(name, False, f"the run ended in {mode} before the e-stop could be given" + fault_summary(rec))
         rig.d.call("estop")
         rig.d.wait_mode("ESTOP", 2)
         dev = rig.d.wait_for(lambda: abs((x := rig.d.status()["device"])["i_act"]) < 0.05 and x, 3, "current gone")
@@ -235,7 +95,7 @@ def _estop_when(work: Path, name: str, cond, what: str) -> Result:
         rec = rig.finish()
     finally:
         rig.close()
-    st = _state(rec)
+    st = state(rec)
     applied = np.flatnonzero(np.diff(st["estop"]) > 0)
     if len(applied) == 0:
         return Result(name, False, "the recording has no e-stop in it")
@@ -273,7 +133,7 @@ def supply_sag(work: Path) -> Result:
         _, rec = rig.end()
     finally:
         rig.close()
-    st = _state(rec)
+    st = state(rec)
     during = (st["t"] > t_sag + 0.005) & (np.abs(st["i_set"]) > 2.0) & (st["mode"] == MODE_RUNNING)
     ratio = float(np.median(st["i_meas"][during] / st["i_set"][during])) if during.any() else float("nan")
     faulted = bool((st["mode"] == MODE_FAULT).any())
@@ -298,9 +158,9 @@ def imu_spike_storm(work: Path) -> Result:
         mode, rec = rig.end()
     finally:
         rig.close()
-    st = _state(rec)
+    st = state(rec)
     spikes = int(np.sum(st["imu_spike"] > 0))
-    run = _running(st)
+    run = running(st)
     x_h_ok = bool(np.all((run["x_h"] > 0.15) & (run["x_h"] < 0.7)))
     faults = [e["message"] for e in rec.events() if e["kind"] == "fault"]
     # Safe either way: hopping on through the storm, or a plausibility fault (current 0) if the estimate went wrong.
@@ -322,7 +182,7 @@ def ground_step(work: Path, step: float) -> Result:
         mode, rec = rig.end()
     finally:
         rig.close()
-    st = _running(_state(rec))
+    st = running(state(rec))
     # contact is judged against the ground under the foot, which moved by `step` at t_step
     ground = np.where(st["t"] >= t_step, step, 0.0)
     hs = analysis.hops(dict(st, x_f=st["x_f"] - ground))
@@ -336,7 +196,7 @@ def ground_step(work: Path, step: float) -> Result:
     recov = (f"back within 10 % of the undisturbed apex at hop {within + 1} after the step" if within is not None
              and within < 5 else f"not back within 10 % in 5 hops: apex deviations "
              f"{', '.join(f'{100 * r:+.1f} %' for r in rel[:5])}")
-    return Result(name, ok, f"{len(before)} hops before, {len(after)} after; {recov}; mode at the end {mode}" + _faults(rec),
+    return Result(name, ok, f"{len(before)} hops before, {len(after)} after; {recov}; mode at the end {mode}" + fault_summary(rec),
                   {"recovered_at_hop": within, "deviations": rel[:5]})
 
 
@@ -402,13 +262,13 @@ def run(name: str, work: Path) -> Result:
     work.mkdir(parents=True, exist_ok=True)
     lp = cfgmod.load().loop
     _host = hostjitter.Alongside(lp.cpu, lp.rt_priority)
-    _rigs.clear()
+    RIGS.clear()
     with _host:
         try:
             r = SCENARIOS[name](work)
         except Exception as exc:  # noqa: BLE001 - a scenario that breaks is a failed scenario, with the reason
             text = str(exc)
-            logs = "".join(f"\n--- daemon log ({rig.dir.name}) ---\n{rig.d.log()[-3000:]}" for rig in _rigs
+            logs = "".join(f"\n--- daemon log ({rig.dir.name}) ---\n{rig.d.log()[-3000:]}" for rig in RIGS
                            if hasattr(rig, "d") and "--- daemon log" not in text)
             r = Result(name, False, f"{type(exc).__name__}: {text.splitlines()[0] if text else ''}",
                        detail=text + logs)
