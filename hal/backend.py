@@ -16,6 +16,21 @@ class Backend(abc.ABC):
 
     capabilities: Capabilities
 
+    # Optional features, with the defaults of a backend that lacks them (python-can's way: the loop asks
+    # every backend the same thing and never probes with hasattr).
+    FAULT_NAMES: dict[int, str] = {}  # Sample.code → what the device means by it (added to fault reasons)
+
+    @classmethod
+    def from_config(cls, cfg, **link) -> "Backend":
+        """Build from the root configuration; `link`: how to reach a simulated device the supervisor started
+        (e.g. `name` of its shared memory, `port` of its pty). Backends whose constructor does not take
+        `cfg=` (and those keywords) override this."""
+        return cls(cfg=cfg, **link)
+
+    def counters(self) -> dict | None:
+        """Link statistics (frames, CRC errors, ...) for the supervisor's status, read once a second; None: none kept."""
+        return None
+
     @abc.abstractmethod
     def open(self) -> None:
         """Connect and start streaming; the drive stays disabled."""

@@ -20,6 +20,7 @@ import msgspec.inspect as mi
 import yaml
 from msgspec import Meta
 
+from hal import registry
 from hopperd.config_check import Problems, check_struct, cross_checks, describe, host_checks, unwrap
 from control.params import Calibration, Controller, DriveTrain, Estimator, Params, Safety, TestBed, flag, num
 from sim_backend.params import Sim
@@ -95,7 +96,8 @@ class Replay(Params):
 
 
 class Hal(Params):
-    backend: Annotated[Literal["sim", "serial", "canopen", "replay"], Meta(description="hardware backend")]
+    # the allowed names are the registry's, read when a configuration is checked (a new backend is one entry there)
+    backend: Annotated[str, Meta(description="hardware backend", extra={"choices": registry.names})]
     serial: Serial
     canopen: Canopen
     replay: Replay

@@ -95,7 +95,16 @@ def _check_number(path: str, value: Any, t, unit: str) -> str | None:
     return None
 
 
-def check_value(path: str, value: Any, t, desc: str, out: Problems) -> None:
+def choices_of(t) -> tuple | None:
+    """The allowed values a field's metadata names (`Meta(extra={"choices": callable})`), read now; None: any."""
+    while isinstance(t, mi.Metadata):
+        if t.extra and "choices" in t.extra:
+            return tuple(t.extra["choices"]())
+        t = t.type
+    return None
+
+
+def check_value(path: str, value: Any, t, desc: str, out: Problems, choices: tuple | None = None) -> None:
     m = re.match(r"\[([^\]]+)\]", desc)
     unit = f" [{m.group(1)}]" if m else ""
     if isinstance(t, mi.StructType):
@@ -111,6 +120,8 @@ def check_value(path: str, value: Any, t, desc: str, out: Problems) -> None:
             problem = f"{path}: {describe(value)} is not a string"
         elif t.min_length and len(value) < t.min_length:
             problem = f"{path}: must not be empty"
+        elif choices is not None and value not in choices:
+            problem = f"{path}: {describe(value)} is not one of {', '.join(describe(v) for v in choices)}"
     elif isinstance(t, mi.LiteralType):
         if not (value in t.values and type(value) is type(t.values[0])):
             problem = f"{path}: {describe(value)} is not one of {', '.join(describe(v) for v in t.values)}"
@@ -150,7 +161,7 @@ def check_struct(path: str, data: Any, t: mi.StructType, out: Problems) -> None:
             out.add(f"{sub}: missing")
             continue
         inner, desc = unwrap(f.type)
-        check_value(sub, data[f.name], inner, desc, out)
+        check_value(sub, data[f.name], inner, desc, out, choices_of(f.type))
 
 
 # --------------------------------------------------------------------------- between keys

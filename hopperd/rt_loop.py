@@ -90,7 +90,7 @@ class RtLoop:
         self._get_sample = operator.attrgetter(*_SAMPLE_COLUMNS)
         self._get_out = operator.attrgetter(*_OUT_COLUMNS)
         self.params_seq = 0  # parameter sets applied (a replay applies them at the same ticks)
-        self._stats_every = int(cfg.loop.rate_hz) if hasattr(backend, "counters") else 0
+        self._stats_every = int(cfg.loop.rate_hz)  # backend.counters() once a second (None: it keeps none)
 
     # ----------------------------------------------------------------- mode changes (between ticks)
     def _enter(self, mode: Mode, t: float) -> None:
@@ -124,7 +124,7 @@ class RtLoop:
         from control.core import FAULT_LINK, FAULT_NAMES  # noqa: PLC0415 - the fault path only
         from hal.types import describe_status  # noqa: PLC0415
 
-        names = getattr(self.backend, "FAULT_NAMES", None) or getattr(type(self.backend), "FAULT_NAMES", None)
+        names = self.backend.FAULT_NAMES
         mon = self.core.monitor
         if self.core.fault == FAULT_LINK and mon.fault_status:
             return f"{FAULT_NAMES[FAULT_LINK]}: {describe_status(mon.fault_status, mon.fault_code, names)}"
@@ -211,7 +211,9 @@ class RtLoop:
 
     def _publish_stats(self) -> None:
         """The backend's link counters (CRC errors, lost frames, ...) for the supervisor's status."""
-        self.box.set_stats(msgspec.json.encode(self.backend.counters()))
+        counters = self.backend.counters()
+        if counters is not None:
+            self.box.set_stats(msgspec.json.encode(counters))
 
     def _stopping(self, out: TickOutput, t: float) -> float:
         """Ramp the current to zero, then back-drive the screw gently until the hip rests on its stop (→ READY).
@@ -325,37 +327,12 @@ class RtLoop:
             pass
 
 
-def make_backend(cfg: Config, spec: dict) -> Backend:
-    """The configured backend, built inside the RT process."""
-    kind = spec["kind"]
-    if kind == "sim_virtual":
-        from sim_backend.virtual_device import SimLockstepLink
-
-        return SimLockstepLink(spec["name"], cfg)
-    if kind == "sim_link":
-        from sim_backend.device import SimLinkBackend
-
-        return SimLinkBackend(spec["name"], cfg)
-    if kind == "sim":
-        from sim_backend.backend import SimBackend
-
-        return SimBackend(cfg)
-    if kind == "serial":
-        from hal.serial_backend import SerialBackend
-
-        return SerialBackend.from_config(cfg, port=spec["port"])
-    if kind == "canopen":
-        from hal.canopen_backend import CanopenBackend
-
-        return CanopenBackend.from_config(cfg)
-    raise ValueError(f"hal.backend {kind!r} cannot run the loop (replay runs through `hopperd replay`)")
-
-
 def process_main(cfg_dict: dict, backend_spec: dict, box_name: str, ring_name: str, parent_pid: int | None = None) -> None:
     """Entry of the RT process: real-time set-up (reported), backend, loop; motor off on every way out."""
     import signal
     import sys
 
+    from hal.registry import make_backend
     from hopperd import config as cfgmod
     from hopperd.rt_setup import die_with_parent, setup_realtime
 
