@@ -1,14 +1,20 @@
-"""The supervisor's side of the recorder: spawn the recorder process, feed it events and params, track it.
+"""The supervisor's side of the recorder: spawn the recorder process, feed it events and params, track it, raise its alarms.
 
 The recorder may fall behind or die without touching the loop; the supervisor reports it
-and can start a new one.
+and starts a new one (`watch`). A recording that cannot work is an alarm, and refuses home
+and start while `recording.required` (`check_before_run`).
 """
 
 from __future__ import annotations
 
+import asyncio
+import errno
 import multiprocessing as mp
 import os
+import shutil
+import tempfile
 import time
+from typing import TYPE_CHECKING
 
 import msgspec
 
@@ -16,6 +22,9 @@ from hopperd import __version__
 from hopperd import config as cfgmod
 from hopperd.ring import TickRing
 from hopperd.rt_loop import ROW_COLUMNS, ROW_KINDS
+
+if TYPE_CHECKING:
+    from hopperd.supervisor import Supervisor
 
 
 def _recorder_main(ring_name: str, rec: dict, metadata: dict, inbox, outbox, slow_s: float, parent_pid: int) -> None:
@@ -134,3 +143,69 @@ class RecorderHandle:
         if self.proc.is_alive():
             self.proc.kill()
             self.proc.join(1.0)
+
+
+# --------------------------------------------------------------------------- alarms
+async def watch(sup: Supervisor) -> None:
+    """Recorder news as events; a recording failure is an alarm (events, status, the console's banner);
+    a dead recorder is replaced at once, so the next run is recorded (or refused, saying why)."""
+    while True:
+        await asyncio.sleep(0.2)
+        rec = sup.recorder
+        if rec is None:
+            continue
+        for kind, payload in rec.poll():
+            if kind in ("opened", "closed"):
+                sup.event("recording", f"{kind} {payload['path']}", path=payload["path"])
+            elif kind == "error":
+                sup.recording_error = payload["cause"]
+                sup.event("recording_error", f"recording stopped: {payload['cause']} ({payload['rows_durable']} "
+                                             f"of {payload['rows_written']} rows written are on disk)",
+                          cause=payload["cause"])
+        if not rec.alive():
+            if not rec.dead_reported:
+                rec.dead_reported = True
+                why = f"; its last error: {rec.status()['error']}" if rec.status().get("error") else ""
+                sup.recording_error = sup.recording_error or f"recorder process died (exit code {rec.proc.exitcode})"
+                sup.event("recording_error", f"recorder process died (exit code {rec.proc.exitcode}){why}; the "
+                                             "loop is unaffected; a new recorder starts (at most one per 5 s)")
+            if not sup.stopping and time.monotonic() - sup.recorder_t0 >= 5.0:
+                sup.start_recorder()
+
+
+def problem(cfg: cfgmod.Config, recorder: RecorderHandle | None) -> str:
+    """Why recording cannot work now ("" when it can): the directory, the free space, the recorder."""
+    rc = cfg.recording
+    directory = os.path.abspath(rc.directory)
+    try:
+        os.makedirs(directory, exist_ok=True)
+        with tempfile.NamedTemporaryFile(dir=directory, prefix=".hopperd-probe-"):
+            pass
+    except OSError as exc:
+        name = errno.errorcode.get(exc.errno or 0, "EIO")
+        return f"recording directory {directory} is not writable: {name} ({exc.strerror or exc})"
+    free = shutil.disk_usage(directory).free / 1e6
+    if free < rc.min_free_mb:
+        return (f"recording disk nearly full: {free:.1f} MB free on {directory}, below recording.min_free_mb = "
+                f"{rc.min_free_mb:g} MB")
+    if recorder is None or not recorder.alive():
+        return "the recorder process is not running"
+    return ""
+
+
+def check_before_run(sup: Supervisor, what: str) -> str:
+    """Before a run: the reason to refuse it while recording is enabled and required but cannot work ("": run);
+    not required: a warning event, and run."""
+    if not sup.cfg.recording.enabled or sup.recorder is None:
+        return ""
+    why = problem(sup.cfg, sup.recorder)
+    if not why:
+        if sup.recording_error:  # it works again: let the recorder open files again
+            sup.recording_error = ""
+            sup.recorder.retry()
+        return ""
+    sup.recording_error = why
+    if sup.cfg.recording.required:
+        return f"cannot {what}: {why}; fix it, or set recording.required: false to run unrecorded"
+    sup.event("warning", f"{what} without a recording: {why}")
+    return ""

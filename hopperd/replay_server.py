@@ -16,7 +16,8 @@ import numpy as np
 from hopperd.lifecycle import Mode
 from hopperd.rt_loop import ROW_COLUMNS
 from hopperd import wire
-from hopperd.supervisor import _err, telemetry_of
+from hopperd.api_server import error_line
+from hopperd.telemetry import telemetry_of
 from logs.reader import Recording, RecordingError
 
 
@@ -95,7 +96,7 @@ class ReplayServer:
                     req = wire.parse_request(line)
                     cmd = req.get("cmd") if isinstance(req, dict) else None
                 except wire.WireError as exc:
-                    writer.write(_err(exc.code, exc.message))
+                    writer.write(error_line(exc.code, exc.message))
                     await writer.drain()
                     continue
                 if cmd == "subscribe":

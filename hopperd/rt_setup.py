@@ -1,7 +1,10 @@
-"""Real-time process set-up and the absolute-deadline sleep: timer slack, SCHED_FIFO, mlockall, affinity, PM QoS.
+"""Real-time scheduling: the RT process's set-up (timer slack, SCHED_FIFO, mlockall, affinity, PM QoS), the
+absolute-deadline sleep, and where the daemon's other processes run around the loop.
 
 Each request is tried and its outcome reported; none is required (a laptop without root
-still runs, and says plainly what it did not get).
+still runs, and says plainly what it did not get). The supervisor keeps itself and the recorder
+off the loop's CPU (`keep_off_cpu`, undone by `give_back_cpus`) and gives a simulated device
+real-time scheduling just below the loop (`device_realtime`).
 """
 
 from __future__ import annotations
@@ -138,3 +141,61 @@ def die_with_parent(sig: int, parent_pid: int) -> None:
 
 def granted_dict(mask: int) -> dict[str, bool]:
     return {name: bool(mask & bit) for bit, name in GRANT_NAMES.items()}
+
+
+# --------------------------------------------------------------------------- the daemon's other processes
+def threads_of(pid: int) -> list[int]:
+    """Thread ids of a process (Linux /proc); [] when it cannot be read."""
+    try:
+        return [int(t) for t in os.listdir(f"/proc/{pid}/task")]
+    except OSError:
+        return []
+
+
+def device_realtime(pid: int, lp) -> str:
+    """Real devices keep hard time; give the simulated one SCHED_FIFO just below the loop, off its CPU.
+
+    Every thread of it: the bridge samples in a thread of its own, and Linux scheduling and
+    affinity are per thread (threads started later inherit them from the main thread, set first).
+    `lp`: the `loop` config section. Returns the line to log."""
+    cpus = os.sched_getaffinity(0) - ({lp.cpu} if lp.cpu >= 0 else set())
+    tids = [pid] + sorted(t for t in threads_of(pid) if t != pid)
+    try:
+        for tid in tids:
+            try:
+                if cpus:
+                    os.sched_setaffinity(tid, cpus)
+                if lp.rt_priority > 1:
+                    os.sched_setscheduler(tid, os.SCHED_FIFO, os.sched_param(lp.rt_priority - 10))
+            except ProcessLookupError:
+                continue  # a thread that ended meanwhile
+    except OSError as exc:
+        return f"hopperd: simulated device pid {pid}: real-time scheduling refused ({exc.strerror})"
+    return f"hopperd: simulated device pid {pid} ({len(tids)} threads): SCHED_FIFO {lp.rt_priority - 10} on cpus {sorted(cpus)}"
+
+
+def keep_off_cpu(cpu: int) -> str:
+    """Move every thread of this process off `cpu` (the RT loop's), if another CPU is left.
+
+    The loop preempts ordinary processes, but not the kernel while it serves their system calls
+    (a kernel without full preemption), so the daemon's own non-RT work (supervisor, recorder,
+    their children) stays on the other CPUs. Returns the line to log."""
+    given = os.sched_getaffinity(0)
+    rest = given - {cpu}
+    if cpu < 0 or cpu not in given or not rest:
+        return ""
+    for tid in threads_of(os.getpid()):
+        try:
+            os.sched_setaffinity(tid, rest)
+        except OSError:
+            pass
+    return f"hopperd: supervisor and recorder on cpus {sorted(rest)}; cpu {cpu} is kept for the RT loop"
+
+
+def give_back_cpus(cpus: set[int]) -> None:
+    """Undo keep_off_cpu() for every thread of this process (a host process, e.g. a test, lives on)."""
+    for tid in threads_of(os.getpid()):
+        try:
+            os.sched_setaffinity(tid, cpus)
+        except OSError:
+            pass

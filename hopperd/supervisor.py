@@ -1,45 +1,32 @@
-"""The supervisor: owns the lifecycle and the control API, spawns and watches the RT loop (and recorder).
+"""The supervisor: the daemon's lifecycle; it starts the RT loop, its device and the recorder, and watches them.
 
-Never on the 1 kHz path. It validates operator requests, hands them to the loop through the
-mailbox, watches the loop's heartbeat (loss → drive disabled through the device's own path,
-FAULT, report), streams decimated telemetry and keeps the event log.
+Never on the 1 kHz path. It hands operator requests (hopperd.api_server) to the loop through the
+mailbox, watches the loop's heartbeat (loss → FAULT and report; the device watchdog cuts the
+current), keeps the event log and the recording alarms, and ends everything in order. The
+socket and its commands are in `api_server`, telemetry in `telemetry`, CPU placement in `rt_setup`.
 """
 
 from __future__ import annotations
 
 import asyncio
 import collections
-import errno
-import json
 import multiprocessing as mp
 import os
-import shutil
-import socket
-import struct
 import sys
-import tempfile
 import time
 from typing import Any, Callable
 
-import msgspec
-
+from hal import registry
 from hopperd import config as cfgmod
-from hopperd import timing, wire
-from hopperd.lifecycle import LATCHED, POWERED, Mode, TransitionError, next_mode
-from hopperd.mailbox import I, Mailbox, Verb
+from hopperd import recording, rt_setup, telemetry, timing
+from hopperd.api_server import ApiError, ApiServer, dispatch
+from hopperd.lifecycle import LATCHED, POWERED, Mode
+from hopperd.mailbox import F, I, Mailbox, Verb
+from hopperd.recording import RecorderHandle
 from hopperd.ring import TickRing
 from hopperd.rt_loop import ROW_COLUMNS
 
-# Telemetry fields streamed to subscribers (a subset of the row; the recorder gets all of it).
-TELEMETRY_FIELDS = (
-    "tick", "t", "mode", "x_h", "x_f", "phi", "psi", "l", "v_f", "f_grf", "f_dt", "i_cmd", "i_meas", "i_set",
-    "phase", "k_v", "tau", "f_des", "i_ff", "i_comp", "i_pid", "i_limit", "i2t", "stall_count", "f_err_int",
-    "fault", "wake_us", "compute_us", "overruns", "missed", "on_ground", "at_knee_stop", "est_valid",
-)
-_COL = {name: i for i, name in enumerate(ROW_COLUMNS)}
-_TEL_IDX = [(n, _COL[n]) for n in TELEMETRY_FIELDS if n in _COL]
-_INT_FIELDS = {"tick", "mode", "phase", "stall_count", "fault", "overruns", "missed"}
-_BOOL_FIELDS = {"on_ground", "at_knee_stop", "est_valid"}
+__all__ = ["ApiError", "FAULT_RT_LOST", "StartupError", "Supervisor"]
 
 FAULT_RT_LOST = 2001
 
@@ -48,66 +35,11 @@ class StartupError(RuntimeError):
     """The daemon cannot start for a reason the operator can fix (said in one line, no traceback)."""
 
 
-class ApiError(Exception):
-    def __init__(self, code: str, message: str):
-        super().__init__(message)
-        self.code, self.message = code, message
-
-
 def _spawn_rt(cfg_dict: dict, backend_spec: dict, box_name: str, ring_name: str, parent_pid: int | None) -> None:
     """Entry point of the RT loop process (or thread, with parent_pid None)."""
     from hopperd.rt_loop import process_main
 
     process_main(cfg_dict, backend_spec, box_name, ring_name, parent_pid)
-
-
-
-def _threads_of(pid: int) -> list[int]:
-    """Thread ids of a process (Linux /proc); [] when it cannot be read."""
-    try:
-        return [int(t) for t in os.listdir(f"/proc/{pid}/task")]
-    except OSError:
-        return []
-
-
-def device_realtime(pid: int, lp) -> str:
-    """Real devices keep hard time; give the simulated one SCHED_FIFO just below the loop, off its CPU.
-
-    Every thread of it: the bridge samples in a thread of its own, and Linux scheduling and
-    affinity are per thread (threads started later inherit them from the main thread, set first).
-    `lp`: the `loop` config section. Returns the line to log."""
-    cpus = os.sched_getaffinity(0) - ({lp.cpu} if lp.cpu >= 0 else set())
-    tids = [pid] + sorted(t for t in _threads_of(pid) if t != pid)
-    try:
-        for tid in tids:
-            try:
-                if cpus:
-                    os.sched_setaffinity(tid, cpus)
-                if lp.rt_priority > 1:
-                    os.sched_setscheduler(tid, os.SCHED_FIFO, os.sched_param(lp.rt_priority - 10))
-            except ProcessLookupError:
-                continue  # a thread that ended meanwhile
-    except OSError as exc:
-        return f"hopperd: simulated device pid {pid}: real-time scheduling refused ({exc.strerror})"
-    return f"hopperd: simulated device pid {pid} ({len(tids)} threads): SCHED_FIFO {lp.rt_priority - 10} on cpus {sorted(cpus)}"
-
-def keep_off_cpu(cpu: int) -> str:
-    """Move every thread of this process off `cpu` (the RT loop's), if another CPU is left.
-
-    The loop preempts ordinary processes, but not the kernel while it serves their system calls
-    (a kernel without full preemption), so the daemon's own non-RT work (supervisor, recorder,
-    their children) stays on the other CPUs. Returns the line to log."""
-    given = os.sched_getaffinity(0)
-    rest = given - {cpu}
-    if cpu < 0 or cpu not in given or not rest:
-        return ""
-    for tid in _threads_of(os.getpid()):
-        try:
-            os.sched_setaffinity(tid, rest)
-        except OSError:
-            pass
-    return f"hopperd: supervisor and recorder on cpus {sorted(rest)}; cpu {cpu} is kept for the RT loop"
-
 
 
 class Supervisor:
@@ -131,13 +63,12 @@ class Supervisor:
         self.rt_report: list[str] = []
         self._fault_seq = 0
         self._lock = asyncio.Lock()
-        self._server: asyncio.base_events.Server | None = None
+        self.server = ApiServer(self)  # the control socket
         self._tasks: list[asyncio.Task] = []
-        self._client_tasks: set[asyncio.Task] = set()
-        self._rig_lock: int | None = None
+        self._rig_lock: int | None = None  # fd of the flock that makes this daemon the rig's only one
         self.recording_error = ""  # why recording does not work (shown as an alarm until it works again)
-        self._recorder_t0 = 0.0  # monotonic time the current recorder was started  # fd of the flock that makes this daemon the rig's only one  # one per connection (ended at shutdown, not left dangling)
-        self._stopping = False
+        self.recorder_t0 = 0.0  # monotonic time the current recorder was started
+        self.stopping = False
         self.loop_stats: dict = {}  # the last second's latency and compute percentiles
         self.last_estop: dict | None = None  # the last e-stop request: counter, loop tick when it was seen
         self.recorder = None  # hopperd.recording.RecorderHandle when recording is enabled
@@ -154,44 +85,38 @@ class Supervisor:
         for hook in self.event_hooks:
             hook(ev)
         for q in list(self.subscribers):
-            _offer(q, {"event": ev})
+            telemetry.offer(q, {"event": ev})
 
     # ----------------------------------------------------------------- processes
-    def _emulated_bridge(self) -> bool:
-        return self.cfg.hal.backend == "serial" and self.cfg.hal.serial.port == "sim"
+    @property
+    def rt_lost(self) -> bool:
+        """The loop is gone or frozen (layer 3 declared it): only reset, which restarts it, is served."""
+        return self.fault_code == FAULT_RT_LOST
 
     def _backend_spec(self) -> dict:
-        if self.cfg.hal.backend == "sim":
-            kind = "sim_virtual" if timing.profile(self.cfg) == timing.VIRTUAL else "sim_link"
-            return {"kind": kind, "name": self.device.name}
-        if self.cfg.hal.backend == "serial":
-            return {"kind": "serial", "port": self.device.port if self._emulated_bridge() else self.cfg.hal.serial.port}
-        return {"kind": self.cfg.hal.backend}
+        """What the RT process builds (hal.registry.make_backend): the configured backend, or the link to the
+        simulated device that stands in for its hardware."""
+        name, emu = registry.emulator_for(self.cfg)
+        if emu is None:
+            return {"kind": self.cfg.hal.backend}
+        return {"kind": name, emu.address: getattr(self.device, emu.address)}
 
     def start_device(self) -> None:
-        """The simulated test bed: in virtual time inside the RT process (hal.backend: sim, sim.clock: lockstep),
-        or in its own process in real time like the hardware, behind shared memory (sim.clock: wallclock) or
-        behind the DAQ-bridge firmware's host build on a pty (hal.backend: serial, port: sim)."""
-        if self.cfg.hal.backend == "sim" and timing.profile(self.cfg) == timing.VIRTUAL:
-            from sim_backend.virtual_device import VirtualDevice
-
-            self.device = VirtualDevice(self.cfg)
-        elif self.cfg.hal.backend == "sim":
-            from sim_backend.device import SimDevice
-
-            self.device = SimDevice(self.cfg)
-        elif self._emulated_bridge():
-            from sim_backend.bridge_device import BridgeDevice
-
-            status = os.path.join(os.path.dirname(os.path.abspath(self.cfg.api.socket_path)), "bridge-status.json")
-            self.device = BridgeDevice(self.cfg, status_path=status)
-        if self.device is not None:
-            self.device.start()
-            if self.device.pid is not None:
-                self._device_realtime(self.device.pid)
-
-    def _device_realtime(self, pid: int) -> None:
-        self.log(device_realtime(pid, self.cfg.loop))
+        """The simulated device the configuration asks for (hal.registry.EMULATORS), if any: the test bed in
+        virtual time inside the RT process (hal.backend: sim, sim.clock: lockstep), or in real time like the
+        hardware in a process of its own, behind shared memory (sim.clock: wallclock) or behind the DAQ-bridge
+        firmware's host build on a pty (hal.backend: serial, port: sim)."""
+        _, emu = registry.emulator_for(self.cfg)
+        if emu is None:
+            return
+        options = {}
+        if emu.status_file:
+            options["status_path"] = os.path.join(os.path.dirname(os.path.abspath(self.cfg.api.socket_path)),
+                                                   emu.status_file)
+        self.device = registry.load(emu.device)(self.cfg, **options)
+        self.device.start()
+        if self.device.pid is not None:
+            self.log(rt_setup.device_realtime(self.device.pid, self.cfg.loop))
 
     def start_rt(self) -> None:
         self.box.q[I.EXIT_REQ] = 0
@@ -217,73 +142,10 @@ class Supervisor:
                 os.sched_setaffinity(0, mine)
 
     def start_recorder(self) -> None:
-        from hopperd.mailbox import F
-        from hopperd.recording import RecorderHandle
-
-        self._recorder_t0 = time.monotonic()
+        """A new recorder process (at start, on `record start`, or replacing a dead one: hopperd.recording.watch)."""
+        self.recorder_t0 = time.monotonic()
         self.recorder = RecorderHandle(self.cfg, self.ring.name, self.box.d[F.START_T], slow_s=self.recorder_slow_s)
         self.recorder.params(time.monotonic(), self.cfg.controller)
-
-    async def _watch_recorder(self) -> None:
-        """Recorder news as events; a recording failure is an alarm (events, status, the console's banner);
-        a dead recorder is replaced at once, so the next run is recorded (or refused, saying why)."""
-        while True:
-            await asyncio.sleep(0.2)
-            rec = self.recorder
-            if rec is None:
-                continue
-            for kind, payload in rec.poll():
-                if kind in ("opened", "closed"):
-                    self.event("recording", f"{kind} {payload['path']}", path=payload["path"])
-                elif kind == "error":
-                    self.recording_error = payload["cause"]
-                    self.event("recording_error", f"recording stopped: {payload['cause']} ({payload['rows_durable']} "
-                                                  f"of {payload['rows_written']} rows written are on disk)",
-                               cause=payload["cause"])
-            if not rec.alive():
-                if not rec.dead_reported:
-                    rec.dead_reported = True
-                    why = f"; its last error: {rec.status()['error']}" if rec.status().get("error") else ""
-                    self.recording_error = self.recording_error or f"recorder process died (exit code {rec.proc.exitcode})"
-                    self.event("recording_error", f"recorder process died (exit code {rec.proc.exitcode}){why}; the "
-                                                  "loop is unaffected; a new recorder starts (at most one per 5 s)")
-                if not self._stopping and time.monotonic() - self._recorder_t0 >= 5.0:
-                    self.start_recorder()
-
-    def recording_problem(self) -> str:
-        """Why recording cannot work now ("" when it can): the directory, the free space, the recorder."""
-        rc = self.cfg.recording
-        directory = os.path.abspath(rc.directory)
-        try:
-            os.makedirs(directory, exist_ok=True)
-            with tempfile.NamedTemporaryFile(dir=directory, prefix=".hopperd-probe-"):
-                pass
-        except OSError as exc:
-            name = errno.errorcode.get(exc.errno or 0, "EIO")
-            return f"recording directory {directory} is not writable: {name} ({exc.strerror or exc})"
-        free = shutil.disk_usage(directory).free / 1e6
-        if free < rc.min_free_mb:
-            return (f"recording disk nearly full: {free:.1f} MB free on {directory}, below recording.min_free_mb = "
-                    f"{rc.min_free_mb:g} MB")
-        if self.recorder is None or not self.recorder.alive():
-            return "the recorder process is not running"
-        return ""
-
-    def _check_recording(self, what: str) -> None:
-        """Before a run: refuse it while recording is enabled and required but cannot work; else warn."""
-        if not self.cfg.recording.enabled or self.recorder is None:
-            return
-        problem = self.recording_problem()
-        if not problem:
-            if self.recording_error:  # it works again: let the recorder open files again
-                self.recording_error = ""
-                self.recorder.retry()
-            return
-        self.recording_error = problem
-        if self.cfg.recording.required:
-            raise ApiError("recording", f"cannot {what}: {problem}; fix it, or set recording.required: false to run "
-                                        "unrecorded")
-        self.event("warning", f"{what} without a recording: {problem}")
 
     def rt_alive(self) -> bool:
         if self.rt_proc is not None:
@@ -315,7 +177,7 @@ class Supervisor:
         timeout = timing.heartbeat_timeout(self.cfg)
         while True:
             await asyncio.sleep(0.002)
-            if self.fault_code == FAULT_RT_LOST:
+            if self.rt_lost:
                 self._report_rt_exit()
                 continue
             now = time.monotonic()
@@ -359,61 +221,10 @@ class Supervisor:
             else:
                 self.event("transition", f"{old.name} -> {mode.name}", previous=old.name, mode=mode.name)
 
-    def _report_late_ticks(self, seen: int) -> int:
-        """A warning event when the loop overran since the last look (its figures: how many, the worst, when);
-        returns the overrun count seen now. On the rig's clock the loop itself faults over its budget."""
-        q = self.box.q
-        n = int(q[I.OVERRUNS])
-        if n > seen:
-            virtual = timing.profile(self.cfg) == timing.VIRTUAL
-            worst_ms, at = q[I.LATE_WORST_US] * 1e-3, q[I.LATE_WORST_TICK] / self.cfg.loop.rate_hz
-            self.event("warning", f"{n - seen} late tick(s) (overruns) in the last second, {n} in all, {int(q[I.MISSED])} "
-                                  f"deadlines skipped; worst {worst_ms:.1f} ms late at t = {at:.3f} s"
-                       + ("; virtual time: the run was delayed, its physics was not" if virtual else
-                          f"; FAULT at {self.cfg.loop.overrun_budget} within {self.cfg.loop.overrun_window:g} s"),
-                       overruns=n, missed=int(q[I.MISSED]), worst_late_ms=worst_ms, worst_t=at)
-        return n
-
-    async def _loop_stats(self) -> None:
-        """Exact per-second latency/compute percentiles over every tick (the ring has them all); late-tick warnings."""
-        import numpy as np
-
-        reader = TickRing(self.ring.name, ROW_COLUMNS)
-        iw, ic = _COL["wake_us"], _COL["compute_us"]
-        overruns = 0
-        try:
-            while True:
-                await asyncio.sleep(1.0)
-                overruns = self._report_late_ticks(overruns)
-                rows, _, _ = reader.read_new()
-                if len(rows):
-                    w, c = rows[:, iw], rows[:, ic]
-                    self.loop_stats = {
-                        "ticks": int(len(rows)), "wake_p50_us": float(np.percentile(w, 50)),
-                        "wake_p99_us": float(np.percentile(w, 99)), "wake_max_us": float(w.max()),
-                        "compute_p50_us": float(np.percentile(c, 50)), "compute_p99_us": float(np.percentile(c, 99)),
-                        "compute_max_us": float(c.max())}
-        finally:
-            reader.close()
-
-    async def _telemetry(self) -> None:
-        period = 1.0 / self.cfg.api.telemetry_hz
-        while True:
-            await asyncio.sleep(period)
-            if not self.subscribers:
-                continue
-            row = self.ring.latest()
-            if row is None:
-                continue
-            msg = {"telemetry": telemetry_of(row), "mode": self.mode.name, "fault_reason": self.fault_reason,
-                   "stale": self.fault_code == FAULT_RT_LOST, "alarm": self.recording_error}
-            for q in list(self.subscribers):
-                _offer(q, msg)
-
     # ----------------------------------------------------------------- requests
-    async def _loop_request(self, verb: Verb, payload: bytes = b"", timeout: float = 1.0, at_tick: int = 0) -> str:
+    async def loop_request(self, verb: Verb, payload: bytes = b"", timeout: float = 1.0, at_tick: int = 0) -> str:
         """Hand a request to the loop and wait for its answer; `at_tick`: the loop holds it until that tick."""
-        if self.fault_code == FAULT_RT_LOST and verb != Verb.RESET:
+        if self.rt_lost and verb != Verb.RESET:
             raise ApiError("rt_lost", f"the RT loop is gone ({self.fault_reason}); reset restarts it")
         async with self._lock:
             wait = max(0, at_tick - int(self.box.q[I.TICK])) / self.cfg.loop.rate_hz
@@ -437,7 +248,7 @@ class Supervisor:
         self.event("operator", f"estop ({source})")
 
     async def reset(self) -> str:
-        if self.fault_code == FAULT_RT_LOST:
+        if self.rt_lost:
             self.fault_code, self.fault_reason = 0, ""
             if self.rt_proc is not None:
                 self.rt_proc.join(timeout=1.0)
@@ -446,15 +257,13 @@ class Supervisor:
             self.start_rt()
             await self.wait_rt_up()
             if self.recorder is not None:
-                from hopperd.mailbox import F
-
                 self.recorder.send("t0", {"t0": self.box.d[F.START_T]})
             self.mode = Mode.IDLE
             self.event("transition", "FAULT -> IDLE (RT loop restarted)", mode="IDLE")
             await self._restore_plant()
             return "IDLE"
         await self._restore_plant()
-        return await self._loop_request(Verb.RESET)
+        return await self.loop_request(Verb.RESET)
 
     async def _restore_plant(self) -> None:
         """A reset of the simulated test bed also brings back a plant whose state went non-finite or out of
@@ -469,145 +278,13 @@ class Supervisor:
         if why:
             self.event("reset", f"simulated plant restored at rest: {why}")
 
-    async def set_params(self, params: dict) -> dict:
-        if not isinstance(params, dict) or not params:
-            raise ApiError("bad_request", 'set needs "params": {"controller.KEY": value, ...}')
-        for key in params:
-            if not isinstance(key, str) or not key.startswith("controller."):
-                raise ApiError("bad_param", f"{key}: only controller.* parameters can be set while the daemon runs")
-        try:
-            new = cfgmod.replace(self.cfg, params)
-        except cfgmod.ConfigError as exc:
-            raise ApiError("invalid_param", "; ".join(exc.problems)) from None
-        await self._loop_request(Verb.SET_PARAMS, msgspec.json.encode(new.controller))
-        old = self.cfg
-        self.cfg = new
-        if self.recorder is not None:
-            self.recorder.params(time.monotonic(), new.controller)
-        changed = {k: {"old": _dotted(old, k), "new": _dotted(new, k)} for k in params}
-        self.event("params", ", ".join(f"{k}: {v['old']} -> {v['new']}" for k, v in changed.items()), changed=changed)
-        return changed
-
     def status(self) -> dict:
-        row = self.ring.latest()
-        from hopperd.rt_setup import granted_dict
-
-        return {
-            "mode": self.mode.name,
-            "fault_code": self.fault_code,
-            "fault_reason": self.fault_reason,
-            "tick": int(self.box.q[I.TICK]),
-            "overruns": int(self.box.q[I.OVERRUNS]),
-            "missed": int(self.box.q[I.MISSED]),
-            "realtime": granted_dict(self.box.q[I.GRANTED]),
-            "rt_pid": int(self.box.q[I.PID]),
-            "loop_stats": self.loop_stats,
-            "estop": self._estop_status(),
-            "device": self.device.truth() if self.device is not None else None,
-            "device_pid": self.device.pid if self.device is not None else None,
-            "link": json.loads(self.box.stats()) if self.box.q[I.STATS_LEN] else None,
-            "rt_alive": self.rt_alive(),
-            "backend": self.cfg.hal.backend,
-            "timing": timing.profile(self.cfg),
-            "recording": self.recorder.status() if self.recorder is not None else {"active": False, "alive": False},
-            "alarm": self.recording_error,
-            "telemetry": telemetry_of(row) if row is not None else None,
-        }
-
-    def _estop_status(self) -> dict | None:
-        if self.last_estop is None:
-            return None
-        applied = self.box.q[I.ESTOP_SEEN] >= self.last_estop["request"]
-        return dict(self.last_estop, applied=bool(applied),
-                    applied_tick=int(self.box.q[I.ESTOP_TICK]) if applied else None)
-
-    async def inject(self, req: dict) -> dict:
-        """Fault injection into the simulated test bed (refused on real hardware)."""
-        if self.device is None:
-            raise ApiError("unavailable", "fault injection needs the simulated test bed (hal.backend: sim, or serial "
-                                          "with port: sim)")
-        from sim_backend.faults import FAULTS, check_fault
-
-        name, value = req.get("name"), req.get("value")
-        if not isinstance(name, str):
-            raise ApiError("bad_request", 'inject needs "name" (a string) and "value"')
-        try:
-            if name in FAULTS:  # refused here, before it reaches the plant (wire faults: the bridge checks them)
-                value = check_fault(name, value)
-            await asyncio.to_thread(self.device.inject, name, value)
-        except (KeyError, ValueError, TypeError, RuntimeError) as exc:
-            raise ApiError("bad_request", f"inject {name}: {exc}") from None
-        self.event("inject", f"{name} = {value!r}")
-        return {"injected": name}
+        """The `status` response (hopperd.telemetry.status)."""
+        return telemetry.status(self)
 
     async def dispatch(self, req: Any, at_tick: int = 0) -> dict:
-        """One API request (already parsed JSON) → the response object. `at_tick` (scripted runs, not the
-        socket): start, stop and home take effect at that loop tick, so a script repeats exactly."""
-        if not isinstance(req, dict):
-            raise ApiError("bad_request", "a request is a JSON object like {\"cmd\": \"status\"}")
-        cmd = req.get("cmd")
-        if not isinstance(cmd, str):
-            raise ApiError("bad_request", 'missing "cmd" (a string): status, start, stop, estop, reset, home, set, '
-                                          "record, config, events, subscribe")
-        if cmd == "estop":
-            self.estop("api")
-            return {"mode": "ESTOP"}
-        if cmd == "status":
-            return self.status()
-        if cmd in ("start", "stop", "home"):
-            if self.fault_code == FAULT_RT_LOST:
-                raise ApiError("invalid_state", f"cannot {cmd} in FAULT: {self.fault_reason}; reset first")
-            try:
-                next_mode(cmd, self.mode)  # refuse early with the same message the loop would give
-            except TransitionError as exc:
-                raise ApiError("invalid_state", str(exc)) from None
-            if cmd in ("start", "home"):
-                self._check_recording(cmd)
-            self.event("operator", cmd)
-            verb = {"start": Verb.START, "stop": Verb.STOP, "home": Verb.HOME}[cmd]
-            mode = await self._loop_request(verb, at_tick=at_tick)
-            applied = int(self.box.q[I.CMD_APPLIED_TICK])
-            if at_tick and applied > at_tick:
-                self.late_requests.append(f"{cmd} for tick {at_tick} applied at tick {applied}")
-            return {"mode": mode}
-        if cmd == "reset":
-            if self.mode not in LATCHED:
-                raise ApiError("invalid_state", f"cannot reset in {self.mode.name}: nothing to reset")
-            self.event("operator", "reset")
-            return {"mode": await self.reset()}
-        if cmd == "set":
-            return {"changed": await self.set_params(req.get("params"))}
-        if cmd == "config":
-            return {"config": cfgmod.to_dict(self.cfg)}
-        if cmd == "events":
-            return {"events": list(self.events)}
-        if cmd == "record":
-            return await self.record(req)
-        if cmd == "inject":
-            return await self.inject(req)
-        raise ApiError("unknown_command", f"unknown cmd {cmd!r}")
-
-    async def record(self, req: dict) -> dict:
-        action = req.get("action")
-        if action == "start" and (self.recorder is None or not self.recorder.alive()):
-            self.start_recorder()
-            await self.recorder.wait_up()
-        if action == "start":
-            problem = self.recording_problem()
-            if problem:
-                self.recording_error = problem
-                raise ApiError("recording", f"cannot record: {problem}")
-            self.recording_error = ""
-        if self.recorder is None:
-            raise ApiError("unavailable", "recording is off in this daemon (recording.enabled: false)")
-        if action not in ("start", "stop"):
-            raise ApiError("bad_request", 'record needs "action": "start" or "stop"')
-        note = req.get("note", "")
-        if not isinstance(note, str):
-            raise ApiError("bad_request", '"note" must be a string')
-        result = self.recorder.start(note) if action == "start" else self.recorder.stop()
-        self.event("operator", f"record {action}" + (f" ({note})" if note else ""))
-        return result
+        """One API request (parsed JSON) → its response (hopperd.api_server.COMMANDS); `at_tick`: see there."""
+        return await dispatch(self, req, at_tick)
 
     async def home_and_start(self, timeout: float = 10.0, home_tick: int = 0, settle_ticks: int = 0) -> int:
         """Home (at loop tick `home_tick`, 0: now), wait for READY, start `settle_ticks` after READY was entered
@@ -622,106 +299,6 @@ class Supervisor:
         at = int(self.box.q[I.MODE_TICK]) + settle_ticks if settle_ticks else 0
         await self.dispatch({"cmd": "start"}, at_tick=at)
         return int(self.box.q[I.CMD_APPLIED_TICK])
-
-    # ----------------------------------------------------------------- socket server
-    async def serve(self) -> None:
-        path = self.cfg.api.socket_path
-        os.makedirs(os.path.dirname(os.path.abspath(path)), exist_ok=True)
-        if os.path.exists(path):
-            os.unlink(path)
-        self._server = await asyncio.start_unix_server(self._client, path=path, limit=self.cfg.api.max_line)
-        gid = -1
-        if self.cfg.api.socket_group:
-            import grp
-
-            gid = grp.getgrnam(self.cfg.api.socket_group).gr_gid
-            os.chown(path, -1, gid)
-        os.chmod(path, 0o660)
-        self._sock_gid = gid if gid >= 0 else os.getgid()
-
-    def _peer_allowed(self, writer: asyncio.StreamWriter) -> tuple[bool, str]:
-        sock = writer.get_extra_info("socket")
-        creds = sock.getsockopt(socket.SOL_SOCKET, socket.SO_PEERCRED, struct.calcsize("3i"))
-        pid, uid, gid = struct.unpack("3i", creds)
-        api = self.cfg.api
-        if uid == 0 or uid == os.getuid() or uid in api.allowed_uids:
-            return True, ""
-        if gid == self._sock_gid or gid in api.allowed_gids:
-            return True, ""
-        return False, f"peer uid {uid} gid {gid} (pid {pid}) is not allowed"
-
-    async def _client(self, reader: asyncio.StreamReader, writer: asyncio.StreamWriter) -> None:
-        ok, why = self._peer_allowed(writer)
-        if ok and len(self._client_tasks) >= self.cfg.api.max_clients:
-            ok, why = False, f"{len(self._client_tasks)} clients connected already (api.max_clients)"
-            code = "busy"
-        else:
-            code = "forbidden"
-        task = asyncio.current_task()
-        self._client_tasks.add(task)
-        try:
-            if not ok:
-                writer.write(_err(code, why))
-                await writer.drain()
-                return
-            while True:
-                try:
-                    line = await reader.readuntil(b"\n")
-                except asyncio.LimitOverrunError as exc:
-                    # Too long: drop it through its newline without buffering it, answer once.
-                    await _discard_line(reader, exc.consumed)
-                    writer.write(_err("line_too_long", f"request longer than {self.cfg.api.max_line} bytes"))
-                    await writer.drain()
-                    continue
-                except asyncio.IncompleteReadError as exc:
-                    if exc.partial.strip():
-                        writer.write(_err("incomplete", "connection closed before the end of the request line"))
-                        await writer.drain()
-                    return
-                await self._handle_line(line, writer)
-        except (ConnectionError, BrokenPipeError):
-            return
-        finally:
-            self._client_tasks.discard(task)
-            writer.close()
-
-    async def _handle_line(self, line: bytes, writer: asyncio.StreamWriter) -> None:
-        if not line.strip():
-            return
-        try:
-            req = wire.parse_request(line)
-        except wire.WireError as exc:
-            writer.write(_err(exc.code, exc.message))
-            await writer.drain()
-            return
-        rid = req.get("id") if isinstance(req, dict) else None
-        if isinstance(req, dict) and req.get("cmd") == "subscribe":
-            await self._subscribe(writer, rid)
-            return
-        try:
-            result = await self.dispatch(req)
-            resp = {"ok": True, **result}
-        except ApiError as exc:
-            resp = {"ok": False, "error": {"code": exc.code, "message": exc.message}}
-        except Exception as exc:  # noqa: BLE001 - a bug must answer, not kill the server
-            resp = {"ok": False, "error": {"code": "internal", "message": f"{type(exc).__name__}: {exc}"}}
-        if rid is not None:
-            resp["id"] = rid
-        writer.write(wire.dumps(resp))
-        await writer.drain()
-
-    async def _subscribe(self, writer: asyncio.StreamWriter, rid) -> None:
-        """Stream telemetry and events on this connection until the peer goes away."""
-        q: asyncio.Queue = asyncio.Queue(maxsize=256)
-        self.subscribers.add(q)
-        try:
-            writer.write(wire.dumps({"ok": True, "subscribed": True, "id": rid}))
-            while True:
-                msg = await q.get()
-                writer.write(wire.dumps(msg))
-                await writer.drain()
-        finally:
-            self.subscribers.discard(q)
 
     # ----------------------------------------------------------------- whole life
     def take_rig(self) -> None:
@@ -747,7 +324,7 @@ class Supervisor:
     async def start(self) -> None:
         self.take_rig()
         if not self.single_process:  # a single-process loop is a thread of ours: it needs our mask
-            line = keep_off_cpu(self.cfg.loop.cpu)
+            line = rt_setup.keep_off_cpu(self.cfg.loop.cpu)
             if line:
                 self.log(line)
         # Virtual time starts when everything is up (the recorder attached, the socket served), so that
@@ -760,30 +337,28 @@ class Supervisor:
         if self.cfg.recording.enabled:
             self.start_recorder()
             await self.recorder.wait_up()
-            problem = self.recording_problem()
+            problem = recording.problem(self.cfg, self.recorder)
             if problem:
                 self.recording_error = problem
                 self.event("recording_error", f"recording cannot work: {problem}"
                            + ("; home and start are refused until it can" if self.cfg.recording.required else ""))
-        await self.serve()
+        await self.server.serve()
         if hold:
-            from hopperd.mailbox import F
-
             self.box.q[I.HOLD] = 0
             await self.wait_rt_up()
             if self.recorder is not None:
                 self.recorder.send("t0", {"t0": self.box.d[F.START_T]})
-        self._tasks = [asyncio.create_task(self._watch()), asyncio.create_task(self._telemetry()),
-                       asyncio.create_task(self._watch_recorder()), asyncio.create_task(self._loop_stats())]
+        self._tasks = [asyncio.create_task(self._watch()), asyncio.create_task(telemetry.stream(self)),
+                       asyncio.create_task(recording.watch(self)), asyncio.create_task(telemetry.loop_stats(self))]
         self.event("daemon", f"up: backend {self.cfg.hal.backend}, socket {self.cfg.api.socket_path}; "
                              f"{timing.banner(self.cfg)}")
 
     async def shutdown(self) -> None:
         """Motor off, loop ended, processes reaped, shared memory released."""
-        if self._stopping:
+        if self.stopping:
             return
-        self._stopping = True
-        if self.fault_code != FAULT_RT_LOST:
+        self.stopping = True
+        if not self.rt_lost:
             self._sync_mode()  # decide on the loop's mode, not on our last copy of it
         if self.mode in POWERED:  # motor off first, said as what it is
             self.event("shutdown", f"e-stop: the daemon is ending while {self.mode.name}")
@@ -792,15 +367,11 @@ class Supervisor:
             while self.box.q[I.ESTOP_SEEN] != self.box.q[I.ESTOP_REQ] and self.rt_alive() and time.monotonic() < t_end:
                 await asyncio.sleep(0.001)
         self.box.q[I.EXIT_REQ] = 1  # the loop's way out commands 0 A with the drive disabled (RtLoop.safe_off)
-        if self._server is not None:
-            self._server.close()
-            try:
-                os.unlink(self.cfg.api.socket_path)
-            except FileNotFoundError:
-                pass
-        for t in self._tasks + list(self._client_tasks):
+        self.server.close()
+        clients = list(self.server.client_tasks)
+        for t in self._tasks + clients:
             t.cancel()
-        await asyncio.gather(*self._tasks, *self._client_tasks, return_exceptions=True)
+        await asyncio.gather(*self._tasks, *clients, return_exceptions=True)
         if self.rt_proc is not None:
             self.rt_proc.join(timeout=2.0)
             if self.rt_proc.is_alive():
@@ -817,47 +388,5 @@ class Supervisor:
         if self._rig_lock is not None:
             os.close(self._rig_lock)  # after the socket is gone: the next daemon may take the rig
             self._rig_lock = None
-        for tid in _threads_of(os.getpid()):  # give back the CPUs keep_off_cpu() took (a host process lives on)
-            try:
-                os.sched_setaffinity(tid, self._cpus_given)
-            except OSError:
-                pass
+        rt_setup.give_back_cpus(self._cpus_given)  # the ones keep_off_cpu() took (a host process lives on)
 
-
-def telemetry_of(row) -> dict:
-    out = {}
-    for name, i in _TEL_IDX:
-        v = float(row[i])
-        out[name] = int(v) if name in _INT_FIELDS else bool(v) if name in _BOOL_FIELDS else v
-    return out
-
-
-def _dotted(cfg, key: str):
-    obj = cfg
-    for part in key.split("."):
-        obj = getattr(obj, part)
-    return msgspec.to_builtins(obj)
-
-
-def _offer(q: asyncio.Queue, msg: dict) -> None:
-    """A slow subscriber loses its oldest messages, never slows anyone else."""
-    if q.full():
-        try:
-            q.get_nowait()
-        except asyncio.QueueEmpty:
-            pass
-    q.put_nowait(msg)
-
-
-async def _discard_line(reader: asyncio.StreamReader, consumed: int) -> None:
-    await reader.readexactly(consumed)
-    while True:
-        try:
-            await reader.readuntil(b"\n")
-            return
-        except asyncio.LimitOverrunError as exc:
-            await reader.readexactly(exc.consumed)
-
-
-def _err(code: str, message: str) -> bytes:
-    return wire.dumps({"ok": False, "error": {"code": code, "message": message}})

@@ -8,7 +8,7 @@ import time
 import pytest
 
 from hopperd import config as cfgmod
-from hopperd.supervisor import device_realtime
+from hopperd.rt_setup import device_realtime
 from sim_backend.bridge_device import BridgeDevice
 
 pytestmark = pytest.mark.skipif(os.geteuid() != 0, reason="SCHED_FIFO needs root (CI runs as root)")

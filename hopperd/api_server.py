@@ -1,0 +1,309 @@
+"""The control API: the Unix socket (JSON lines, peer credentials, client limit, subscriptions) and the command table.
+
+One request line → one response line; `subscribe` turns the connection into a stream of
+telemetry and events. Each command is one handler in COMMANDS (verb → handler); a handler
+gets the supervisor, the request and the loop tick a scripted run asks for, and returns the
+response object or raises ApiError, which answers `{"ok": false, "error": {"code", "message"}}`.
+"""
+
+from __future__ import annotations
+
+import asyncio
+import os
+import socket
+import struct
+import time
+from typing import TYPE_CHECKING, Any, Awaitable, Callable
+
+import msgspec
+
+from hopperd import config as cfgmod
+from hopperd import recording, wire
+from hopperd.lifecycle import LATCHED, TransitionError, next_mode
+from hopperd.mailbox import I, Verb
+
+if TYPE_CHECKING:
+    from hopperd.supervisor import Supervisor
+
+
+class ApiError(Exception):
+    def __init__(self, code: str, message: str):
+        super().__init__(message)
+        self.code, self.message = code, message
+
+
+def error_line(code: str, message: str) -> bytes:
+    return wire.dumps({"ok": False, "error": {"code": code, "message": message}})
+
+
+# --------------------------------------------------------------------------- commands
+async def _estop(sup: Supervisor, req: dict, at_tick: int) -> dict:
+    sup.estop("api")
+    return {"mode": "ESTOP"}
+
+
+async def _status(sup: Supervisor, req: dict, at_tick: int) -> dict:
+    return sup.status()
+
+
+async def _transition(sup: Supervisor, req: dict, at_tick: int) -> dict:
+    """start, stop, home: refused early with the loop's own message, else handed to the loop (at `at_tick`)."""
+    cmd = req["cmd"]
+    if sup.rt_lost:
+        raise ApiError("invalid_state", f"cannot {cmd} in FAULT: {sup.fault_reason}; reset first")
+    try:
+        next_mode(cmd, sup.mode)  # refuse early with the same message the loop would give
+    except TransitionError as exc:
+        raise ApiError("invalid_state", str(exc)) from None
+    refusal = recording.check_before_run(sup, cmd) if cmd in ("start", "home") else ""
+    if refusal:
+        raise ApiError("recording", refusal)
+    sup.event("operator", cmd)
+    verb = {"start": Verb.START, "stop": Verb.STOP, "home": Verb.HOME}[cmd]
+    mode = await sup.loop_request(verb, at_tick=at_tick)
+    applied = int(sup.box.q[I.CMD_APPLIED_TICK])
+    if at_tick and applied > at_tick:
+        sup.late_requests.append(f"{cmd} for tick {at_tick} applied at tick {applied}")
+    return {"mode": mode}
+
+
+async def _reset(sup: Supervisor, req: dict, at_tick: int) -> dict:
+    if sup.mode not in LATCHED:
+        raise ApiError("invalid_state", f"cannot reset in {sup.mode.name}: nothing to reset")
+    sup.event("operator", "reset")
+    return {"mode": await sup.reset()}
+
+
+async def _set(sup: Supervisor, req: dict, at_tick: int) -> dict:
+    """controller.* parameters, validated like the file, applied by the loop between two ticks, recorded."""
+    params = req.get("params")
+    if not isinstance(params, dict) or not params:
+        raise ApiError("bad_request", 'set needs "params": {"controller.KEY": value, ...}')
+    for key in params:
+        if not isinstance(key, str) or not key.startswith("controller."):
+            raise ApiError("bad_param", f"{key}: only controller.* parameters can be set while the daemon runs")
+    try:
+        new = cfgmod.replace(sup.cfg, params)
+    except cfgmod.ConfigError as exc:
+        raise ApiError("invalid_param", "; ".join(exc.problems)) from None
+    await sup.loop_request(Verb.SET_PARAMS, msgspec.json.encode(new.controller))
+    old = sup.cfg
+    sup.cfg = new
+    if sup.recorder is not None:
+        sup.recorder.params(time.monotonic(), new.controller)
+    changed = {k: {"old": _dotted(old, k), "new": _dotted(new, k)} for k in params}
+    sup.event("params", ", ".join(f"{k}: {v['old']} -> {v['new']}" for k, v in changed.items()), changed=changed)
+    return {"changed": changed}
+
+
+def _dotted(cfg, key: str):
+    obj = cfg
+    for part in key.split("."):
+        obj = getattr(obj, part)
+    return msgspec.to_builtins(obj)
+
+
+async def _config(sup: Supervisor, req: dict, at_tick: int) -> dict:
+    return {"config": cfgmod.to_dict(sup.cfg)}
+
+
+async def _events(sup: Supervisor, req: dict, at_tick: int) -> dict:
+    return {"events": list(sup.events)}
+
+
+async def _record(sup: Supervisor, req: dict, at_tick: int) -> dict:
+    action = req.get("action")
+    if action == "start" and (sup.recorder is None or not sup.recorder.alive()):
+        sup.start_recorder()
+        await sup.recorder.wait_up()
+    if action == "start":
+        problem = recording.problem(sup.cfg, sup.recorder)
+        if problem:
+            sup.recording_error = problem
+            raise ApiError("recording", f"cannot record: {problem}")
+        sup.recording_error = ""
+    if sup.recorder is None:
+        raise ApiError("unavailable", "recording is off in this daemon (recording.enabled: false)")
+    if action not in ("start", "stop"):
+        raise ApiError("bad_request", 'record needs "action": "start" or "stop"')
+    note = req.get("note", "")
+    if not isinstance(note, str):
+        raise ApiError("bad_request", '"note" must be a string')
+    result = sup.recorder.start(note) if action == "start" else sup.recorder.stop()
+    sup.event("operator", f"record {action}" + (f" ({note})" if note else ""))
+    return result
+
+
+async def _inject(sup: Supervisor, req: dict, at_tick: int) -> dict:
+    """Fault injection into the simulated test bed (refused on real hardware)."""
+    if sup.device is None:
+        raise ApiError("unavailable", "fault injection needs the simulated test bed (hal.backend: sim, or serial "
+                                      "with port: sim)")
+    from sim_backend.faults import FAULTS, check_fault
+
+    name, value = req.get("name"), req.get("value")
+    if not isinstance(name, str):
+        raise ApiError("bad_request", 'inject needs "name" (a string) and "value"')
+    try:
+        if name in FAULTS:  # refused here, before it reaches the plant (wire faults: the bridge checks them)
+            value = check_fault(name, value)
+        await asyncio.to_thread(sup.device.inject, name, value)
+    except (KeyError, ValueError, TypeError, RuntimeError) as exc:
+        raise ApiError("bad_request", f"inject {name}: {exc}") from None
+    sup.event("inject", f"{name} = {value!r}")
+    return {"injected": name}
+
+
+Handler = Callable[["Supervisor", dict, int], Awaitable[dict]]
+COMMANDS: dict[str, Handler] = {
+    "estop": _estop, "status": _status, "start": _transition, "stop": _transition, "home": _transition,
+    "reset": _reset, "set": _set, "config": _config, "events": _events, "record": _record, "inject": _inject,
+}
+
+
+async def dispatch(sup: Supervisor, req: Any, at_tick: int = 0) -> dict:
+    """One API request (already parsed JSON) → the response object. `at_tick` (scripted runs, not the
+    socket): start, stop and home take effect at that loop tick, so a script repeats exactly."""
+    if not isinstance(req, dict):
+        raise ApiError("bad_request", "a request is a JSON object like {\"cmd\": \"status\"}")
+    cmd = req.get("cmd")
+    if not isinstance(cmd, str):
+        raise ApiError("bad_request", 'missing "cmd" (a string): status, start, stop, estop, reset, home, set, '
+                                      "record, config, events, subscribe")
+    handler = COMMANDS.get(cmd)
+    if handler is None:
+        raise ApiError("unknown_command", f"unknown cmd {cmd!r}")
+    return await handler(sup, req, at_tick)
+
+
+# --------------------------------------------------------------------------- the socket
+class ApiServer:
+    """The supervisor's socket: group-owned, peers checked by SO_PEERCRED, at most api.max_clients at once."""
+
+    def __init__(self, sup: Supervisor):
+        self.sup = sup
+        self.client_tasks: set[asyncio.Task] = set()  # one per connection (ended at shutdown, not left dangling)
+        self._server: asyncio.base_events.Server | None = None
+        self._sock_gid = -1
+
+    @property
+    def api(self):
+        return self.sup.cfg.api  # read each time: `set` replaces the supervisor's configuration
+
+    async def serve(self) -> None:
+        path = self.api.socket_path
+        os.makedirs(os.path.dirname(os.path.abspath(path)), exist_ok=True)
+        if os.path.exists(path):
+            os.unlink(path)
+        self._server = await asyncio.start_unix_server(self._client, path=path, limit=self.api.max_line)
+        gid = -1
+        if self.api.socket_group:
+            import grp
+
+            gid = grp.getgrnam(self.api.socket_group).gr_gid
+            os.chown(path, -1, gid)
+        os.chmod(path, 0o660)
+        self._sock_gid = gid if gid >= 0 else os.getgid()
+
+    def close(self) -> None:
+        """Stop accepting and remove the socket file (the connections' tasks are the caller's to cancel)."""
+        if self._server is None:
+            return
+        self._server.close()
+        try:
+            os.unlink(self.api.socket_path)
+        except FileNotFoundError:
+            pass
+
+    def _peer_allowed(self, writer: asyncio.StreamWriter) -> tuple[bool, str]:
+        sock = writer.get_extra_info("socket")
+        creds = sock.getsockopt(socket.SOL_SOCKET, socket.SO_PEERCRED, struct.calcsize("3i"))
+        pid, uid, gid = struct.unpack("3i", creds)
+        if uid == 0 or uid == os.getuid() or uid in self.api.allowed_uids:
+            return True, ""
+        if gid == self._sock_gid or gid in self.api.allowed_gids:
+            return True, ""
+        return False, f"peer uid {uid} gid {gid} (pid {pid}) is not allowed"
+
+    async def _client(self, reader: asyncio.StreamReader, writer: asyncio.StreamWriter) -> None:
+        ok, why = self._peer_allowed(writer)
+        if ok and len(self.client_tasks) >= self.api.max_clients:
+            ok, why = False, f"{len(self.client_tasks)} clients connected already (api.max_clients)"
+            code = "busy"
+        else:
+            code = "forbidden"
+        task = asyncio.current_task()
+        self.client_tasks.add(task)
+        try:
+            if not ok:
+                writer.write(error_line(code, why))
+                await writer.drain()
+                return
+            while True:
+                try:
+                    line = await reader.readuntil(b"\n")
+                except asyncio.LimitOverrunError as exc:
+                    # Too long: drop it through its newline without buffering it, answer once.
+                    await _discard_line(reader, exc.consumed)
+                    writer.write(error_line("line_too_long", f"request longer than {self.api.max_line} bytes"))
+                    await writer.drain()
+                    continue
+                except asyncio.IncompleteReadError as exc:
+                    if exc.partial.strip():
+                        writer.write(error_line("incomplete", "connection closed before the end of the request line"))
+                        await writer.drain()
+                    return
+                await self._handle_line(line, writer)
+        except (ConnectionError, BrokenPipeError):
+            return
+        finally:
+            self.client_tasks.discard(task)
+            writer.close()
+
+    async def _handle_line(self, line: bytes, writer: asyncio.StreamWriter) -> None:
+        if not line.strip():
+            return
+        try:
+            req = wire.parse_request(line)
+        except wire.WireError as exc:
+            writer.write(error_line(exc.code, exc.message))
+            await writer.drain()
+            return
+        rid = req.get("id") if isinstance(req, dict) else None
+        if isinstance(req, dict) and req.get("cmd") == "subscribe":
+            await self._subscribe(writer, rid)
+            return
+        try:
+            result = await dispatch(self.sup, req)
+            resp = {"ok": True, **result}
+        except ApiError as exc:
+            resp = {"ok": False, "error": {"code": exc.code, "message": exc.message}}
+        except Exception as exc:  # noqa: BLE001 - a bug must answer, not kill the server
+            resp = {"ok": False, "error": {"code": "internal", "message": f"{type(exc).__name__}: {exc}"}}
+        if rid is not None:
+            resp["id"] = rid
+        writer.write(wire.dumps(resp))
+        await writer.drain()
+
+    async def _subscribe(self, writer: asyncio.StreamWriter, rid) -> None:
+        """Stream telemetry and events on this connection until the peer goes away."""
+        q: asyncio.Queue = asyncio.Queue(maxsize=256)
+        self.sup.subscribers.add(q)
+        try:
+            writer.write(wire.dumps({"ok": True, "subscribed": True, "id": rid}))
+            while True:
+                msg = await q.get()
+                writer.write(wire.dumps(msg))
+                await writer.drain()
+        finally:
+            self.sup.subscribers.discard(q)
+
+
+async def _discard_line(reader: asyncio.StreamReader, consumed: int) -> None:
+    await reader.readexactly(consumed)
+    while True:
+        try:
+            await reader.readuntil(b"\n")
+            return
+        except asyncio.LimitOverrunError as exc:
+            await reader.readexactly(exc.consumed)

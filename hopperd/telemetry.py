@@ -1,0 +1,140 @@
+"""Telemetry: a ring row as the telemetry dict, the daemon's status, the decimated stream, the loop's percentiles.
+
+The supervisor runs `stream` and `loop_stats` as tasks; they read the ring, never the loop.
+"""
+
+from __future__ import annotations
+
+import asyncio
+import json
+from typing import TYPE_CHECKING
+
+from hopperd import rt_setup, timing
+from hopperd.mailbox import I
+from hopperd.ring import TickRing
+from hopperd.rt_loop import ROW_COLUMNS
+
+if TYPE_CHECKING:
+    from hopperd.supervisor import Supervisor
+
+# Telemetry fields streamed to subscribers (a subset of the row; the recorder gets all of it).
+TELEMETRY_FIELDS = (
+    "tick", "t", "mode", "x_h", "x_f", "phi", "psi", "l", "v_f", "f_grf", "f_dt", "i_cmd", "i_meas", "i_set",
+    "phase", "k_v", "tau", "f_des", "i_ff", "i_comp", "i_pid", "i_limit", "i2t", "stall_count", "f_err_int",
+    "fault", "wake_us", "compute_us", "overruns", "missed", "on_ground", "at_knee_stop", "est_valid",
+)
+COLUMN = {name: i for i, name in enumerate(ROW_COLUMNS)}
+_TEL_IDX = [(n, COLUMN[n]) for n in TELEMETRY_FIELDS if n in COLUMN]
+_INT_FIELDS = {"tick", "mode", "phase", "stall_count", "fault", "overruns", "missed"}
+_BOOL_FIELDS = {"on_ground", "at_knee_stop", "est_valid"}
+
+
+def telemetry_of(row) -> dict:
+    out = {}
+    for name, i in _TEL_IDX:
+        v = float(row[i])
+        out[name] = int(v) if name in _INT_FIELDS else bool(v) if name in _BOOL_FIELDS else v
+    return out
+
+
+def status(sup: Supervisor) -> dict:
+    """The `status` response: mode and fault, loop counters and percentiles, e-stop, device, link, recording."""
+    q, row = sup.box.q, sup.ring.latest()
+    return {
+        "mode": sup.mode.name,
+        "fault_code": sup.fault_code,
+        "fault_reason": sup.fault_reason,
+        "tick": int(q[I.TICK]),
+        "overruns": int(q[I.OVERRUNS]),
+        "missed": int(q[I.MISSED]),
+        "realtime": rt_setup.granted_dict(q[I.GRANTED]),
+        "rt_pid": int(q[I.PID]),
+        "loop_stats": sup.loop_stats,
+        "estop": _estop_status(sup),
+        "device": sup.device.truth() if sup.device is not None else None,
+        "device_pid": sup.device.pid if sup.device is not None else None,
+        "link": json.loads(sup.box.stats()) if q[I.STATS_LEN] else None,
+        "rt_alive": sup.rt_alive(),
+        "backend": sup.cfg.hal.backend,
+        "timing": timing.profile(sup.cfg),
+        "recording": sup.recorder.status() if sup.recorder is not None else {"active": False, "alive": False},
+        "alarm": sup.recording_error,
+        "telemetry": telemetry_of(row) if row is not None else None,
+    }
+
+
+def _estop_status(sup: Supervisor) -> dict | None:
+    if sup.last_estop is None:
+        return None
+    applied = sup.box.q[I.ESTOP_SEEN] >= sup.last_estop["request"]
+    return dict(sup.last_estop, applied=bool(applied), applied_tick=int(sup.box.q[I.ESTOP_TICK]) if applied else None)
+
+
+def percentiles(rows) -> dict:
+    """Wake-up latency and compute time of every tick in `rows` (a second of them): p50, p99, max [us]."""
+    import numpy as np
+
+    w, c = rows[:, COLUMN["wake_us"]], rows[:, COLUMN["compute_us"]]
+    return {
+        "ticks": int(len(rows)), "wake_p50_us": float(np.percentile(w, 50)),
+        "wake_p99_us": float(np.percentile(w, 99)), "wake_max_us": float(w.max()),
+        "compute_p50_us": float(np.percentile(c, 50)), "compute_p99_us": float(np.percentile(c, 99)),
+        "compute_max_us": float(c.max())}
+
+
+def offer(q: asyncio.Queue, msg: dict) -> None:
+    """A slow subscriber loses its oldest messages, never slows anyone else."""
+    if q.full():
+        try:
+            q.get_nowait()
+        except asyncio.QueueEmpty:
+            pass
+    q.put_nowait(msg)
+
+
+async def stream(sup: Supervisor) -> None:
+    """The newest row to every subscriber at api.telemetry_hz, with the mode and the alarms."""
+    period = 1.0 / sup.cfg.api.telemetry_hz
+    while True:
+        await asyncio.sleep(period)
+        if not sup.subscribers:
+            continue
+        row = sup.ring.latest()
+        if row is None:
+            continue
+        msg = {"telemetry": telemetry_of(row), "mode": sup.mode.name, "fault_reason": sup.fault_reason,
+               "stale": sup.rt_lost, "alarm": sup.recording_error}
+        for q in list(sup.subscribers):
+            offer(q, msg)
+
+
+def report_late_ticks(sup: Supervisor, seen: int) -> int:
+    """A warning event when the loop overran since the last look (its figures: how many, the worst, when);
+    returns the overrun count seen now. On the rig's clock the loop itself faults over its budget."""
+    q, cfg = sup.box.q, sup.cfg
+    n = int(q[I.OVERRUNS])
+    if n > seen:
+        virtual = timing.profile(cfg) == timing.VIRTUAL
+        worst_ms, at = q[I.LATE_WORST_US] * 1e-3, q[I.LATE_WORST_TICK] / cfg.loop.rate_hz
+        sup.event("warning", f"{n - seen} late tick(s) (overruns) in the last second, {n} in all, {int(q[I.MISSED])} "
+                             f"deadlines skipped; worst {worst_ms:.1f} ms late at t = {at:.3f} s"
+                  + ("; virtual time: the run was delayed, its physics was not" if virtual else
+                     f"; FAULT at {cfg.loop.overrun_budget} within {cfg.loop.overrun_window:g} s"),
+                  overruns=n, missed=int(q[I.MISSED]), worst_late_ms=worst_ms, worst_t=at)
+    return n
+
+
+async def loop_stats(sup: Supervisor) -> None:
+    """Exact per-second latency/compute percentiles over every tick (the ring has them all) into
+    `sup.loop_stats`; late-tick warnings."""
+    reader = TickRing(sup.ring.name, ROW_COLUMNS)
+    overruns = 0
+    try:
+        while True:
+            await asyncio.sleep(1.0)
+            overruns = report_late_ticks(sup, overruns)
+            rows, _, _ = reader.read_new()
+            if len(rows):
+                sup.loop_stats = percentiles(rows)
+    finally:
+        reader.close()
