@@ -28,6 +28,7 @@ _MODULE_TIER = {
     "test_bridge_device": "realtime",
     "test_canopen_kill": "realtime",
     "test_hil": "hil",
+    "test_backend_registry": "unit",
 }
 
 
