@@ -11,6 +11,9 @@ Modes (controller.mode):
 - `sea_position` (4.3): carriage position loop on the spring length towards δ_des (4.22);
   its current is reported in `i_pid`, F_dt is the spring force (4.21).
 
+The simulator's study mode (`study_i_max` > 0, from `sim.actuator: ideal_unlimited`) leaves one
+limit, the command clamp: no I²t derating, the PID clamped only by it, no current/cable-force faults.
+
 The tick composes the pieces, each defined once: `control.calibration` (3.1, 3.4, 3.7, 3.8),
 `control.safety.SafetyMonitor`, `control.estimator.LegEstimator`, `control.controller`
 (`Schedule` 4.1, `ForcePid` 4.15, `ThermalBudget`) and the laws in `control.laws`. The fault
@@ -70,12 +73,20 @@ class ControlCore:
         "sea_mode", "ff_on", "pid_on", "inv_rp_eta", "a_per_n", "stall_limit",
         # run state
         "active", "fault", "fault_reason", "seq_prev",
+        # the simulator's study mode: the one current clamp left [A] (0.0 = the rig's limits hold)
+        "study_lim",
     )
 
     def __init__(self, testbed: TestBed, drivetrain: DriveTrain, calibration: Calibration, estimator: Estimator,
-                 controller: Controller, safety: Safety, dt: float):
+                 controller: Controller, safety: Safety, dt: float, *, study_i_max: float = 0.0):
+        """`study_i_max` > 0: the simulator's study mode (sim.actuator ideal_unlimited, its `Sim.study_clamp`):
+        the command is clamped to it alone: no I²t budget, the PID limited only by it, no measured-current,
+        cable-force or monitor-range fault. 0.0 (the default): the rig's limits."""
         if not (dt > 0.0 and math.isfinite(dt)):
             raise ValueError(f"dt must be a positive number of seconds, got {dt!r}")
+        if not (study_i_max >= 0.0 and math.isfinite(study_i_max)):
+            raise ValueError(f"study_i_max must be a finite current >= 0 [A] (0 = the rig's limits), got {study_i_max!r}")
+        self.study_lim = float(study_i_max)
         controller = validate_controller(controller, drivetrain)
         self.tb, self.drive, self.cal, self.est_p, self.safety_p, self.dt = (
             testbed, drivetrain, calibration, estimator, safety, dt)
@@ -86,6 +97,8 @@ class ControlCore:
         self.ma_dt = K.MovingAverage(calibration.load_cell_dt.window)
         self.sea = drivetrain.layout == "series_elastic"
         self.monitor = SafetyMonitor(safety, calibration, self.sea)
+        if self.study_lim:
+            self.monitor.lift_limits()
         self._pending = None
         self.x_f_off = self.x_c2_off = self.f_dt_off = self.f_grf_off = self.x_bs_off = 0.0
         self.alpha_v = laws.lowpass_alpha(estimator.v_f_cutoff, dt)
@@ -100,7 +113,15 @@ class ControlCore:
         self.fault = FAULT_NONE
         self.fault_reason = ""
         self.seq_prev = -1
-        self.out.i_limit = self.thermal.limit
+        self.out.i_limit = self.study_lim or self.thermal.limit
+
+    @classmethod
+    def from_config(cls, cfg, dt: float | None = None) -> "ControlCore":
+        """The core a root configuration describes (its sections read by name; dt default 1/loop.rate_hz),
+        in the simulator's study mode when the config is (`cfg.sim.study_clamp`)."""
+        study = getattr(getattr(cfg, "sim", None), "study_clamp", 0.0)
+        return cls(cfg.testbed, cfg.drivetrain, cfg.calibration, cfg.estimator, cfg.controller, cfg.safety,
+                   1.0 / cfg.loop.rate_hz if dt is None else dt, study_i_max=study)
 
     # ----------------------------------------------------------------- parameters
     def _configure(self, ctl: Controller) -> None:
@@ -111,7 +132,8 @@ class ControlCore:
         self.pid_on = ctl.pid.enabled or ctl.mode == "pid_force"
         self.stall_limit = ctl.stall_limit
         self.schedule.configure(ctl, self.g)
-        self.pid.configure(ctl.pid, self.drive, self.dt, ctl.i_max if ctl.mode == "pid_force" else ctl.pid.i_limit)
+        self.pid.configure(ctl.pid, self.drive, self.dt,
+                           self.study_lim or (ctl.i_max if ctl.mode == "pid_force" else ctl.pid.i_limit))
         self.thermal.configure(ctl.thermal, ctl.i_max)
 
     def set_controller(self, controller_params: Controller) -> None:
@@ -261,7 +283,7 @@ class ControlCore:
 
         # --- control
         sched = self.schedule
-        lim = self.thermal.limit
+        lim = self.study_lim or self.thermal.limit
         if active:
             phase = sched.step(x_h, length, est.l_dot, dt)  # (4.1)
             k_v = sched.k_v

@@ -9,6 +9,10 @@ can put them in words (hal.types.describe_status). The monitor does not latch: C
 
 from __future__ import annotations
 
+import math
+
+import msgspec
+
 from control.params import Calibration, Safety
 from control.row import (  # noqa: F401 - the codes this module checks for (registry: control.row)
     FAULT_CABLE_FORCE, FAULT_CURRENT, FAULT_LINK, FAULT_NAN, FAULT_NONE, FAULT_RANGE_PHI, FAULT_RANGE_X_BS,
@@ -43,6 +47,12 @@ class SafetyMonitor:
         self.check_c2 = sea_layout
         self.reason = ""
         self.reset()
+
+    def lift_limits(self) -> None:
+        """The simulator's study mode (sim.actuator ideal_unlimited): no measured-current or cable-force limit and
+        any current-monitor voltage; freshness, NaN and the geometric ranges are still checked."""
+        self.p = msgspec.structs.replace(self.p, f_cable_max=math.inf, i_meas_max=math.inf)
+        self.im_lo, self.im_hi = -math.inf, math.inf
 
     def reset(self) -> None:
         self.last_seq = -1

@@ -7,6 +7,20 @@ import abc
 from hal.types import Capabilities, Command, Sample
 
 
+class StudyModeRefused(ValueError):
+    """A hardware backend was asked to run a configuration in the simulator's study mode."""
+
+
+def refuse_study_mode(cfg, backend: str) -> None:
+    """Raise StudyModeRefused if `cfg` is in the simulator's study mode (`sim.actuator` other than "escon"):
+    every limit of the rig is lifted there, so no backend that drives hardware may run it."""
+    actuator = getattr(getattr(cfg, "sim", None), "actuator", "escon")
+    if actuator != "escon":
+        raise StudyModeRefused(
+            f"hal.backend {backend!r} drives hardware and refuses sim.actuator {actuator!r}: that is the simulator's "
+            "study mode, with the rig's current, voltage, monitor and cable limits lifted (use hal.backend 'sim')")
+
+
 class Backend(abc.ABC):
     """Read the newest sample, write a command; never block the loop, never raise in it.
 

@@ -46,7 +46,7 @@ import time
 import can
 
 from hal import cia402 as co
-from hal.backend import Backend
+from hal.backend import Backend, refuse_study_mode
 from hal.types import STATUS_BUS_ERROR, STATUS_DEVICE_FAULT, STATUS_LINK_LOST, Capabilities, Command, Sample
 
 MAX_FRAMES_PER_READ = 64  # bound the drain so a babbling bus cannot stall the tick
@@ -94,6 +94,7 @@ class CanopenBackend(Backend):
 
     @classmethod
     def from_config(cls, cfg, bus: can.BusABC | None = None) -> "CanopenBackend":
+        refuse_study_mode(cfg, "canopen")
         mon = cfg.calibration.current_monitor
         return cls(cfg.hal.canopen, k_m=cfg.drivetrain.k_m, i_max=cfg.controller.i_max, rate_hz=cfg.loop.rate_hz,
                    imon_a_per_v=mon.a_per_v, imon_u_offset=mon.u_offset, bus=bus)

@@ -15,6 +15,8 @@ from __future__ import annotations
 import importlib
 from typing import NamedTuple
 
+from hal.backend import refuse_study_mode
+
 BACKENDS: dict[str, str] = {
     "sim": "sim_backend.devices.lockstep_backend:SimBackend",
     "serial": "hal.serial_backend:SerialBackend",
@@ -42,6 +44,10 @@ EMULATORS: dict[str, Emulator] = {
     "sim_bridge": Emulator("serial", ("hal.serial.port", "sim"), "sim_backend.devices.daq_bridge_process:BridgeDevice",
                            "hal.serial_backend:SerialBackend", "port", status_file="bridge-status.json"),
 }
+
+
+# The backends that are the simulator itself: the only ones that run the study mode (sim.actuator ideal_unlimited).
+SIMULATED = frozenset({"sim"})
 
 
 def names() -> tuple[str, ...]:
@@ -77,4 +83,7 @@ def make_backend(cfg, spec: dict):
     if ref is None:
         raise ValueError(f"hal.backend {kind!r} is not a backend; known: {', '.join(names())} "
                          "(a recording replays through `hopperd replay`)")
+    backend = EMULATORS[kind].backend if kind in EMULATORS else kind
+    if backend not in SIMULATED:
+        refuse_study_mode(cfg, backend)  # the bridge emulator too: its path is the rig's serial one
     return load(ref).from_config(cfg, **{k: v for k, v in spec.items() if k != "kind"})

@@ -37,7 +37,7 @@ import time
 
 from hal import escon
 from hal import serial_protocol as P
-from hal.backend import Backend
+from hal.backend import Backend, refuse_study_mode
 from hal.tty import PortReader
 from hal.types import (
     STATUS_BUS_ERROR,
@@ -102,6 +102,7 @@ class SerialBackend(Backend):
     @classmethod
     def from_config(cls, cfg, *, port: str | None = None, clock=time.monotonic) -> "SerialBackend":
         """Build from the root configuration (`hal.serial`, `calibration.current_monitor`, `loop.rate_hz`)."""
+        refuse_study_mode(cfg, "serial")
         return cls(cfg.hal.serial, cfg.calibration.current_monitor, cfg.loop.rate_hz, port=port, clock=clock)
 
     # ------------------------------------------------------------------ session state

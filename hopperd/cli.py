@@ -188,6 +188,12 @@ def _cmd_selftest(args) -> int:
     return selftest_main(args.scenarios + (["--keep", args.keep] if args.keep else []))
 
 
+def _cmd_sweep(args) -> int:
+    from hopperd.sweep.command import main as sweep_main
+
+    return sweep_main(args)
+
+
 def build_parser() -> argparse.ArgumentParser:
     p = argparse.ArgumentParser(prog="hopperd", description="MARCO Hopper II control daemon and tools")
     sub = p.add_subparsers(dest="command", required=True, metavar="COMMAND")
@@ -287,6 +293,12 @@ def build_parser() -> argparse.ArgumentParser:
     prp.add_argument("--loop", action="store_true", help="with --serve: start again at the end")
     prp.set_defaults(func=_cmd_replay)
 
+    from hopperd.sweep.command import HELP as SWEEP_HELP, add_arguments as sweep_arguments
+
+    psw = sub.add_parser("sweep", help=SWEEP_HELP)
+    sweep_arguments(psw)
+    psw.set_defaults(func=_cmd_sweep)
+
     pb = sub.add_parser("bench", help="run a benchmark; it ends by printing one JSON line of its figures")
     pb.add_argument("name", help=", ".join(BENCHMARKS))
     pb.add_argument("args", nargs=argparse.REMAINDER, help="the benchmark's own options (see hopperd bench NAME -h)")
@@ -313,6 +325,9 @@ def _user_error(args, exc: Exception) -> tuple[str, int] | None:
         return f"hopperd: invalid configuration {exc}", EXIT_CONFIG
     if isinstance(exc, DaemonError):
         return f"{where}: {exc.message}", EXIT_USER
+    sweep = sys.modules.get("hopperd.sweep.spec")  # imported only by `hopperd sweep`
+    if sweep is not None and isinstance(exc, sweep.SweepError):
+        return f"{where}: {exc}", EXIT_USER
     reader = sys.modules.get("logs.reader")  # not imported (numpy, mcap) by commands that read no recording
     if reader is not None and isinstance(exc, reader.RecordingError):
         return f"{where}: {exc}", EXIT_USER

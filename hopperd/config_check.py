@@ -225,6 +225,10 @@ def cross_checks(c) -> list[str]:
     period = 1.0 / lp.rate_hz
     if lp.spin >= period:
         p.append(f"loop.spin: {fmt(lp.spin)} [s] must be below the tick period 1/loop.rate_hz ({period:g} s)")
+    if c.sim.study and c.hal.backend != "sim":
+        p.append(f"sim.actuator: {describe(c.sim.actuator)} is the simulator's study mode (the rig's current, voltage, "
+                 f"monitor and cable limits lifted); hal.backend {describe(c.hal.backend)} drives hardware and refuses "
+                 "it (use hal.backend: sim, or sim.actuator: \"escon\")")
     virtual = c.hal.backend == "sim" and c.sim.clock == "lockstep"
     if lp.pace != 1.0 and not virtual:
         p.append(f"loop.pace: {fmt(lp.pace)} needs virtual time (hal.backend: sim, sim.clock: lockstep); hardware "

@@ -25,6 +25,7 @@ _MODULE_TIER = {
     "test_sim_command": "process",
     "test_recording_failures": "process",
     "test_cli_errors": "process",
+    "test_sweep_backends": "process",
     "test_serial_daemon": "realtime",
     "test_bridge_device": "realtime",
     "test_canopen_kill": "realtime",

@@ -17,7 +17,7 @@ from sim_backend.physics.plant import advance_multirate, forces, leg_geometry, s
 from sim_backend.physics.sensors import sense
 
 # Columns of a recorded trace row (see `record`); simulate.Trace names them.
-TRACE_COLUMNS = ("t", "x_h", "x_f", "v_h", "v_f", "phi", "x_bs", "f_cable", "f_grf", "i_cmd", "i_act")
+TRACE_COLUMNS = ("t", "x_h", "x_f", "v_h", "v_f", "phi", "x_bs", "f_cable", "f_grf", "i_cmd", "i_act", "v_bs")
 
 
 @njit(cache=True, error_model="numpy", fastmath={"contract", "arcp", "nsz"})
@@ -87,6 +87,7 @@ def record_rec(b, rec, k):
     rec[k, 8] = b.f_grf
     rec[k, 9] = b.i_set
     rec[k, 10] = b.i_act
+    rec[k, 11] = b.v_bs
 
 
 # ---------------------------------------------------------------- entry points (one-record arrays)

@@ -9,6 +9,7 @@ here too so the lock-step backend and the wall-clock device share it.
 
 from __future__ import annotations
 
+import math
 import struct
 
 import numba
@@ -30,6 +31,7 @@ STATE_BOUNDS = (
 _TRAVEL_MARGIN = 0.1  # [m] beyond the screw travel that still counts as physical (contact penetration)
 _FLOAT_B = [i for i, n in enumerate(L.B_NAMES) if n not in L.INT_B_FIELDS]
 _BOUNDS_IDX = [(L.B_NAMES.index(n), lo, None if hi == "x_bs_max" else hi) for n, lo, hi in STATE_BOUNDS]
+_I_ACT = L.B_I_ACT  # unbounded in the study mode (sim.actuator ideal_unlimited: no supply current limit)
 
 
 def describe_insane(name: str, value: float, x_bs_max: float) -> str:
@@ -144,8 +146,9 @@ class SimMachine:
             if not -1e300 < b[i] < 1e300:
                 return i
         x_bs_max = self.p[L.P_X_BS_MAX] + _TRAVEL_MARGIN
+        study = self.p[L.P_I_SUP_MAX] == math.inf
         for i, lo, hi in _BOUNDS_IDX:
-            if not lo <= b[i] <= (x_bs_max if hi is None else hi):
+            if not lo <= b[i] <= (x_bs_max if hi is None else hi) and not (study and i == _I_ACT):
                 return i
         return -1
 

@@ -3,7 +3,9 @@
 Built once per run; the model-ladder switches (drive-train full / ideal torque, friction,
 contact dampers, foot clamp, layout) become numbers the kernel branches on. Derived
 quantities (mass-matrix constants, weights, M_dt, efficiencies, ADC levels) are computed here
-from one definition each, so the kernel only multiplies.
+from one definition each, so the kernel only multiplies. The study mode (`sim.actuator:
+ideal_unlimited`) is numbers too: supply current and voltage limits at infinity, the current
+monitor's range widened (same resolution), so no kernel branch knows of it.
 """
 
 from __future__ import annotations
@@ -17,6 +19,9 @@ from control.params import Calibration, DriveTrain, TestBed
 from hal.types import STATUS_DEVICE_FAULT, STATUS_OK
 from sim_backend.physics import layout as L
 from sim_backend.physics.params import Sim, Stribeck
+
+
+STUDY_MONITOR_A = 1e5  # [A] the simulated current monitor's range in the study mode (sim.actuator ideal_unlimited)
 
 
 def substeps_per_tick(sim: Sim, dt_tick: float) -> int:
@@ -110,6 +115,9 @@ def pack_params(tb: TestBed, dt: DriveTrain, cal: Calibration, sim: Sim, dt_tick
     p[L.P_RIPPLE_W] = 2.0 * math.pi * e.ripple_hz
     p[L.P_SAG] = e.sag_fraction
     p[L.P_FAULT] = 1.0 if e.fault else 0.0
+    if sim.study:  # sim.actuator ideal_unlimited: an ideal current source behind the same lag
+        p[L.P_U_SUP] = math.inf
+        p[L.P_I_SUP_MAX] = math.inf
     # numerics, §2.6
     p[L.P_H] = h
     p[L.P_N_SUB] = n_sub
@@ -136,6 +144,11 @@ def pack_params(tb: TestBed, dt: DriveTrain, cal: Calibration, sim: Sim, dt_tick
     p[L.P_IMON_UMIN] = im.u_min
     p[L.P_IMON_UMAX] = im.u_max
     p[L.P_IMON_LEVELS] = 2**im.adc_bits - 1
+    if sim.study:  # the monitor reads any current: its range widened to +-STUDY_MONITOR_A at the same resolution
+        widen = STUDY_MONITOR_A / (max(abs(im.u_min - im.u_offset), abs(im.u_max - im.u_offset)) * im.a_per_v)
+        p[L.P_IMON_UMIN] = im.u_offset + (im.u_min - im.u_offset) * widen
+        p[L.P_IMON_UMAX] = im.u_offset + (im.u_max - im.u_offset) * widen
+        p[L.P_IMON_LEVELS] = (2**im.adc_bits - 1) * widen
     p[L.P_ACC_LSB] = ACCEL_LSB_PER_G[cal.imu.accel_range_g]
     p[L.P_GYR_LSB] = GYRO_LSB_PER_DPS[cal.imu.gyro_range_dps]
     p[L.P_N_POT] = nz.pot_v

@@ -98,6 +98,17 @@ class Sim(Params):
         Literal["full", "ideal_torque"],
         Meta(description="full: motor, screw, cable; ideal_torque: the commanded torque acts on the knee"),
     ]
+    actuator: Annotated[
+        Literal["escon", "ideal_unlimited"],
+        Meta(description="escon: the ESCON 50/5 on the rig's supply (drivetrain.i_supply_max, u_supply) and every "
+                         "rig limit; ideal_unlimited: the study mode of the thesis' ideal-source studies: no supply "
+                         "current or voltage limit, the current monitor unclipped, and in the controller no I^2t "
+                         "budget, no PID clamp, no measured-current, cable-force or monitor-range fault; the one "
+                         "clamp left is sim.study_i_max. Simulator only: every hardware backend refuses it"),
+    ]
+    study_i_max: num("[A] study mode only (sim.actuator ideal_unlimited): the one current limit left, the "
+                     "controller's command clamp (1000 A: none in effect; the thesis' unlimited map needed up to "
+                     "470 A; 10.5 A: the thesis' limited map)", gt=0, le=1e6)
     substep: num("[s] fixed integration step of the leg and contacts (PHYSICS.md 2.6: 10-20 us)", gt=0, le=1e-3)
     integrator: Annotated[
         Literal["euler", "sync"],
@@ -118,3 +129,14 @@ class Sim(Params):
     noise: SensorNoise
     sensors: SimSensors
     device: Device
+
+    @property
+    def study(self) -> bool:
+        """True in the study mode (sim.actuator ideal_unlimited): the rig's limits are lifted."""
+        return self.actuator == "ideal_unlimited"
+
+    @property
+    def study_clamp(self) -> float:
+        """The controller's current clamp in the study mode [A]; 0.0 = not in it (the rig's limits hold).
+        What `control.core.ControlCore(..., study_i_max=)` takes."""
+        return self.study_i_max if self.study else 0.0

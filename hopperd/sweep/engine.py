@@ -1,0 +1,190 @@
+"""The sweep engine: a spec's cells run inline, on a local process pool or on Ray; finished cells kept on disk; progress with ETA.
+
+Resumable: every finished cell is one JSON file `cells/<key>.json` under the output directory,
+written atomically (a temporary file renamed), so a sweep killed at any moment leaves only whole
+results, and a rerun computes exactly the cells whose file is missing. A cell with an invalid
+configuration is a result too (it stays invalid); a cell that raised is reported and not kept, so
+a rerun tries it again. The runs are deterministic (a seed per cell, `spec.Cell.seed`), so the
+process pool and Ray give the same table for the same spec.
+"""
+
+from __future__ import annotations
+
+import json
+import multiprocessing
+import os
+import sys
+import time
+from concurrent.futures import ProcessPoolExecutor, as_completed
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Iterator
+
+from hopperd.sweep.cell import run_cell
+from hopperd.sweep.spec import Cell, Spec, SweepError
+
+
+@dataclass
+class Outcome:
+    out_dir: Path
+    plan: list  # the cells, in plan order
+    rows: dict  # cell key -> row (every cell of the plan that has a result)
+    computed: int  # cells run now
+    cached: int  # cells whose result was on disk already
+    invalid: int
+    errors: int
+    wall_s: float
+    backend: str
+
+
+def job_of(spec: Spec, cell: Cell) -> dict:
+    """What a worker needs for one cell (plain data)."""
+    return {"base": spec.full_base(), "overrides": cell.overrides, "derived": spec.derived, "seed": cell.seed,
+            "duration": spec.duration, "tare": spec.tare}
+
+
+class Store:
+    """The finished cells on disk: one JSON file per cell key, written atomically."""
+
+    def __init__(self, directory: Path):
+        self.dir = directory
+        self.dir.mkdir(parents=True, exist_ok=True)
+
+    def path(self, key: str) -> Path:
+        return self.dir / f"{key}.json"
+
+    def load(self, key: str) -> dict | None:
+        try:
+            return json.loads(self.path(key).read_text())["row"]
+        except (OSError, ValueError, KeyError):
+            return None  # missing (or, never expected, unreadable): computed again
+
+    def save(self, cell: Cell, row: dict) -> None:
+        tmp = self.dir / f".{cell.key}.{os.getpid()}.tmp"
+        tmp.write_text(json.dumps({"key": cell.key, "overrides": cell.overrides, "seed": cell.seed, "row": row}))
+        os.replace(tmp, self.path(cell.key))
+
+
+class Progress:
+    """A progress bar with ETA on a terminal (one line rewritten), else one line per finished cell."""
+
+    def __init__(self, name: str, total: int, cached: int, stream=None):
+        self.name, self.total, self.done, self.cached = name, total, cached, cached
+        self.stream = stream if stream is not None else sys.stderr
+        self.tty = getattr(self.stream, "isatty", lambda: False)()
+        self.t0 = time.perf_counter()
+
+    def update(self, cell: Cell, row: dict) -> None:
+        self.done += 1
+        elapsed = time.perf_counter() - self.t0
+        run_now = self.done - self.cached
+        eta = elapsed / run_now * (self.total - self.done) if run_now else 0.0
+        what = f"cell {cell.index}{' (' + cell.label + ')' if cell.label else ''} {row['status']}"
+        if row["status"] != "ok":
+            what += f": {row['error']}"
+        frac = self.done / self.total if self.total else 1.0
+        if self.tty:
+            bar = "#" * int(frac * 30)
+            self.stream.write(f"\r{self.name} [{bar:<30}] {self.done}/{self.total} {elapsed:6.1f} s  ETA {eta:5.0f} s ")
+            if row["status"] != "ok":
+                self.stream.write(f"\n  {what}\n")
+        else:
+            self.stream.write(f"{self.name}: [{self.done}/{self.total}] {100 * frac:5.1f} %  elapsed {elapsed:.1f} s  "
+                              f"ETA {eta:.0f} s  {what}\n")
+        self.stream.flush()
+
+    def close(self) -> None:
+        if self.tty:
+            self.stream.write("\n")
+            self.stream.flush()
+
+
+def run(spec: Spec, out_dir: str | Path, *, workers: int | None = None, ray: bool = False,
+        ray_address: str | None = None, limit: int | None = None, stream=None) -> Outcome:
+    """Run every cell of `spec` without a result in `out_dir`/cells; return all of the plan's results.
+
+    workers: processes of the local pool (default: every CPU this process may use; 1 = inline, in this
+    process). ray: run the cells as Ray tasks instead (`ray_address`: the cluster; None = the one
+    RAY_ADDRESS names, else a local one started here; a Ray already initialised is used as it is).
+    """
+    t0 = time.perf_counter()
+    out = Path(out_dir)
+    store = Store(out / "cells")
+    plan = spec.cells(limit)
+    rows: dict = {}
+    for c in plan:
+        r = store.load(c.key)
+        if r is not None:
+            rows[c.key] = r
+    todo = [c for c in plan if c.key not in rows]
+    progress = Progress(spec.name, len(plan), len(plan) - len(todo), stream)
+    n_workers = max(1, workers if workers else len(os.sched_getaffinity(0)))
+    if ray:
+        backend, results = "ray", _on_ray(spec, todo, ray_address)
+    elif n_workers == 1 or len(todo) <= 1:
+        backend, results = "inline", ((c, run_cell(job_of(spec, c))) for c in todo)
+    else:
+        backend, results = f"pool x{min(n_workers, len(todo))}", _on_pool(spec, todo, n_workers)
+    computed = errors = 0
+    try:
+        for cell, row in results:
+            computed += 1
+            if row["status"] == "error":
+                errors += 1
+            else:
+                store.save(cell, row)
+            rows[cell.key] = row
+            progress.update(cell, row)
+    finally:
+        progress.close()
+    invalid = sum(1 for c in plan if rows.get(c.key, {}).get("status") == "invalid")
+    return Outcome(out, plan, rows, computed, len(plan) - len(todo), invalid, errors,
+                   time.perf_counter() - t0, backend)
+
+
+def _context():
+    """forkserver where there is one (a clean parent, the simulator imported once), else spawn."""
+    methods = multiprocessing.get_all_start_methods()
+    ctx = multiprocessing.get_context("forkserver" if "forkserver" in methods else "spawn")
+    if ctx.get_start_method() == "forkserver":
+        ctx.set_forkserver_preload(["hopperd.sweep.cell", "sim_backend.physics.simulate", "control.core"])
+    return ctx
+
+
+def _on_pool(spec: Spec, todo: list, workers: int) -> Iterator[tuple[Cell, dict]]:
+    ex = ProcessPoolExecutor(max_workers=min(workers, len(todo)), mp_context=_context())
+    futures = {ex.submit(run_cell, job_of(spec, c)): c for c in todo}
+    try:
+        for f in as_completed(futures):
+            cell = futures[f]
+            try:
+                row = f.result()
+            except Exception as exc:  # the worker process died (BrokenProcessPool, MemoryError, ...)
+                row = {"status": "error", "error": f"worker failed: {type(exc).__name__}: {exc}"}
+            yield cell, row
+    finally:  # all done, or interrupted: the cells not started are dropped (a rerun computes them)
+        ex.shutdown(wait=True, cancel_futures=True)
+
+
+def _on_ray(spec: Spec, todo: list, address: str | None) -> Iterator[tuple[Cell, dict]]:
+    try:
+        import ray
+    except ImportError:
+        raise SweepError("--ray needs Ray: pip install 'hopperd[cluster]'") from None
+    if not ray.is_initialized():
+        ray.init(address=address, include_dashboard=False, log_to_driver=False)
+    remote = ray.remote(num_cpus=1)(run_cell)
+    pending = {remote.remote(job_of(spec, c)): c for c in todo}
+    refs = list(pending)
+    try:
+        while refs:
+            ready, refs = ray.wait(refs, num_returns=1)
+            cell = pending[ready[0]]
+            try:
+                row = ray.get(ready[0])
+            except Exception as exc:  # the task or its worker failed
+                row = {"status": "error", "error": f"ray task failed: {type(exc).__name__}: {exc}"}
+            yield cell, row
+    finally:
+        for r in refs:
+            ray.cancel(r)
