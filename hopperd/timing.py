@@ -32,14 +32,16 @@ def banner(cfg) -> str:
     """The start banner's timing line: the profile and the limits in force."""
     lp, sf = cfg.loop, cfg.safety
     period_ms = 1e3 / lp.rate_hz
+    study = (f"; STUDY MODE (sim.actuator ideal_unlimited): the rig's current, voltage, monitor and cable limits "
+             f"are lifted, the command is clamped at {cfg.sim.study_i_max:g} A only" if cfg.sim.study else "")
     if profile(cfg) == VIRTUAL:
         pace = f", {lp.pace:g}x real time" if lp.pace != 1.0 else ""
         return (f"timing: virtual time ({lp.rate_hz:g} Hz{pace}; the plant advances one {period_ms:g} ms step per tick, "
                 f"so a stalled host delays the run but never the physics): late ticks and overruns are warnings; "
-                f"FAULT if the RT loop dies or does not tick for {heartbeat_timeout(cfg):g} s")
+                f"FAULT if the RT loop dies or does not tick for {heartbeat_timeout(cfg):g} s{study}")
     return (f"timing: real time, the rig's limits ({lp.rate_hz:g} Hz): FAULT on a sample unchanged for "
             f"{sf.stale_ticks} ticks ({sf.stale_ticks * period_ms:g} ms), on {lp.overrun_budget} overruns within "
-            f"{lp.overrun_window:g} s, on no RT heartbeat for {lp.heartbeat_timeout * 1e3:g} ms")
+            f"{lp.overrun_window:g} s, on no RT heartbeat for {lp.heartbeat_timeout * 1e3:g} ms{study}")
 
 
 # --------------------------------------------------------------------------- wall-clock runs on an ordinary host

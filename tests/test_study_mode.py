@@ -12,6 +12,7 @@ from control.core import ControlCore
 from hal import registry
 from hal.backend import StudyModeRefused
 from hopperd import config as C
+from hopperd import timing
 from sim_backend.physics import layout as L
 from sim_backend.physics.machine import SimMachine
 from sim_backend.physics.simulate import simulate
@@ -48,6 +49,8 @@ def test_the_rig_validators_stay_and_the_study_clamp_is_the_study_modes_own_key(
     assert core.monitor.p.i_meas_max == math.inf and core.monitor.p.f_cable_max == math.inf
     rig = ControlCore.from_config(C.load())
     assert rig.study_lim == 0.0 and rig.pid.limit == 3.0 and rig.monitor.p.i_meas_max == 12.5
+    assert "STUDY MODE" in timing.banner(cfg) and "470 A" in timing.banner(cfg)
+    assert "STUDY" not in timing.banner(C.load())
 
 
 def test_the_plant_lifts_the_supply_limits_and_widens_the_monitor_at_the_same_resolution(cfg):

@@ -118,7 +118,7 @@ def run(spec: Spec, out_dir: str | Path, *, workers: int | None = None, ray: boo
             rows[c.key] = r
     todo = [c for c in plan if c.key not in rows]
     progress = Progress(spec.name, len(plan), len(plan) - len(todo), stream)
-    n_workers = max(1, workers if workers else len(os.sched_getaffinity(0)))
+    n_workers = max(1, workers if workers else _cpus())
     if ray:
         backend, results = "ray", _on_ray(spec, todo, ray_address)
     elif n_workers == 1 or len(todo) <= 1:
@@ -140,6 +140,14 @@ def run(spec: Spec, out_dir: str | Path, *, workers: int | None = None, ray: boo
     invalid = sum(1 for c in plan if rows.get(c.key, {}).get("status") == "invalid")
     return Outcome(out, plan, rows, computed, len(plan) - len(todo), invalid, errors,
                    time.perf_counter() - t0, backend)
+
+
+def _cpus() -> int:
+    """The CPUs this process may use."""
+    try:
+        return len(os.sched_getaffinity(0))
+    except AttributeError:  # not Linux
+        return os.cpu_count() or 1
 
 
 def _context():
