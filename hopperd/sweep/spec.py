@@ -140,7 +140,7 @@ def _draw(rng: np.random.Generator, dist: dict):
 def find(name_or_path: str) -> Path:
     """A spec file by path, or a shipped example by name (`pid_map` -> hopperd/sweep/specs/pid_map.yaml)."""
     p = Path(name_or_path)
-    if p.exists():
+    if p.is_file():
         return p
     shipped = SPECS_DIR / (p.name if p.suffix in (".yaml", ".yml") else f"{p.name}.yaml")
     if shipped.exists():
