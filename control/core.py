@@ -12,7 +12,7 @@ Modes (controller.mode):
   its current is reported in `i_pid`, F_dt is the spring force (4.21).
 
 The simulator's study mode (`study_i_max` > 0, from `sim.actuator: ideal_unlimited`) leaves one
-limit, the command clamp: no I²t derating, the PID clamped only by it, no current/cable-force faults.
+limit, the command clamp: no I²t derating, the PID clamped only by it, no current, cable-force or range faults.
 
 The tick composes the pieces, each defined once: `control.calibration` (3.1, 3.4, 3.7, 3.8),
 `control.safety.SafetyMonitor`, `control.estimator.LegEstimator`, `control.controller`
@@ -81,7 +81,7 @@ class ControlCore:
                  controller: Controller, safety: Safety, dt: float, *, study_i_max: float = 0.0):
         """`study_i_max` > 0: the simulator's study mode (sim.actuator ideal_unlimited, its `Sim.study_clamp`):
         the command is clamped to it alone: no I²t budget, the PID limited only by it, no measured-current,
-        cable-force or monitor-range fault. 0.0 (the default): the rig's limits."""
+        cable-force, monitor or state-range fault (SafetyMonitor.lift_limits). 0.0 (the default): the rig's limits."""
         if not (dt > 0.0 and math.isfinite(dt)):
             raise ValueError(f"dt must be a positive number of seconds, got {dt!r}")
         if not (study_i_max >= 0.0 and math.isfinite(study_i_max)):

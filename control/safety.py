@@ -49,10 +49,15 @@ class SafetyMonitor:
         self.reset()
 
     def lift_limits(self) -> None:
-        """The simulator's study mode (sim.actuator ideal_unlimited): no measured-current or cable-force limit and
-        any current-monitor voltage; freshness, NaN and the geometric ranges are still checked."""
-        self.p = msgspec.structs.replace(self.p, f_cable_max=math.inf, i_meas_max=math.inf)
-        self.im_lo, self.im_hi = -math.inf, math.inf
+        """The simulator's study mode (sim.actuator ideal_unlimited): no measured-current or cable-force limit, any
+        current-monitor voltage, and no plausibility range of x_h, x_f, φ, x_bs (an ideal source drives the leg
+        through its knee stop; the thesis' ideal-source studies had no safety layer). Still checked: freshness,
+        the sequence and the timestamps, the link status, NaN and the pot's ADC range."""
+        inf = math.inf
+        self.p = msgspec.structs.replace(self.p, f_cable_max=inf, i_meas_max=inf, x_h_min=-inf, x_h_max=inf,
+                                         x_f_min=-inf, x_f_max=inf, phi_min=-inf, phi_max=inf, x_bs_min=-inf,
+                                         x_bs_max=inf)
+        self.im_lo, self.im_hi = -inf, inf
 
     def reset(self) -> None:
         self.last_seq = -1

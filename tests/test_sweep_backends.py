@@ -40,14 +40,16 @@ def test_a_local_ray_gives_the_same_table_as_the_process_pool(tmp_path, monkeypa
         rows = report.table_rows(sp, res)
         report.write_table(sp, rows, out)
         tables[name] = pq.read_table(out / "table.parquet")
-    assert tables["ray"].num_rows == 4 and tables["ray"].equals(tables["pool"])
+    assert tables["ray"].schema == tables["pool"].schema and tables["ray"].num_rows == 4
+    # the same values, bit for bit (json writes each float's shortest round-trip form, NaN as NaN)
+    assert json.dumps(tables["ray"].to_pylist()) == json.dumps(tables["pool"].to_pylist())
     f_err = tables["pool"].column("f_err_int").to_pylist()
     assert len(set(f_err)) == 4  # four different runs, not one copied
 
 
 def test_a_killed_sweep_rerun_computes_only_the_missing_cells(tmp_path):
     spec = tmp_path / "six.yaml"
-    spec.write_text("name: six\nduration: 0.6\ntare: 0.1\ngrid:\n  controller.delta_w: [1.0, 2.0, 3.0, 4.0, 5.0, 6.0]\n")
+    spec.write_text("name: six\nduration: 15.0\ntare: 0\ngrid:\n  controller.delta_w: [1.0, 2.0, 3.0, 4.0, 5.0, 6.0]\n")
     out = tmp_path / "out"
     cmd = [sys.executable, "-m", "hopperd", "sweep", str(spec), "--workers", "1", "--out", str(out)]
     env = {**os.environ, "PYTHONPATH": os.pathsep.join([str(ROOT), os.environ.get("PYTHONPATH", "")])}

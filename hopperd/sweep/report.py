@@ -81,10 +81,12 @@ def _ok(rows, spec) -> list[dict]:
 
 
 def summary(spec, rows: list[dict]) -> dict:
-    """The plot metric's best (lowest, or highest for hops, apex and clearance) cell and the references' values."""
+    """The plot metric's best (lowest, or highest for hops, apex and clearance) cell and the references' values.
+
+    A cell whose run faulted is never the best: its metric covers only the run up to the fault."""
     m = _metric(spec)
     higher = m in ("hops", "apex", "apex_max", "clearance", "clearance_max", "hop_frequency")
-    ok = [r for r in _ok(rows, spec) if _is_num(r.get(m)) and math.isfinite(r[m])]
+    ok = [r for r in _ok(rows, spec) if _is_num(r.get(m)) and math.isfinite(r[m]) and not r.get("fault")]
     best = (max if higher else min)(ok, key=lambda r: r[m]) if ok else None
     out = {"metric": m, "best": "max" if higher else "min"}
     if best is not None:
@@ -155,6 +157,10 @@ def _heatmap(plt, spec, rows):
             if _is_num(v) and finite.min() < v < finite.max():
                 rc = ax.contour(xs, ys, z, levels=[v], colors="w", linewidths=1.6, linestyles="--")
                 ax.clabel(rc, fmt={v: f"{label}: {v:.3g}"}, fontsize=8)
+    faulted = [(r[kx], r[ky]) for r in _ok(rows, spec) if r.get("fault")]
+    if faulted:
+        ax.plot(*zip(*faulted), ls="none", marker="x", color="r", markersize=8, label="run faulted (metric partial)")
+        ax.legend(loc="upper right", fontsize=7)
     s = summary(spec, rows)
     if "cell" in s:
         ax.plot(s["cell"][kx], s["cell"][ky], marker="*", color="r", markersize=14, markeredgecolor="w")

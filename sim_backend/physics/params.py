@@ -103,7 +103,7 @@ class Sim(Params):
         Meta(description="escon: the ESCON 50/5 on the rig's supply (drivetrain.i_supply_max, u_supply) and every "
                          "rig limit; ideal_unlimited: the study mode of the thesis' ideal-source studies: no supply "
                          "current or voltage limit, the current monitor unclipped, and in the controller no I^2t "
-                         "budget, no PID clamp, no measured-current, cable-force or monitor-range fault; the one "
+                         "budget, no PID clamp, no measured-current, cable-force, monitor or state-range fault; the one "
                          "clamp left is sim.study_i_max. Simulator only: every hardware backend refuses it"),
     ]
     study_i_max: num("[A] study mode only (sim.actuator ideal_unlimited): the one current limit left, the "
