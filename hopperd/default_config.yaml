@@ -208,7 +208,7 @@ hal:
 sim:
   drivetrain: "full"  # full: motor, screw, cable; ideal_torque: the commanded torque acts on the knee
   actuator: "escon"  # escon: the ESCON 50/5 on the rig's supply (drivetrain.i_supply_max, u_supply) and every rig limit; ideal_unlimited: the study mode of the thesis' ideal-source studies: no supply current or voltage limit, the current monitor unclipped, and in the controller no I^2t budget, no PID clamp, no measured-current, cable-force, monitor or state-range fault; the one clamp left is sim.study_i_max. Simulator only: every hardware backend refuses it
-  study_i_max: 1000.0  # [A] study mode only (sim.actuator ideal_unlimited): the one current limit left, the controller's command clamp (1000 A: none in effect; the thesis' unlimited map needed up to 470 A; 10.5 A: the thesis' limited map)
+  study_i_max: 100000.0  # [A] study mode only (sim.actuator ideal_unlimited): the one current limit left, the controller's command clamp (1e5 A: none in effect; the thesis' unlimited map needed up to 470 A, a diverging PID asks for thousands; 10.5 A: the thesis' limited map)
   substep: 2e-05  # [s] fixed integration step of the leg and contacts (PHYSICS.md 2.6: 10-20 us)
   integrator: "sync"  # euler: semi-implicit Euler, velocity forces at the stored half-step velocity (first order; the 10 us reference); sync: the same with velocity forces at the synchronised velocity v + h/2 a (second order in them)
   drivetrain_substeps: 5  # [-] leg steps per step of the drive-train carriage's own forces (friction, damping, travel stops; multi-rate r-RESPA, 5 x 20 us = 100 us; coupling forces and the ESCON lag stay at the leg step; 1 = single rate); must divide the substeps per tick

@@ -17,13 +17,15 @@ reference: {without PID: {controller.pid.enabled: false}}            # extra lab
 metrics: [f_err_int, hops]         # table columns (default: every metric, hopperd.sweep.cell.METRICS)
 plot: {metric: f_err_int, log: true, kind: heatmap, x: KEY, y: KEY, hue: KEY, labels: {KEY: text}}
 ```
-A cell's key is a hash of everything its result depends on (the base and its own overrides, the
-derived rules, seed, duration, tare and the engine's version), so a result file on disk is
-reused exactly when it would come out the same.
+A cell's key is a hash of what its result depends on (the base and its own overrides, the
+derived rules, seed, duration, tare, the shipped defaults, hopperd's and the engine's version),
+so a result file on disk is reused when it would come out the same. (A change to the code that
+keeps the version is not seen: sweep into a new directory after one.)
 """
 
 from __future__ import annotations
 
+import functools
 import hashlib
 import json
 import math
@@ -114,13 +116,22 @@ class Spec:
         return int.from_bytes(digest[:4], "big") >> 1  # 31 bits: a valid sim.seed everywhere
 
     def _key(self, overrides: dict, seed: int) -> str:
-        what = {"v": ENGINE_VERSION, "base": self.full_base(), "cell": overrides, "derived": self.derived,
-                "seed": seed, "duration": self.duration, "tare": self.tare}
+        what = {"v": ENGINE_VERSION, "code": _code_version(), "base": self.full_base(), "cell": overrides,
+                "derived": self.derived, "seed": seed, "duration": self.duration, "tare": self.tare}
         return hashlib.sha256(_canon(what).encode()).hexdigest()[:20]
 
     def full_base(self) -> dict:
         """The base overrides with those given on the command line (--set) on top."""
         return {**self.base, **self.extra_base}
+
+
+@functools.lru_cache(maxsize=1)
+def _code_version() -> str:
+    """hopperd's version and a hash of the shipped defaults: a cell's result depends on both."""
+    from hopperd import __version__
+    from hopperd.config import default_text
+
+    return f"{__version__}:{hashlib.sha256(default_text().encode()).hexdigest()[:16]}"
 
 
 def _canon(x: Any) -> str:

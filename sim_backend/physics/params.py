@@ -107,8 +107,8 @@ class Sim(Params):
                          "clamp left is sim.study_i_max. Simulator only: every hardware backend refuses it"),
     ]
     study_i_max: num("[A] study mode only (sim.actuator ideal_unlimited): the one current limit left, the "
-                     "controller's command clamp (1000 A: none in effect; the thesis' unlimited map needed up to "
-                     "470 A; 10.5 A: the thesis' limited map)", gt=0, le=1e6)
+                     "controller's command clamp (1e5 A: none in effect; the thesis' unlimited map needed up to "
+                     "470 A, a diverging PID asks for thousands; 10.5 A: the thesis' limited map)", gt=0, le=1e6)
     substep: num("[s] fixed integration step of the leg and contacts (PHYSICS.md 2.6: 10-20 us)", gt=0, le=1e-3)
     integrator: Annotated[
         Literal["euler", "sync"],
