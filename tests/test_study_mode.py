@@ -73,7 +73,7 @@ def test_the_unlimited_actuator_carries_far_more_than_the_rig_and_nothing_faults
         assert not tr.fault.any(), tr.meta["fault_reason"]
         peaks[actuator] = float(np.abs(tr.i_act).max())
     assert peaks["escon"] <= 10.5 + 1e-9
-    assert peaks["ideal_unlimited"] > 20.0, peaks
+    assert peaks["ideal_unlimited"] > 50.0, peaks  # about 150 A
 
 
 def test_a_core_whose_study_mode_differs_from_the_configs_is_refused(cfg):

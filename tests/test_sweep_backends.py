@@ -29,13 +29,16 @@ def test_a_local_ray_gives_the_same_table_as_the_process_pool(tmp_path, monkeypa
     tables = {}
     for name in ("pool", "ray"):
         out = tmp_path / name
-        if name == "ray":
-            ray.init(num_cpus=2, include_dashboard=False, log_to_driver=False)
+        if name == "ray":  # Ray takes over SIGTERM and SIGINT in the driver: given back afterwards
+            handlers = {sig: signal.getsignal(sig) for sig in (signal.SIGTERM, signal.SIGINT)}
+            ray.init(num_cpus=2, include_dashboard=False, log_to_driver=False, configure_logging=False)
         try:
             res = engine.run(sp, out, workers=2, ray=name == "ray")
         finally:
             if name == "ray":
                 ray.shutdown()
+                for sig, h in handlers.items():
+                    signal.signal(sig, h)
         assert res.backend == ("ray" if name == "ray" else "pool x2") and res.computed == 4 and res.errors == 0
         rows = report.table_rows(sp, res)
         report.write_table(sp, rows, out)
