@@ -111,7 +111,9 @@ def _end_with_parent() -> None:
     import ctypes
     import signal
 
-    ctypes.CDLL(None).prctl(1, int(signal.SIGINT), 0, 0, 0)  # PR_SET_PDEATHSIG
+    # SIGKILL, not SIGINT: with nobody left to read its histogram, cyclictest has nothing to finish
+    # (under an I/O hog it once outlived its parent by 5 s after SIGINT)
+    ctypes.CDLL(None).prctl(1, int(signal.SIGKILL), 0, 0, 0)  # PR_SET_PDEATHSIG
 
 
 class Alongside:
@@ -160,6 +162,35 @@ class Alongside:
 
     def __exit__(self, *exc) -> None:
         self.stop()
+
+
+class AlongsideAll:
+    """cyclictest beside a run on the loop's CPU (as `Alongside`) and on each other CPU the run uses (just below
+    the simulated devices' priority there): a stall of the CPU an emulated device runs on stalls the test bed
+    as surely as one of the loop's. `loop` is the loop CPU's reference; `worst()` the largest stall of any."""
+
+    def __init__(self, cpu: int, loop_priority: int, other_cpus=(), other_priority: int = 1):
+        self.loop = Alongside(cpu, loop_priority)
+        self.others = [Alongside(c, other_priority + 1) for c in other_cpus if c != cpu]
+
+    def __enter__(self) -> "AlongsideAll":
+        for a in (self.loop, *self.others):
+            a.__enter__()
+        return self
+
+    def stop(self) -> HostJitter | str:
+        """Stop all; the loop CPU's figures (or why there are none)."""
+        for a in self.others:
+            a.stop()
+        return self.loop.stop()
+
+    def __exit__(self, *exc) -> None:
+        self.stop()
+
+    def worst(self) -> HostJitter | str:
+        """The reference with the longest stall, loop CPU or other (after stop())."""
+        got = [a.result for a in (self.loop, *self.others) if isinstance(a.result, HostJitter)]
+        return max(got, key=lambda h: h.max_us) if got else self.loop.result
 
 
 def judge_overruns(overruns: int, host: HostJitter | str) -> tuple[bool, str]:

@@ -57,3 +57,18 @@ def test_a_killed_test_run_leaves_no_cyclictest_behind():
         time.sleep(0.02)
     else:
         raise AssertionError(f"cyclictest {pid} outlived the process that started it")
+
+
+@pytest.mark.skipif(not hostjitter.available() or os.geteuid() != 0 or len(os.sched_getaffinity(0)) < 2,
+                    reason="needs cyclictest, root and two CPUs")
+def test_the_reference_covers_the_cpus_the_emulated_devices_run_on():
+    """A stall of the CPU the simulated bridge runs on stalls the test bed too: it is measured in the same run."""
+    cpus = sorted(os.sched_getaffinity(0))
+    loop_cpu = cpus[-1]
+    with hostjitter.AlongsideAll(loop_cpu, 80, cpus, 69) as ref:
+        time.sleep(0.5)  # the measurement window itself, not a wait for something
+    assert isinstance(ref.loop.result, hostjitter.HostJitter) and ref.loop.result.cpu == loop_cpu
+    others = [a.result for a in ref.others]
+    assert [o.cpu for o in others] == [c for c in cpus if c != loop_cpu] and all(o.priority == 69 for o in others)
+    assert all(o.samples > 100 for o in [ref.loop.result, *others])
+    assert ref.worst().max_us == max(o.max_us for o in [ref.loop.result, *others])

@@ -30,7 +30,7 @@ from logs import analysis
 
 MODE_RUNNING, MODE_ESTOP, MODE_FAULT = Mode.RUNNING, Mode.ESTOP, Mode.FAULT
 # The host reference of the scenario running now: cyclictest beside it, started and judged by run().
-_host = hostjitter.Alongside(-1, 0)
+_host = hostjitter.AlongsideAll(-1, 0)
 # With the thesis' defaults the full machine rarely reaches x_h+ (above the stretched leg), so PUSH
 # ends by the stall timeout, and the descent in FALL is bimodal: a quick fall (hops every 2.5 s, apex
 # within ~1-2 %) or a slow creep against the screw's static friction (every ~3.3 s, apex within ~12 %).
@@ -261,7 +261,8 @@ def run(name: str, work: Path) -> Result:
     work = Path(work)
     work.mkdir(parents=True, exist_ok=True)
     lp = cfgmod.load().loop
-    _host = hostjitter.Alongside(lp.cpu, lp.rt_priority)
+    # the emulated bridge runs on the other CPUs at the loop's priority - 10 (rt_setup.device_realtime)
+    _host = hostjitter.AlongsideAll(lp.cpu, lp.rt_priority, sorted(os.sched_getaffinity(0)), lp.rt_priority - 11)
     RIGS.clear()
     with _host:
         try:
@@ -272,7 +273,8 @@ def run(name: str, work: Path) -> Result:
                            if hasattr(rig, "d") and "--- daemon log" not in text)
             r = Result(name, False, f"{type(exc).__name__}: {text.splitlines()[0] if text else ''}",
                        detail=text + logs)
-    host = _host.stop()
+    _host.stop()
+    host = _host.worst()
     if not r.ok and not isinstance(host, str) and timing.timing_fault_in(r.summary + r.detail):
         limit = timing.timing_limit(cfgmod.load(overrides=cfgmod.assignments(wallclock_limits())))
         if host.max_us * 1e-6 >= limit:
