@@ -332,9 +332,10 @@ class Supervisor:
         self.box.q[I.HOLD] = int(hold)
         self.start_device()
         self.start_rt()
+        if self.cfg.recording.enabled:
+            self.start_recorder()  # its start-up overlaps the RT process's; it learns the loop's t0 below
         await self.wait_rt_up(ticking=not hold)
         if self.cfg.recording.enabled:
-            self.start_recorder()
             await self.recorder.wait_up()
             problem = recording.problem(self.cfg, self.recorder)
             if problem:
@@ -345,8 +346,8 @@ class Supervisor:
         if hold:
             self.box.q[I.HOLD] = 0
             await self.wait_rt_up()
-            if self.recorder is not None:
-                self.recorder.send("t0", {"t0": self.box.d[F.START_T]})
+        if self.recorder is not None:  # the loop's start time: rows are time-stamped from it when written
+            self.recorder.send("t0", {"t0": self.box.d[F.START_T]})
         self._tasks = [asyncio.create_task(self._watch()), asyncio.create_task(telemetry.stream(self)),
                        asyncio.create_task(recording.watch(self)), asyncio.create_task(telemetry.loop_stats(self))]
         self.event("daemon", f"up: backend {self.cfg.hal.backend}, socket {self.cfg.api.socket_path}; "

@@ -56,7 +56,9 @@ class Daemon:
         for s in (*limits, *sets):
             args += ["--set", s]
         self._log = open(self.log_path, "wb")
-        self.proc = subprocess.Popen(args, stdout=self._log, stderr=subprocess.STDOUT)
+        # in its own directory: a relative path in the config (recording.directory: recordings) lands there,
+        # never in the checkout the tests run from
+        self.proc = subprocess.Popen(args, stdout=self._log, stderr=subprocess.STDOUT, cwd=tmp_path)
         self.wait_for(lambda: self._up(), 60, "daemon socket")
 
     def _up(self) -> bool:
