@@ -1,14 +1,18 @@
-"""Sensor calibrations: raw volts and counts to SI (3.1, 3.4, 3.7, 3.8), their inverses, the O(1) moving average and the linear fit.
+"""Sensor calibrations: raw volts and counts to SI (3.1, 3.4, 3.7, 3.8), their inverses, the O(1) moving average and the fit from data.
 
 Every function is pure and takes its parameter struct; offsets from a tare are explicit
 arguments. The inverses (`*_volts`) are what a sensor model must produce so that the forward
-calibration returns the physical value; the benchmark and the tests use them.
+calibration returns the physical value; the benchmark and the tests use them. A calibration
+from measured pairs (`fit_calibration`) finds the non-linear low range in the data, fits the
+rest and checks it; `*_from_fit` puts the line into the form of the laws above.
 """
 
 from __future__ import annotations
 
 import math
 from typing import NamedTuple, Sequence
+
+import msgspec
 
 from control.params import CurrentMonitor, DriveTrain, Encoder, LoadCellDt, LoadCellGrf, Potentiometer
 
@@ -125,52 +129,178 @@ class MovingAverage:
         return self.mean
 
 
-# --------------------------------------------------------------------------- fitting
+# --------------------------------------------------------------------------- fitting a calibration to data
 class CalibrationError(ValueError):
-    """Calibration data that cannot give a trustworthy linear calibration."""
+    """Calibration data that give no trustworthy linear calibration; the message says why, in numbers.
 
-
-class LinearFit(NamedTuple):
-    """mass = slope * U + intercept, fitted by least squares."""
-
-    slope: float  # [kg/V]
-    intercept: float  # [kg]
-    rms: float  # [kg] residual
-    n: int
-
-    def force(self, u: float, g: float) -> float:
-        """The calibrated force of voltage u [N]."""
-        return g * (self.slope * u + self.intercept)
-
-
-def fit_linear(masses: Sequence[float], volts: Sequence[float], min_mass: float) -> LinearFit:
-    """Least-squares line through (voltage, mass) pairs of a load-cell calibration.
-
-    Refuses (CalibrationError) pairs below `min_mass` — the cell is non-linear at low load,
-    which is why the drive-train cell is pre-loaded (3.4) — as well as fewer than two distinct
-    voltages, mismatched lengths and non-finite values.
+    `index`: the input position of the pair the message is about (None: the data set as a whole).
     """
-    if len(masses) != len(volts):
-        raise CalibrationError(f"{len(masses)} masses but {len(volts)} voltages")
-    for m, u in zip(masses, volts):
-        if not (math.isfinite(m) and math.isfinite(u)):
-            raise CalibrationError(f"non-finite calibration pair (mass {m!r}, voltage {u!r})")
-    low = [m for m in masses if m < min_mass]
-    if low:
+
+    def __init__(self, message: str, index: int | None = None):
+        super().__init__(message)
+        self.index = index
+
+
+class SensorFit(NamedTuple):
+    """The sensor line q = per_v u + offset, fitted to the linear part of (q, u) calibration pairs.
+
+    q is the quantity the pairs were taken at (a load in kg, a position in m), u the voltage. The
+    pairs below `linear_from` are the non-linear low range (a dead zone) the fit found in the data
+    and left out; `linear_from` is None when it found none.
+    """
+
+    per_v: float  # [q/V] slope
+    offset: float  # [q] q read at u = 0
+    rms: float  # [q] rms residual of the pairs used
+    worst: float  # [q] largest |residual| of the pairs used
+    worst_index: int  # input position of that pair
+    linear_from: float | None  # [q] lowest q used, when a low range was left out
+    n_used: int
+    n_total: int
+
+    def value(self, u: float) -> float:
+        """q read at voltage u."""
+        return self.per_v * u + self.offset
+
+
+MIN_PAIRS = 3  # a line and one pair to check it
+OFF_LINE_SIGMAS = 4.0  # a left-out low range holds a pair at least this many residual rms off the line
+
+
+def _line(qs: Sequence[float], us: Sequence[float]) -> tuple[float, float]:
+    """Least-squares line u = a q + b (q exact, the noise in u) -> (a, b); sums centred and exactly rounded."""
+    n = len(qs)
+    mq = math.fsum(qs) / n
+    mu = math.fsum(us) / n
+    sqq = math.fsum((q - mq) ** 2 for q in qs)
+    if not sqq > 0.0:
+        raise CalibrationError(f"every pair of the linear part is at {qs[0]:g}: the slope is undefined")
+    a = math.fsum((q - mq) * (u - mu) for q, u in zip(qs, us)) / sqq
+    return a, mu - a * mq
+
+
+def _running_sse(qs: Sequence[float], us: Sequence[float], tiny: float) -> list[float]:
+    """SSE in u of the least-squares line through the first j pairs, for j = 0..n (one pass of running sums)."""
+    out = [0.0]
+    s1 = sq = su = sqq = suu = squ = 0.0
+    for q, u in zip(qs, us):
+        s1 += 1.0
+        sq += q
+        su += u
+        sqq += q * q
+        suu += u * u
+        squ += q * u
+        vqq = sqq - sq * sq / s1
+        vuu = suu - su * su / s1
+        vqu = squ - sq * su / s1
+        out.append(max(vuu - vqu * vqu / vqq if vqq > tiny else vuu, 0.0))
+    return out
+
+
+def linear_start(qs: Sequence[float], us: Sequence[float]) -> int:
+    """Where the linear part of pairs sorted by q begins: the number of low pairs to leave out (0: none).
+
+    A two-segment fit: for each candidate breakpoint k the low pairs [0, k) and the rest [k, n)
+    get a line each, and the k with the least total squared residual is the candidate. It is taken
+    only if the data call for it twice over: the two segments beat one line by the Bayesian
+    information criterion (5 parameters against 2), and a left-out pair lies more than
+    OFF_LINE_SIGMAS residual rms off the line of the linear part (noise alone does neither). The
+    linear part keeps at least half of the pairs; a dead zone wider than that is not a dead zone
+    but a non-linear cell, which the residual check then refuses.
+    """
+    n = len(qs)
+    n_min = max(MIN_PAIRS, (n + 1) // 2)
+    if n - n_min < 1:
+        return 0
+    mq = math.fsum(qs) / n
+    mu = math.fsum(us) / n
+    cq = [q - mq for q in qs]
+    cu = [u - mu for u in us]
+    tiny = 1e-12 * math.fsum(q * q for q in cq)
+    low = _running_sse(cq, cu, tiny)  # low[k]: pairs [0, k)
+    high = _running_sse(cq[::-1], cu[::-1], tiny)  # high[n - k]: pairs [k, n)
+    ks = [k for k in range(1, n - n_min + 1) if qs[k] < qs[-1]]  # the linear part needs two loads
+    if not ks:
+        return 0
+    k_best = min(ks, key=lambda k: low[k] + high[n - k])
+    floor = n * (1e-9 * (max(us) - min(us))) ** 2  # exact synthetic data: no log(0)
+    bic_one = n * math.log(max(high[n], floor) / n) + 2 * math.log(n)
+    bic_two = n * math.log(max(low[k_best] + high[n - k_best], floor) / n) + 5 * math.log(n)
+    if bic_two >= bic_one:
+        return 0
+    a, b = _line(qs[k_best:], us[k_best:])
+    sigma = max(math.sqrt(high[n - k_best] / (n - k_best)), math.sqrt(floor / n))
+    off = max(abs(us[j] - (a * qs[j] + b)) for j in range(k_best))
+    return k_best if off > OFF_LINE_SIGMAS * sigma else 0
+
+
+def fit_calibration(qs: Sequence[float], us: Sequence[float], *, rms_max: float, worst_max: float,
+                    unit: str) -> SensorFit:
+    """Fit a sensor's calibration line to (q, u) pairs: find the non-linear low range, fit the rest, check it.
+
+    The low range comes from the data (`linear_start`); the line of the remaining pairs is fitted
+    as u = a q + b (the quantities are the exact ones, the voltage carries the noise) and returned
+    as q = u/a - b/a. Refused (CalibrationError, naming the figures) when the rms or the largest
+    residual of the pairs used exceeds `rms_max` or `worst_max` [unit], as well as for fewer than
+    MIN_PAIRS pairs, mismatched lengths, non-finite values, a single q or a voltage that does not
+    change with q.
+    """
+    n = len(qs)
+    if len(us) != n:
+        raise CalibrationError(f"{n} {unit} values but {len(us)} voltages")
+    for j, (q, u) in enumerate(zip(qs, us)):
+        if not (math.isfinite(q) and math.isfinite(u)):
+            raise CalibrationError(f"non-finite calibration pair ({q!r} {unit}, {u!r} V)", j)
+    if n < MIN_PAIRS:
+        raise CalibrationError(f"{n} calibration pair(s); a line that can be checked needs at least {MIN_PAIRS}")
+    order = sorted(range(n), key=lambda j: qs[j])
+    sq = [float(qs[j]) for j in order]
+    su = [float(us[j]) for j in order]
+    if sq[0] == sq[-1]:
+        raise CalibrationError(f"every pair is at {sq[0]:g} {unit}: the slope is undefined")
+    k = linear_start(sq, su)
+    a, b = _line(sq[k:], su[k:])
+    if not abs(a) * (sq[-1] - sq[k]) > 1e-9 * max(1.0, abs(b)):
+        raise CalibrationError(f"the voltage does not change with the {unit} value (slope {a:.3g} V/{unit})")
+    per_v, offset = 1.0 / a, -b / a
+    res = [(abs(sq[i] - (per_v * su[i] + offset)), order[i]) for i in range(k, n)]
+    rms = math.sqrt(math.fsum(r * r for r, _ in res) / len(res))
+    worst, worst_index = max(res)
+    linear_from = sq[k] if k else None
+    if rms > rms_max or worst > worst_max:
+        where = (f"the {n - k} of {n} pairs from {sq[k]:g} {unit} up (the {k} below left out as the non-linear "
+                 "low range)" if k else f"all {n} pairs (no non-linear low range found)")
         raise CalibrationError(
-            f"{len(low)} pair(s) below {min_mass:g} kg (lightest {min(low):g} kg): the cell is non-linear "
-            "there; calibrate with a pre-load"
-        )
-    n = len(masses)
-    if n < 2:
-        raise CalibrationError(f"need at least 2 calibration pairs, got {n}")
-    mu = math.fsum(volts) / n
-    mm = math.fsum(masses) / n
-    suu = math.fsum((u - mu) ** 2 for u in volts)
-    if suu <= 1e-18 * max(1.0, mu * mu):
-        raise CalibrationError("all calibration voltages are equal: the slope is undefined")
-    sum_ = math.fsum((u - mu) * (m - mm) for u, m in zip(volts, masses))
-    slope = sum_ / suu
-    intercept = mm - slope * mu
-    rms = math.sqrt(math.fsum((m - (slope * u + intercept)) ** 2 for u, m in zip(volts, masses)) / n)
-    return LinearFit(slope, intercept, rms, n)
+            f"not linear within the tolerance: rms {rms:.3g} {unit} (allowed {rms_max:g}), worst residual "
+            f"{worst:.3g} {unit} at {qs[worst_index]:g} {unit} (allowed {worst_max:g}) over {where}", worst_index)
+    return SensorFit(per_v, offset, rms, worst, worst_index, linear_from, n - k, n)
+
+
+# --------------------------------------------------------------------------- a fit in the form of the laws
+def lc_dt_from_fit(kg_per_v: float, offset_kg: float, lc: LoadCellDt, g: float) -> LoadCellDt:
+    """(3.4) holding a fitted line: `f_dt_raw(u)` = g (kg_per_v u + offset_kg) [N].
+
+    The slope goes into k_num (k_den, k_scale kept): (g/1000)(-(k_num/k_den) k_scale) = g kg_per_v;
+    the offset into the pre-load, F_pl = -g offset_kg. (3.4) has positive constants and a negative
+    slope: a load that raises the voltage is refused (swap the amplifier inputs).
+    """
+    if not kg_per_v < 0.0:
+        raise CalibrationError(f"the load rises with the voltage ({kg_per_v:.6g} kg/V): (3.4) has a negative "
+                               "slope; swap the amplifier inputs")
+    return msgspec.structs.replace(lc, k_num=-1000.0 * kg_per_v * lc.k_den / lc.k_scale, f_preload=-g * offset_kg)
+
+
+def lc_grf_from_fit(kg_per_v: float, lc: LoadCellGrf) -> LoadCellGrf:
+    """(3.8) holding a fitted slope (k_num; k_den, k_scale kept). (3.8) has no constant: the offset is the tare's."""
+    if not kg_per_v < 0.0:
+        raise CalibrationError(f"the load rises with the voltage ({kg_per_v:.6g} kg/V): (3.8) has a negative "
+                               "slope; swap the amplifier inputs")
+    return msgspec.structs.replace(lc, k_num=-1000.0 * kg_per_v * lc.k_den / lc.k_scale)
+
+
+def pot_from_fit(m_per_v: float, offset_m: float, p: Potentiometer) -> Potentiometer:
+    """`pot_position` holding a fitted line: x = m_per_v u + offset_m, so u_zero = -offset_m / m_per_v."""
+    if not m_per_v > 0.0:
+        raise CalibrationError(f"the position falls as the voltage rises ({m_per_v:.6g} m/V): swap the "
+                               "potentiometer's supply ends")
+    return msgspec.structs.replace(p, m_per_v=m_per_v, u_zero=-offset_m / m_per_v)

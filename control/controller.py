@@ -119,6 +119,7 @@ class ForcePid:
     into current with 1/(i_bs i_T eta_bs eta_T k_M) and clamped to ±limit. The integrator
     stops while the output is saturated in the error's direction (anti-windup); the
     derivative is low-pass filtered. `reset()` on FALL (the knee-stop impact would wind it up).
+    The force it is fed back is filtered by the caller (`controller.pid.force_window`, see control.core).
     """
 
     __slots__ = ("k_p", "k_i", "k_d", "a_per_n", "limit", "beta", "integ", "e_prev", "d_f", "fresh", "i_out")

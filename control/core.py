@@ -11,6 +11,14 @@ Modes (controller.mode):
 - `sea_position` (4.3): carriage position loop on the spring length towards δ_des (4.22);
   its current is reported in `i_pid`, F_dt is the spring force (4.21).
 
+The force PID's feedback has its own filter (`controller.pid.force_window`). The load-cell
+average (3.7) is the thesis' 20 samples taken at 200 Hz; at 1 kHz a 20-sample mean is a 10 ms
+delay inside the PID's loop, which a derivative gain turns into oscillation (the trade-off is
+measured by `hopperd bench pid-filter`). `force_window` 0 (the default, today's behaviour): the
+PID sees the recorded F_dt, the load-cell average; N >= 1: its own moving average of the
+unaveraged force over N samples (1 = the raw force), while the recorded F_dt and F_err,int
+(4.12) keep the load-cell average, so runs with different PID filters are measured alike.
+
 The tick composes the pieces, each defined once: `control.calibration` (3.1, 3.4, 3.7, 3.8),
 `control.safety.SafetyMonitor`, `control.estimator.LegEstimator`, `control.controller`
 (`Schedule` 4.1, `ForcePid` 4.15, `ThermalBudget`) and the laws in `control.laws`. The fault
@@ -62,7 +70,7 @@ class ControlCore:
 
     __slots__ = (
         "tb", "drive", "cal", "est_p", "ctl", "safety_p", "dt", "max_period", "g", "out",
-        "est", "ma_dt", "monitor", "schedule", "pid", "thermal", "vmc", "_pending",
+        "est", "ma_dt", "ma_pid", "monitor", "schedule", "pid", "thermal", "vmc", "_pending",
         # tare offsets
         "x_f_off", "x_c2_off", "f_dt_off", "f_grf_off", "x_bs_off",
         "sea", "alpha_v", "x_bs_prev",
@@ -84,6 +92,7 @@ class ControlCore:
         self.out = TickOutput()
         self.est = LegEstimator(testbed, calibration.imu, estimator, dt)
         self.ma_dt = K.MovingAverage(calibration.load_cell_dt.window)
+        self.ma_pid = None  # the PID's own force filter (controller.pid.force_window >= 1), set by _configure
         self.sea = drivetrain.layout == "series_elastic"
         self.monitor = SafetyMonitor(safety, calibration, self.sea)
         self._pending = None
@@ -110,6 +119,11 @@ class ControlCore:
         self.ff_on = ctl.mode == "vmc"
         self.pid_on = ctl.pid.enabled or ctl.mode == "pid_force"
         self.stall_limit = ctl.stall_limit
+        window = ctl.pid.force_window
+        if window == 0:
+            self.ma_pid = None
+        elif self.ma_pid is None or self.ma_pid.window != window:
+            self.ma_pid = K.MovingAverage(window)  # starts empty: the mean of the samples seen since
         self.schedule.configure(ctl, self.g)
         self.pid.configure(ctl.pid, self.drive, self.dt, ctl.i_max if ctl.mode == "pid_force" else ctl.pid.i_limit)
         self.thermal.configure(ctl.thermal, ctl.i_max)
@@ -178,6 +192,8 @@ class ControlCore:
         else:
             self.f_dt_off = K.f_dt(u_lc, cal.load_cell_dt, g) - f_dt
         self.ma_dt.reset()
+        if self.ma_pid is not None:
+            self.ma_pid.reset()
         if f_grf is not None:
             self.f_grf_off = K.f_grf(u_grf, cal.load_cell_grf, g) - f_grf
         if gyro:
@@ -223,13 +239,20 @@ class ControlCore:
             self.x_bs_prev = x_bs
         if self.sea:
             o.x_c2 = x_c2 = K.pot_position(s.u_pot_c2, cal.pot_c2, self.x_c2_off)
-            o.f_dt = laws.sea_force(x_bs, x_c2, self.drive.k_sea, self.drive.l_sea0)  # (4.20, 4.21)
+            o.f_dt = f_raw = laws.sea_force(x_bs, x_c2, self.drive.k_sea, self.drive.l_sea0)  # (4.20, 4.21)
         else:
             f_raw = K.f_dt(s.u_lc_dt, cal.load_cell_dt, g, self.f_dt_off)
             if not (-1e300 < f_raw < 1e300):
                 o.f_dt = f_raw  # show the bad value instead of the stale mean (push drops it)
             else:
                 o.f_dt = self.ma_dt.push(f_raw) if new else self.ma_dt.mean  # (3.7)
+        ma = self.ma_pid
+        if ma is None:
+            f_pid = o.f_dt  # the PID's feedback: the recorded F_dt
+        elif not (-1e300 < f_raw < 1e300):
+            f_pid = f_raw
+        else:
+            f_pid = ma.push(f_raw) if new else ma.mean  # its own filter (controller.pid.force_window)
         o.f_grf = K.f_grf(s.u_lc_grf, cal.load_cell_grf, g, self.f_grf_off)
         o.i_meas = i_meas = K.current(s.u_imon, cal.current_monitor)
 
@@ -280,7 +303,7 @@ class ControlCore:
                     i_ff = laws.current_from_force(f_des, self.a_per_n)  # (4.8)
                 if self.pid_on:
                     if phase == PUSH:
-                        i_pid = self.pid.step(f_des - f_dt, dt)  # (4.15)
+                        i_pid = self.pid.step(f_des - f_pid, dt)  # (4.15)
                     elif not self.pid.fresh:
                         self.pid.reset()  # off in FALL: the knee-stop impact would wind it up
             if phase == PUSH:  # (4.12), c_switch = 1 while the force is tracked

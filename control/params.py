@@ -128,7 +128,6 @@ class LoadCellDt(Params):
     f_preload: num("[N] cable pre-load subtracted in (3.4)", ge=0, le=2000)
     window: num("[samples] moving-average window (3.7: N = 20 at 200 Hz)", ge=1, le=1000, kind=int)
     amp_gain: num("[-] differential amplifier gain K (3.9)", gt=0)
-    linear_min_kg: num("[kg] a calibration fit refuses loads below this (the cell is non-linear there)", ge=0, le=100)
 
 
 class LoadCellGrf(Params):
@@ -136,7 +135,6 @@ class LoadCellGrf(Params):
     k_den: num("[-] denominator constant of (3.8)", gt=0)
     k_scale: num("[-] scale factor of (3.8)", gt=0)
     amp_gain: num("[-] differential amplifier gain K (3.9)", gt=0)
-    linear_min_kg: num("[kg] a calibration fit refuses loads below this (the cell is non-linear there)", ge=0, le=30)
 
 
 class CurrentMonitor(Params):
@@ -190,6 +188,9 @@ class Pid(Params):
     k_d: num("[s] derivative gain", ge=0)
     i_limit: num("[A] clamp of the PID current contribution", ge=0, le=50)
     d_cutoff: num("[Hz] low-pass cut-off of the derivative term", gt=0, le=500)
+    force_window: num("[samples] the PID's own moving average of the drive-train force (1 = the raw force); 0 = the "
+                      "PID sees the recorded F_dt, the load-cell average of calibration.load_cell_dt.window (3.7)",
+                      ge=0, le=1000, kind=int)
 
 
 class Thermal(Params):

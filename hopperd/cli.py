@@ -27,7 +27,7 @@ def _cmd_config_check(args) -> int:
 
 # `hopperd bench NAME` -> the module of hopperd.bench that measures it
 BENCHMARKS = {"control": "control_core", "sim": "sim", "loop": "loop", "serial": "serial_backend",
-              "canopen": "canopen_backend", "recorder": "recorder"}
+              "canopen": "canopen_backend", "recorder": "recorder", "pid-filter": "pid_filter"}
 
 
 def _cmd_bench(args) -> int:
@@ -286,6 +286,10 @@ def build_parser() -> argparse.ArgumentParser:
     prp.add_argument("--rate", type=float, default=1.0, help="with --serve: playback speed (0 = as fast as possible)")
     prp.add_argument("--loop", action="store_true", help="with --serve: start again at the end")
     prp.set_defaults(func=_cmd_replay)
+
+    from hopperd.tools import calibrate
+
+    calibrate.add_parser(sub)
 
     pb = sub.add_parser("bench", help="run a benchmark; it ends by printing one JSON line of its figures")
     pb.add_argument("name", help=", ".join(BENCHMARKS))

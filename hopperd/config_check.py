@@ -147,6 +147,31 @@ MOVED = {
     "loop.stop_timeout": "stopping.timeout",
 }
 
+# Keys that are gone, with what replaced them: a file written for an older hopperd is told to delete them
+# (`without_removed` drops them from a recorded configuration, which cannot be edited).
+REMOVED = {
+    "calibration.load_cell_dt.linear_min_kg": "the calibration finds the non-linear low range in the data "
+                                              "(hopperd calibrate load-cell)",
+    "calibration.load_cell_grf.linear_min_kg": "the calibration finds the non-linear low range in the data "
+                                               "(hopperd calibrate load-cell --cell grf)",
+}
+
+
+def without_removed(data: dict) -> dict:
+    """`data` without the REMOVED keys; the mappings on the way to one are copied, `data` itself is not changed."""
+    for dotted in REMOVED:
+        *parents, last = dotted.split(".")
+        node = data
+        for part in parents:
+            node = node.get(part) if isinstance(node, dict) else None
+        if isinstance(node, dict) and last in node:
+            data = node = dict(data)
+            for part in parents:
+                node[part] = dict(node[part])
+                node = node[part]
+            del node[last]
+    return data
+
 
 def check_struct(path: str, data: Any, t: mi.StructType, out: Problems) -> None:
     """Every key of `data` against the struct `t`: unknown keys (with a did-you-mean), missing ones, values."""
@@ -161,12 +186,16 @@ def check_struct(path: str, data: Any, t: mi.StructType, out: Problems) -> None:
         if out.full:  # counted only: the did-you-mean below is the costly part
             out.count()
             continue
-        moved = MOVED.get(f"{path}.{key}" if path else str(key))
+        dotted = f"{path}.{key}" if path else str(key)
+        name = f"{path + '.' if path else ''}{describe(key) if not isinstance(key, str) else key[:100]}"
+        if dotted in REMOVED:
+            out.add(f"{name}: removed key: {REMOVED[dotted]}; delete it from the file")
+            continue
+        moved = MOVED.get(dotted)
         close = difflib.get_close_matches(str(key)[:100], names, n=1)
         hint = (f" (moved to {moved})" if moved else f" (did you mean '{close[0]}'?)" if close
                 else f" (allowed: {', '.join(names)})")
-        out.add(f"{path + '.' if path else ''}{describe(key) if not isinstance(key, str) else key[:100]}: "
-                f"unknown key{hint}")
+        out.add(f"{name}: unknown key{hint}")
     for f in t.fields:
         sub = f"{path}.{f.name}" if path else f.name
         if f.name not in data:

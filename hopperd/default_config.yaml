@@ -65,13 +65,11 @@ calibration:
     f_preload: 200.0  # [N] cable pre-load subtracted in (3.4)
     window: 20  # [samples] moving-average window (3.7: N = 20 at 200 Hz)
     amp_gain: 100.0  # [-] differential amplifier gain K (3.9)
-    linear_min_kg: 3.0  # [kg] a calibration fit refuses loads below this (the cell is non-linear there)
   load_cell_grf:
     k_num: 0.0215042  # [-] numerator constant of (3.8)
     k_den: 6.51085  # [-] denominator constant of (3.8)
     k_scale: 100000.0  # [-] scale factor of (3.8)
     amp_gain: 100.0  # [-] differential amplifier gain K (3.9)
-    linear_min_kg: 1.0  # [kg] a calibration fit refuses loads below this (the cell is non-linear there)
   current_monitor:
     a_per_v: 3.75  # [A/V] ESCON analog monitor scaling (set in ESCON Studio)
     u_offset: 0.0  # [V] monitor voltage at zero current
@@ -117,6 +115,7 @@ controller:
     k_d: 0.03  # [s] derivative gain
     i_limit: 3.0  # [A] clamp of the PID current contribution
     d_cutoff: 50.0  # [Hz] low-pass cut-off of the derivative term
+    force_window: 0  # [samples] the PID's own moving average of the drive-train force (1 = the raw force); 0 = the PID sees the recorded F_dt, the load-cell average of calibration.load_cell_dt.window (3.7)
   thermal:
     i_cont: 5.0  # [A] continuous current the drive may carry (ESCON 50/5: 5 A)
     i_peak: 15.0  # [A] peak current (ESCON 50/5: 15 A)

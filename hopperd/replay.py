@@ -15,7 +15,7 @@ import msgspec.inspect as mi
 import numpy as np
 
 from hopperd import config as cfgmod
-from hopperd.config_check import Problems, check_struct
+from hopperd.config_check import Problems, check_struct, without_removed
 from hopperd.lifecycle import Mode
 from control.params import Controller
 from hopperd.mailbox import Mailbox, Verb
@@ -59,12 +59,19 @@ def config_of(rec: Recording) -> cfgmod.Config:
         raise RecordingError(f"{rec.path}: no hopperd config in the metadata")
     import yaml
 
-    return cfgmod.from_dict(yaml.load(meta["config_yaml"], Loader=cfgmod._Loader), str(rec.path))
+    # a recording of an older hopperd: keys added since take today's defaults, removed ones are dropped
+    recorded = yaml.load(meta["config_yaml"], Loader=cfgmod._Loader)
+    if isinstance(recorded, dict):
+        recorded = cfgmod.merge(cfgmod.default_dict(), without_removed(recorded))
+    return cfgmod.from_dict(recorded, str(rec.path))
 
 
 def _controller(params: dict, changes: dict) -> Controller:
-    """A recorded controller parameter set with the replay's `controller.*` changes on top (ConfigError if invalid)."""
-    data = cfgmod.merge(params, cfgmod.nest(changes).get("controller", {}))
+    """A recorded controller parameter set with the replay's `controller.*` changes on top (ConfigError if invalid).
+
+    Keys added since the recording was made take today's defaults."""
+    data = cfgmod.merge(cfgmod.merge(cfgmod.default_dict()["controller"], params),
+                        cfgmod.nest(changes).get("controller", {}))
     problems = Problems()
     check_struct("controller", data, mi.type_info(Controller), problems)
     if problems:

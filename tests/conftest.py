@@ -30,6 +30,8 @@ _MODULE_TIER = {
     "test_canopen_kill": "realtime",
     "test_hil": "hil",
     "test_backend_registry": "unit",
+    "test_calibrate": "unit",
+    "test_control_force_filter": "unit",
 }
 
 

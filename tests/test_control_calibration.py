@@ -1,4 +1,4 @@
-"""Sensor calibrations against hand values: load cells (3.4, 3.8), pots, current monitor, encoder (3.1), moving average (3.7), linear fit."""
+"""Sensor calibrations against hand values: load cells (3.4, 3.8), pots, current monitor, encoder (3.1), moving average (3.7); the fit from data is in test_calibrate."""
 
 from __future__ import annotations
 
@@ -103,28 +103,10 @@ def test_moving_average_partial_window_and_nan_refused():
     intercept=st.floats(1100, 1200),
     us=st.lists(st.integers(-50, 50), min_size=3, max_size=12, unique=True),
 )
-def test_fit_linear_recovers_an_exact_line(slope, intercept, us):
+def test_fit_calibration_recovers_an_exact_line(slope, intercept, us):
     volts = [u / 10 for u in us]
     masses = [slope * u + intercept for u in volts]
-    fit = K.fit_linear(masses, volts, 3.0)
-    assert fit.slope == pytest.approx(slope, rel=1e-6)
-    assert fit.intercept == pytest.approx(intercept, rel=1e-9)
-    assert fit.rms < 1e-6
-
-
-def test_fit_linear_refuses_low_load_and_bad_data(cal):
-    us = [-1.0, -2.0, -3.0, -4.0]
-    masses = [2.0, 5.0, 8.0, 11.0]
-    with pytest.raises(K.CalibrationError, match="non-linear"):
-        K.fit_linear(masses, us, cal.load_cell_dt.linear_min_kg)
-    fit = K.fit_linear(masses[1:], us[1:], cal.load_cell_dt.linear_min_kg)
-    assert fit.slope == pytest.approx(-3.0)
-    assert fit.force(-5.0, G) == pytest.approx(14.0 * G)
-    with pytest.raises(K.CalibrationError):
-        K.fit_linear([5.0], [1.0], 3.0)
-    with pytest.raises(K.CalibrationError):
-        K.fit_linear([5.0, 6.0], [1.0, 1.0], 3.0)
-    with pytest.raises(K.CalibrationError):
-        K.fit_linear([5.0, 6.0], [1.0], 3.0)
-    with pytest.raises(K.CalibrationError):
-        K.fit_linear([5.0, math.nan], [1.0, 2.0], 3.0)
+    fit = K.fit_calibration(masses, volts, rms_max=1e-6, worst_max=1e-6, unit="kg")
+    assert fit.per_v == pytest.approx(slope, rel=1e-6)
+    assert fit.offset == pytest.approx(intercept, rel=1e-9)
+    assert fit.linear_from is None and fit.n_used == len(us) and fit.rms < 1e-6

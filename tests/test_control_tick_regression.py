@@ -24,6 +24,7 @@ from control.core import ControlCore, TickOutput
 from control.row import FAULT_STALL_LIMIT
 from hal.types import Sample
 from hopperd import config as C
+from hopperd.config_check import without_removed
 
 FIXTURE = Path(__file__).parent / "data" / "control_tick_main.npz"
 DT = 1e-3
@@ -133,8 +134,9 @@ def _copy(s: Sample) -> Sample:
 
 
 def scenario_config(stored: dict, changes: dict):
-    """The recorded configuration (merged onto today's defaults, so added keys keep loading), then the changes."""
-    base = C.from_dict(C.merge(C.to_dict(C.load()), stored), "fixture")
+    """The recorded configuration (merged onto today's defaults, so added keys keep loading; removed ones
+    dropped), then the changes."""
+    base = C.from_dict(C.merge(C.to_dict(C.load()), without_removed(stored)), "fixture")
     return C.replace(base, changes) if changes else base
 
 

@@ -1,0 +1,208 @@
+"""`hopperd calibrate load-cell|pot FILE.csv`: a sensor's calibration from measured pairs, printed as the config's YAML block and one JSON line.
+
+The CSV has a header naming its columns (load cell: `mass_kg,voltage_v`; potentiometer:
+`position_m,voltage_v`; other columns are ignored), then one pair per line; blank lines and
+lines starting with `#` are skipped. The fit (`control.calibration.fit_calibration`) finds a
+dead zone or non-linear low range in the data, fits the rest and checks its residuals against
+the tolerance (`--max-rms`, `--max-residual`). The line is put into the form of the law the
+config holds — (3.4) for the drive-train cell, (3.8) for the ground-reaction cell, the linear
+pot law — and the block is checked by loading it onto the base configuration (`--config`, or
+the shipped defaults) before it is printed. The last line of the output is one JSON object,
+for example `{"kg_per_v": ..., "offset_kg": ..., "dead_zone_below_kg": ..., "rms_kg": ...,
+"n_used": ..., "n_total": ...}`.
+
+Exit codes: 0 printed; 1 the file cannot be read or is not a calibration table (the message
+names the line); 2 the base configuration is invalid; 3 the data were refused (not linear within
+the tolerance, a slope the law cannot hold, or values outside the config's ranges).
+"""
+
+from __future__ import annotations
+
+import csv
+import json
+import math
+import sys
+from dataclasses import dataclass
+from typing import Callable
+
+import msgspec.inspect as mi
+
+from control import calibration as K
+from control.params import LoadCellDt
+from hopperd import config as cfgmod
+from hopperd.config_check import unwrap
+
+EXIT_FILE = 1
+EXIT_REFUSED = 3
+VOLTAGE = "voltage_v"
+MAX_BYTES = 16 << 20  # a calibration table is a few hundred lines; a file larger than this is not one
+
+
+class CsvError(ValueError):
+    """A calibration table that cannot be read; the message names the file and the line."""
+
+
+@dataclass(frozen=True)
+class Sensor:
+    """One kind of sensor the command calibrates: its CSV column, unit, default tolerance and config form."""
+
+    column: str  # the quantity's CSV column
+    unit: str
+    slope_key: str  # JSON names
+    rms_max: float  # [unit] default tolerance: rms residual
+    worst_max: float  # [unit] default tolerance: largest residual
+    choices: dict[str, str]  # --cell/--pot value -> calibration section
+    option: str
+    fields: tuple[str, ...]  # the section's keys the law uses (the YAML block)
+    to_config: Callable  # (fit, section struct, g) -> the section with the fitted line
+
+
+def _load_cell(fit: K.SensorFit, lc, g: float):
+    if isinstance(lc, LoadCellDt):
+        return K.lc_dt_from_fit(fit.per_v, fit.offset, lc, g)
+    return K.lc_grf_from_fit(fit.per_v, lc)
+
+
+SENSORS = {
+    "load-cell": Sensor("mass_kg", "kg", "kg_per_v", 0.1, 0.3, {"dt": "load_cell_dt", "grf": "load_cell_grf"},
+                        "--cell", ("k_num", "k_den", "k_scale", "f_preload"), _load_cell),
+    "pot": Sensor("position_m", "m", "m_per_v", 0.0005, 0.0015, {"foot": "pot", "c2": "pot_c2"}, "--pot",
+                  ("u_zero", "m_per_v"), lambda fit, p, g: K.pot_from_fit(fit.per_v, fit.offset, p)),
+}
+
+
+# --------------------------------------------------------------------------- the table
+def read_pairs(path: str, column: str) -> tuple[list[float], list[float], list[int]]:
+    """(quantities, voltages, line numbers) of a calibration table; CsvError naming the line when it is not one."""
+    try:
+        with open(path, "rb") as f:
+            raw = f.read(MAX_BYTES + 1)
+    except OSError as exc:
+        raise CsvError(f"{path}: {exc.strerror or exc}") from None
+    if len(raw) > MAX_BYTES:
+        raise CsvError(f"{path}: larger than {MAX_BYTES >> 20} MiB; a calibration table is a few hundred lines")
+    try:
+        text = raw.decode("utf-8-sig")
+    except UnicodeDecodeError as exc:
+        lineno = raw[:exc.start].count(b"\n") + 1
+        raise CsvError(f"{path}:{lineno}: not UTF-8 text (byte 0x{raw[exc.start]:02x})") from None
+    want = f"{column},{VOLTAGE}"
+    qs: list[float] = []
+    us: list[float] = []
+    lines: list[int] = []
+    header = None
+    for lineno, line in enumerate(text.splitlines(), 1):
+        stripped = line.strip()
+        if not stripped or stripped.startswith("#"):
+            continue
+        cells = [c.strip() for c in next(csv.reader([stripped]))]
+        if header is None:
+            names = [c.lower() for c in cells]
+            if column not in names or VOLTAGE not in names:
+                raise CsvError(f"{path}:{lineno}: expected the header {want!r} (the columns' names), got "
+                               f"{stripped[:80]!r}")
+            header = (len(cells), names.index(column), names.index(VOLTAGE))
+            continue
+        if len(cells) != header[0]:
+            raise CsvError(f"{path}:{lineno}: {len(cells)} column(s) where the header has {header[0]}: {stripped[:80]!r}")
+        pair = []
+        for idx, name in ((header[1], column), (header[2], VOLTAGE)):
+            try:
+                v = float(cells[idx])
+            except ValueError:
+                v = math.nan
+            if not math.isfinite(v):
+                raise CsvError(f"{path}:{lineno}: {cells[idx][:40]!r} in column {name} is not a finite number")
+            pair.append(v)
+        qs.append(pair[0])
+        us.append(pair[1])
+        lines.append(lineno)
+    if header is None:
+        raise CsvError(f"{path}: no header line (expected {want!r}, then one pair per line)")
+    if len(qs) < K.MIN_PAIRS:
+        raise CsvError(f"{path}: {len(qs)} pair(s) after the header; a calibration needs at least {K.MIN_PAIRS}")
+    return qs, us, lines
+
+
+# --------------------------------------------------------------------------- output
+def _yaml_float(v: float) -> str:
+    """The shortest round-trip form, with a '.' in the mantissa (YAML 1.1 reads `1e-05` as a string)."""
+    text = repr(float(v))
+    mant, e, exp = text.partition("e")
+    return f"{mant}.0e{exp}" if e and "." not in mant else text
+
+
+def yaml_block(section: str, struct, fields: tuple[str, ...]) -> str:
+    """`calibration: SECTION:` with `fields` of `struct`, each commented with its unit and meaning."""
+    docs = {f.name: unwrap(f.type)[1] for f in mi.type_info(type(struct)).fields}
+    lines = ["calibration:", f"  {section}:"]
+    lines += [f"    {name}: {_yaml_float(getattr(struct, name))}  # {docs[name]}" for name in fields]
+    return "\n".join(lines) + "\n"
+
+
+def summary(kind: str, sensor: Sensor, fit: K.SensorFit, struct) -> dict:
+    """The JSON line's figures."""
+    u = sensor.unit
+    out = {sensor.slope_key: fit.per_v}
+    out.update({"offset_kg": fit.offset} if kind == "load-cell" else {"u_zero": struct.u_zero})
+    out.update({f"dead_zone_below_{u}": fit.linear_from, f"rms_{u}": fit.rms, f"worst_{u}": fit.worst,
+                "n_used": fit.n_used, "n_total": fit.n_total})
+    return out
+
+
+# --------------------------------------------------------------------------- the command
+def run(args) -> int:
+    kind = args.sensor
+    sensor = SENSORS[kind]
+    who = f"hopperd calibrate {kind}"
+    try:
+        qs, us, lines = read_pairs(args.file, sensor.column)
+    except CsvError as exc:
+        print(f"{who}: {exc}", file=sys.stderr)
+        return EXIT_FILE
+    cfg = cfgmod.load(args.config)  # an invalid base: ConfigError, exit 2 (hopperd.cli)
+    section = sensor.choices[args.which]
+    rms_max = sensor.rms_max if args.max_rms is None else args.max_rms
+    worst_max = sensor.worst_max if args.max_residual is None else args.max_residual
+    try:
+        fit = K.fit_calibration(qs, us, rms_max=rms_max, worst_max=worst_max, unit=sensor.unit)
+        struct = sensor.to_config(fit, getattr(cfg.calibration, section), cfg.testbed.g)
+        block = yaml_block(section, struct, sensor.fields)
+        cfgmod.load(args.config, {"calibration": {section: {f: getattr(struct, f) for f in sensor.fields}}})
+    except K.CalibrationError as exc:
+        line = f" (line {lines[exc.index]})" if exc.index is not None else ""
+        print(f"{who}: {args.file}: refused: {exc}{line}", file=sys.stderr)
+        return EXIT_REFUSED
+    except cfgmod.ConfigError as exc:
+        print(f"{who}: {args.file}: refused: the fitted values do not make a valid configuration: "
+              f"{'; '.join(exc.problems)}", file=sys.stderr)
+        return EXIT_REFUSED
+    u = sensor.unit
+    used = (f"linear from {fit.linear_from:g} {u} up (the {fit.n_total - fit.n_used} pair(s) below are the "
+            f"non-linear low range)" if fit.linear_from is not None else "no non-linear low range found")
+    print(f"# {who} {args.file} ({sensor.option[2:]} {args.which}): {fit.n_used} of {fit.n_total} pairs, {used}")
+    print(f"# fit: {fit.per_v:.6g} {u}/V, offset {fit.offset:.6g} {u}; rms {fit.rms:.3g} {u}, worst "
+          f"{fit.worst:.3g} {u} (allowed {rms_max:g}, {worst_max:g})")
+    if section == "load_cell_grf":
+        print(f"# (3.8) has no constant: the offset {fit.offset:.6g} kg is taken by the tare at homing")
+    sys.stdout.write(block)
+    print(json.dumps(summary(kind, sensor, fit, struct)))
+    return 0
+
+
+def add_parser(sub) -> None:
+    """`hopperd calibrate load-cell|pot FILE.csv` on the command line's sub-parsers."""
+    pc = sub.add_parser("calibrate", help="a sensor's calibration from measured pairs: the config block and one JSON line")
+    csub = pc.add_subparsers(dest="sensor", required=True, metavar="SENSOR")
+    for kind, s in SENSORS.items():
+        what = "load cell: columns mass_kg,voltage_v" if kind == "load-cell" else "potentiometer: columns position_m,voltage_v"
+        p = csub.add_parser(kind, help=f"fit a {what}")
+        p.add_argument("file", metavar="FILE.csv", help=f"calibration table with the header {s.column},{VOLTAGE}")
+        p.add_argument(s.option, dest="which", choices=list(s.choices), default=next(iter(s.choices)),
+                       help=f"which {kind.replace('-', ' ')} (default {next(iter(s.choices))})")
+        p.add_argument("--config", help="base configuration (its constants and ranges; default: the shipped defaults)")
+        p.add_argument("--max-rms", type=float, metavar=s.unit.upper(),
+                       help=f"largest rms residual accepted [{s.unit}] (default {s.rms_max:g})")
+        p.add_argument("--max-residual", type=float, metavar=s.unit.upper(),
+                       help=f"largest single residual accepted [{s.unit}] (default {s.worst_max:g})")
+        p.set_defaults(func=run)
