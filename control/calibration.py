@@ -165,6 +165,7 @@ class SensorFit(NamedTuple):
 
 MIN_PAIRS = 3  # a line and one pair to check it
 OFF_LINE_SIGMAS = 4.0  # a left-out low range holds a pair at least this many residual rms off the line
+ON_LINE_SIGMAS = 3.0  # a pair just below the breakpoint within this many residual rms joins the linear part
 
 
 def _line(qs: Sequence[float], us: Sequence[float]) -> tuple[float, float]:
@@ -204,9 +205,11 @@ def linear_start(qs: Sequence[float], us: Sequence[float]) -> int:
     get a line each, and the k with the least total squared residual is the candidate. It is taken
     only if the data call for it twice over: the two segments beat one line by the Bayesian
     information criterion (5 parameters against 2), and a left-out pair lies more than
-    OFF_LINE_SIGMAS residual rms off the line of the linear part (noise alone does neither). The
-    linear part keeps at least half of the pairs; a dead zone wider than that is not a dead zone
-    but a non-linear cell, which the residual check then refuses.
+    OFF_LINE_SIGMAS residual rms off the line of the linear part (noise alone does neither).
+    Pairs just below it that lie on the line (within ON_LINE_SIGMAS) are taken back: a pair at
+    the breakpoint fits both segments. The linear part keeps at least half of the pairs; a dead
+    zone wider than that is not a dead zone but a non-linear cell, which the residual check
+    then refuses.
     """
     n = len(qs)
     n_min = max(MIN_PAIRS, (n + 1) // 2)
@@ -223,15 +226,20 @@ def linear_start(qs: Sequence[float], us: Sequence[float]) -> int:
     if not ks:
         return 0
     k_best = min(ks, key=lambda k: low[k] + high[n - k])
-    floor = n * (1e-9 * (max(us) - min(us))) ** 2  # exact synthetic data: no log(0)
+    floor = n * (1e-6 * (max(us) - min(us))) ** 2  # 1 ppm of the span: below any real noise, above rounding
     bic_one = n * math.log(max(high[n], floor) / n) + 2 * math.log(n)
     bic_two = n * math.log(max(low[k_best] + high[n - k_best], floor) / n) + 5 * math.log(n)
     if bic_two >= bic_one:
         return 0
     a, b = _line(qs[k_best:], us[k_best:])
     sigma = max(math.sqrt(high[n - k_best] / (n - k_best)), math.sqrt(floor / n))
-    off = max(abs(us[j] - (a * qs[j] + b)) for j in range(k_best))
-    return k_best if off > OFF_LINE_SIGMAS * sigma else 0
+    if not max(abs(us[j] - (a * qs[j] + b)) for j in range(k_best)) > OFF_LINE_SIGMAS * sigma:
+        return 0
+    # a pair at the breakpoint fits both segments: it belongs to the line if it lies on it
+    k = k_best
+    while k > 0 and abs(us[k - 1] - (a * qs[k - 1] + b)) <= ON_LINE_SIGMAS * sigma:
+        k -= 1
+    return k
 
 
 def fit_calibration(qs: Sequence[float], us: Sequence[float], *, rms_max: float, worst_max: float,

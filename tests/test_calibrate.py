@@ -21,6 +21,7 @@ ROOT = Path(__file__).resolve().parent.parent
 MASSES = [float(m) for m in range(0, 51)]  # 0..50 kg in 1 kg steps
 STEP = 1.0
 SIGMA_V = 0.01  # [V] amplifier noise: 13 g at the drive-train cell's 1.295 kg/V
+CURVE = 0.006  # [1/kg] a non-linear cell: 3.75 kg off at the ends, about 0.3 kg rms over any half of the range
 
 
 @pytest.fixture(scope="module")
@@ -87,7 +88,7 @@ def test_unordered_input_and_repeated_weights(cfg):
 
 
 def test_a_non_linear_cell_is_refused_with_its_figures(cfg):
-    us = cell_volts(cfg, MASSES, 0.0, seed=1, curve=0.002)  # 1.25 kg off at the ends
+    us = cell_volts(cfg, MASSES, 0.0, seed=1, curve=CURVE)
     with pytest.raises(K.CalibrationError) as err:
         fit(us)
     msg = str(err.value)
@@ -246,7 +247,7 @@ def test_cli_pot_and_grf(cfg, tmp_path):
 
 
 def test_cli_refuses_non_linear_data_and_bad_files(cfg, tmp_path):
-    us = cell_volts(cfg, MASSES, 0.0, seed=1, curve=0.002)
+    us = cell_volts(cfg, MASSES, 0.0, seed=1, curve=CURVE)
     r = hopperd("calibrate", "load-cell", write(tmp_path, table(MASSES, us)))
     assert r.returncode == T.EXIT_REFUSED and r.stdout == ""
     assert "refused: not linear within the tolerance" in r.stderr and "(line " in r.stderr, r.stderr

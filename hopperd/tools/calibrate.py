@@ -53,7 +53,7 @@ class Sensor:
     worst_max: float  # [unit] default tolerance: largest residual
     choices: dict[str, str]  # --cell/--pot value -> calibration section
     option: str
-    fields: tuple[str, ...]  # the section's keys the law uses (the YAML block)
+    fields: tuple[str, ...]  # the keys the law uses (the YAML block; those the section has)
     to_config: Callable  # (fit, section struct, g) -> the section with the fitted line
 
 
@@ -167,8 +167,9 @@ def run(args) -> int:
     try:
         fit = K.fit_calibration(qs, us, rms_max=rms_max, worst_max=worst_max, unit=sensor.unit)
         struct = sensor.to_config(fit, getattr(cfg.calibration, section), cfg.testbed.g)
-        block = yaml_block(section, struct, sensor.fields)
-        cfgmod.load(args.config, {"calibration": {section: {f: getattr(struct, f) for f in sensor.fields}}})
+        fields = tuple(f for f in sensor.fields if f in struct.__struct_fields__)  # (3.8) has no pre-load
+        block = yaml_block(section, struct, fields)
+        cfgmod.load(args.config, {"calibration": {section: {f: getattr(struct, f) for f in fields}}})
     except K.CalibrationError as exc:
         line = f" (line {lines[exc.index]})" if exc.index is not None else ""
         print(f"{who}: {args.file}: refused: {exc}{line}", file=sys.stderr)
