@@ -255,3 +255,21 @@ def test_cli_refuses_non_linear_data_and_bad_files(cfg, tmp_path):
     assert r.returncode == T.EXIT_FILE and "bad.csv:3:" in r.stderr, r.stderr
     r = hopperd("calibrate", "pot", str(tmp_path / "missing.csv"))
     assert r.returncode == T.EXIT_FILE and "missing.csv" in r.stderr, r.stderr
+
+
+def test_a_recording_of_an_older_hopperd_still_replays_its_configuration(tmp_path):
+    """Its config has the removed key and lacks the added ones: replay drops the one and takes defaults for the others."""
+    import numpy as np
+
+    from hopperd.replay import config_of
+    from logs.export import write_trace
+    from logs.reader import Recording
+
+    text = C.dump_yaml().replace("    d_cutoff: 50.0", "    d_cutoff: 40.0").replace(
+        "    amp_gain: 100.0  # [-] differential amplifier gain K (3.9)\n",
+        "    amp_gain: 100.0  # [-] differential amplifier gain K (3.9)\n    linear_min_kg: 3.0  # [kg] old\n", 1)
+    text = "\n".join(line for line in text.splitlines() if "force_window" not in line) + "\n"
+    assert "linear_min_kg" in text
+    path = write_trace({"t": np.arange(3) * 1e-3, "x_h": np.full(3, 0.2)}, tmp_path / "old.mcap", text)
+    cfg = config_of(Recording(path))
+    assert cfg.controller.pid.d_cutoff == 40.0 and cfg.controller.pid.force_window == 0
