@@ -27,7 +27,7 @@ def _cmd_config_check(args) -> int:
 
 # `hopperd bench NAME` -> the module of hopperd.bench that measures it
 BENCHMARKS = {"control": "control_core", "sim": "sim", "loop": "loop", "serial": "serial_backend",
-              "canopen": "canopen_backend", "recorder": "recorder"}
+              "canopen": "canopen_backend", "recorder": "recorder", "pid-filter": "pid_filter"}
 
 
 def _cmd_bench(args) -> int:
@@ -298,6 +298,10 @@ def build_parser() -> argparse.ArgumentParser:
     psw = sub.add_parser("sweep", help=SWEEP_HELP)
     sweep_arguments(psw)
     psw.set_defaults(func=_cmd_sweep)
+
+    from hopperd.tools import calibrate
+
+    calibrate.add_parser(sub)
 
     pb = sub.add_parser("bench", help="run a benchmark; it ends by printing one JSON line of its figures")
     pb.add_argument("name", help=", ".join(BENCHMARKS))
