@@ -27,7 +27,7 @@ def _cmd_config_check(args) -> int:
 
 # `hopperd bench NAME` -> the module of hopperd.bench that measures it
 BENCHMARKS = {"control": "control_core", "sim": "sim", "loop": "loop", "serial": "serial_backend",
-              "canopen": "canopen_backend", "recorder": "recorder"}
+              "canopen": "canopen_backend", "recorder": "recorder", "tui": "tui"}
 
 
 def _cmd_bench(args) -> int:
@@ -160,7 +160,24 @@ def _cmd_replay(args) -> int:
         path = args.socket or default_sim_socket().replace("sim", "replay")
         srv = ReplayServer(args.file, path, rate=args.rate, loop=args.loop, t_start=args.start, duration=args.duration)
         print(f"hopperd replay: serving {args.file} on {path} at {args.rate:g}x (hopperd tui --socket {path})")
-        asyncio.run(srv.serve())
+        jobs = [srv.serve()]
+        if args.foxglove_port >= 0:
+            from hopperd.tools.foxglove_replay import FoxgloveReplay
+
+            try:
+                fox = FoxgloveReplay(args.file, args.foxglove_host, args.foxglove_port, rate=args.rate,
+                                     state_hz=args.state_hz, loop=args.loop, t_start=args.start, duration=args.duration)
+            except RuntimeError as exc:  # the SDK's error for a taken port or an address it cannot bind
+                print(f"hopperd replay: no Foxglove server on {args.foxglove_host}:{args.foxglove_port}: {exc}")
+            else:
+                print(f"hopperd replay: Foxglove viewers: {fox.url} (foxglove.websocket.v1; /state at "
+                      f"{args.state_hz:g} Hz); playback there starts when the first viewer subscribes")
+                jobs.append(fox.play())
+
+        async def both() -> None:
+            await asyncio.gather(*jobs)
+
+        asyncio.run(both())
         return 0
     from hopperd.replay import replay
 
@@ -285,6 +302,12 @@ def build_parser() -> argparse.ArgumentParser:
     prp.add_argument("--socket", help="with --serve: socket path to serve on")
     prp.add_argument("--rate", type=float, default=1.0, help="with --serve: playback speed (0 = as fast as possible)")
     prp.add_argument("--loop", action="store_true", help="with --serve: start again at the end")
+    prp.add_argument("--foxglove-host", default="127.0.0.1", help="with --serve: address of the Foxglove WebSocket "
+                     "server (default 127.0.0.1: this machine only)")
+    prp.add_argument("--foxglove-port", type=int, default=8765, help="with --serve: its TCP port (default 8765; "
+                     "0 = any free one; -1 = no Foxglove server)")
+    prp.add_argument("--state-hz", type=float, default=200.0, help="with --serve: /state rate to Foxglove [Hz] "
+                     "(default 200; the recorded loop rate = every row)")
     prp.set_defaults(func=_cmd_replay)
 
     pb = sub.add_parser("bench", help="run a benchmark; it ends by printing one JSON line of its figures")

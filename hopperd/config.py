@@ -118,6 +118,15 @@ class Api(Params):
     max_clients: num("[-] connections served at once; one more is refused with the reason", ge=1, le=1024, kind=int)
 
 
+class Foxglove(Params):
+    enabled: flag("serve the live channels to the Foxglove app over WebSocket (read-only; control stays on the Unix socket)")
+    host: Annotated[str, Meta(min_length=1, description="IP address the WebSocket server binds to (127.0.0.1 = this machine only; 0.0.0.0 = every interface)")]
+    port: num("[-] TCP port of the WebSocket server (0 = any free port, named in the start event and in status)", ge=0, le=65535, kind=int)
+    state_hz: num("[Hz] /state message rate (decimated from the loop rate; loop.rate_hz = every tick)", gt=0, le=10000)
+    allow_from: Annotated[list[str], Meta(description="client addresses or networks (CIDR) the installed systemd unit lets reach the server besides localhost (IPAddressAllow=); only with a non-loopback host")]
+    backlog: num("[messages] per viewer: a viewer that falls this far behind loses its oldest messages, nobody else's", ge=16, le=1 << 20, kind=int)
+
+
 class Config(Params):
     testbed: TestBed
     drivetrain: DriveTrain
@@ -132,6 +141,7 @@ class Config(Params):
     sim: Sim
     recording: Recording
     api: Api
+    foxglove: Foxglove
 
 
 # --------------------------------------------------------------------------- errors

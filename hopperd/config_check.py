@@ -233,6 +233,35 @@ def cross_checks(c) -> list[str]:
         v = getattr(lp, key, None)
         if v is not None and v <= period:
             p.append(f"loop.{key}: {fmt(v)} [s] must be longer than the tick period 1/loop.rate_hz ({period:g} s)")
+    fox = getattr(c, "foxglove", None)
+    if fox is not None:
+        p += _foxglove_checks(fox, lp.rate_hz)
+    return p
+
+
+def _foxglove_checks(fox, rate_hz: float) -> list[str]:
+    """The viewer server's address is an IP address (no name lookups at start), its /state rate at most the
+    loop's, and systemd's client allow-list only widens a server that is reachable from outside at all."""
+    import ipaddress
+
+    p: list[str] = []
+    try:
+        loopback = ipaddress.ip_address(fox.host).is_loopback
+    except ValueError:
+        p.append(f"foxglove.host: {fox.host!r} is not an IP address (127.0.0.1 = this machine only, 0.0.0.0 = every "
+                 "interface, or one of this machine's addresses)")
+        loopback = True
+    if fox.state_hz > rate_hz:
+        p.append(f"foxglove.state_hz: {fmt(fox.state_hz)} [Hz] is above loop.rate_hz ({fmt(rate_hz)} Hz): /state "
+                 "has one row per tick at most")
+    for i, net in enumerate(fox.allow_from):
+        try:
+            ipaddress.ip_network(net, strict=False)
+        except ValueError:
+            p.append(f"foxglove.allow_from[{i}]: {net!r} is not an address or network (e.g. 192.168.1.0/24)")
+    if fox.allow_from and loopback:
+        p.append(f"foxglove.allow_from: {fox.allow_from} needs a non-loopback foxglove.host ({fox.host!r} is reachable "
+                 "from this machine only)")
     return p
 
 

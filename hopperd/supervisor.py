@@ -18,7 +18,7 @@ from typing import Any, Callable
 
 from hal import registry
 from hopperd import config as cfgmod
-from hopperd import recording, rt_setup, telemetry, timing
+from hopperd import foxglove_live, recording, rt_setup, telemetry, timing
 from hopperd.api_server import ApiError, ApiServer, dispatch
 from hopperd.lifecycle import LATCHED, POWERED, Mode
 from hopperd.mailbox import F, I, Mailbox, Verb
@@ -71,6 +71,7 @@ class Supervisor:
         self.loop_stats: dict = {}  # the last second's latency and compute percentiles
         self.last_estop: dict | None = None  # the last e-stop request: counter, loop tick when it was seen
         self.recorder = None  # hopperd.recording.RecorderHandle when recording is enabled
+        self.foxglove = None  # hopperd.foxglove_live.Viewers while the live view is served
         self.recorder_slow_s = recorder_slow_s  # test hook: an artificially slow recorder
         self.late_requests: list[str] = []  # scripted requests the loop applied after their tick (not reproducible)
 
@@ -341,6 +342,7 @@ class Supervisor:
                 self.recording_error = problem
                 self.event("recording_error", f"recording cannot work: {problem}"
                            + ("; home and start are refused until it can" if self.cfg.recording.required else ""))
+        self.foxglove = foxglove_live.open_viewers(self)
         await self.server.serve()
         if hold:
             self.box.q[I.HOLD] = 0
@@ -349,6 +351,8 @@ class Supervisor:
                 self.recorder.send("t0", {"t0": self.box.d[F.START_T]})
         self._tasks = [asyncio.create_task(self._watch()), asyncio.create_task(telemetry.stream(self)),
                        asyncio.create_task(recording.watch(self)), asyncio.create_task(telemetry.loop_stats(self))]
+        if self.foxglove is not None:
+            self._tasks.append(asyncio.create_task(foxglove_live.feed(self, self.foxglove)))
         self.event("daemon", f"up: backend {self.cfg.hal.backend}, socket {self.cfg.api.socket_path}; "
                              f"{timing.banner(self.cfg)}")
 
@@ -371,6 +375,9 @@ class Supervisor:
         for t in self._tasks + clients:
             t.cancel()
         await asyncio.gather(*self._tasks, *clients, return_exceptions=True)
+        if self.foxglove is not None:
+            self.event_hooks.remove(self.foxglove.hook)
+            self.foxglove.close()
         if self.rt_proc is not None:
             self.rt_proc.join(timeout=2.0)
             if self.rt_proc.is_alive():

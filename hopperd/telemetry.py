@@ -51,6 +51,7 @@ def status(sup: Supervisor) -> dict:
         "timing": timing.profile(sup.cfg),
         "recording": sup.recorder.status() if sup.recorder is not None else {"active": False, "alive": False},
         "alarm": sup.recording_error,
+        "foxglove": sup.foxglove.status() if sup.foxglove is not None else None,
         "telemetry": telemetry_of(row) if row is not None else None,
     }
 

@@ -8,8 +8,7 @@ from pathlib import Path
 
 from mcap.writer import CompressionType, Writer
 
-from logs.schema import (EVENTS, LOOP_STATS, LOOP_STATS_FIELDS, EVENT_FIELDS, PARAMS, STATE, object_schema,
-                         params_schema, state_schema)
+from logs.schema import channel_schemas
 
 _COMPRESSION = {"zstd": CompressionType.ZSTD, "lz4": CompressionType.LZ4, "none": CompressionType.NONE}
 
@@ -23,16 +22,8 @@ class McapFile:
         self.writer = Writer(self.stream, chunk_size=int(rec["chunk_size"]), compression=_COMPRESSION[rec["compression"]])
         self.writer.start(profile="", library=f"hopperd {metadata.get('version', '')}")
         w = self.writer
-        s_state = w.register_schema("hopperd.State", "jsonschema", state_schema(columns, kinds))
-        s_stats = w.register_schema("hopperd.LoopStats", "jsonschema", object_schema("hopperd.LoopStats", LOOP_STATS_FIELDS))
-        s_ev = w.register_schema("hopperd.Event", "jsonschema", object_schema("hopperd.Event", EVENT_FIELDS))
-        s_par = w.register_schema("hopperd.Params", "jsonschema", params_schema())
-        self.ch = {
-            STATE: w.register_channel(STATE, "json", s_state),
-            LOOP_STATS: w.register_channel(LOOP_STATS, "json", s_stats),
-            EVENTS: w.register_channel(EVENTS, "json", s_ev),
-            PARAMS: w.register_channel(PARAMS, "json", s_par),
-        }
+        self.ch = {topic: w.register_channel(topic, "json", w.register_schema(name, "jsonschema", schema))
+                   for topic, (name, schema) in channel_schemas(columns, kinds).items()}
         w.add_metadata("hopperd", metadata)
         self.seq = {k: 0 for k in self.ch}
         self.t_open = time.monotonic()

@@ -102,6 +102,23 @@ class Recording:
                 continue
             yield topic, m.log_time, json.loads(m.data)
 
+    def raw(self, topics=None) -> Iterator[tuple[str, int, bytes]]:
+        """(topic, log_time_ns, message bytes as recorded) in file order."""
+        wanted = None if topics is None else set([topics] if isinstance(topics, str) else topics)
+        for m in self._load():
+            topic = self.channels[m.channel_id].topic
+            if wanted is None or topic in wanted:
+                yield topic, m.log_time, m.data
+
+    def channel_schemas(self) -> dict[str, tuple[str, bytes]]:
+        """topic → (schema name, schema bytes) as the file registered them (logs.schema.channel_schemas' shape)."""
+        self._load()
+        out = {}
+        for ch in self.channels.values():
+            sch = self.schemas.get(ch.schema_id)
+            out[ch.topic] = (sch.name, bytes(sch.data)) if sch is not None else (ch.topic, b"")
+        return out
+
     def state(self, t_start: float | None = None, t_end: float | None = None, columns=None) -> dict[str, np.ndarray]:
         """`/state` as one float64 array per column (null → NaN); `t_start`/`t_end` are loop times `t` [s]."""
         rows = [d for _, _, d in self.messages(STATE)]

@@ -24,7 +24,7 @@ import numpy as np
 
 from control.row import POWERED
 from logs.mcap_file import McapFile
-from logs.schema import EVENT_FIELDS, EVENTS, LOOP_STATS, PARAMS, STATE, StateEncoder
+from logs.schema import EVENTS, LOOP_STATS, PARAMS, STATE, StateEncoder, event_message, loop_stats_message
 
 ACTIVE_MODES = sorted(int(m) for m in POWERED)  # a run is recorded while the drive may carry current
 LINGER_S = 2.0
@@ -191,9 +191,7 @@ class Recorder:
             if ev.get("kind") == "rows_lost":  # may concern rows still in the pre-trigger buffer
                 self.pending_events = (self.pending_events + [ev])[-100:]
             return
-        msg = {k: ev.get(k, 0 if EVENT_FIELDS[k] != "string" else "") for k in EVENT_FIELDS}
-        msg["t"] = float(msg["t"])
-        msg["t_wall"] = float(msg["t_wall"])
+        msg = event_message(ev)
         import json
 
         self._add(EVENTS, self._wall_ns(msg["t"]), json.dumps(msg).encode())
@@ -307,14 +305,7 @@ class Recorder:
         if not force and block[-1, 0] - block[0, 0] < 1.0:
             return
         self.stats_rows = []
-        wake, comp = block[:, 1], block[:, 2]
-        msg = {
-            "t": float(block[-1, 0]), "ticks": int(len(block)),
-            "wake_p50_us": float(np.percentile(wake, 50)), "wake_p99_us": float(np.percentile(wake, 99)),
-            "wake_max_us": float(wake.max()), "compute_p50_us": float(np.percentile(comp, 50)),
-            "compute_p99_us": float(np.percentile(comp, 99)), "compute_max_us": float(comp.max()),
-            "overruns": int(block[-1, 3]), "missed": int(block[-1, 4]), "rows_lost": int(self.rows_lost),
-        }
+        msg = loop_stats_message(block[:, 0], block[:, 1], block[:, 2], block[-1, 3], block[-1, 4], self.rows_lost)
         import json
 
         if self.file is not None:

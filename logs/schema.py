@@ -48,6 +48,38 @@ def params_schema() -> bytes:
     }).encode()
 
 
+def channel_schemas(columns: tuple[str, ...], kinds: tuple[str, ...]) -> dict[str, tuple[str, bytes]]:
+    """topic → (schema name, JSON schema) of every channel: the recording's and the live viewers' (one definition)."""
+    return {
+        STATE: ("hopperd.State", state_schema(columns, kinds)),
+        LOOP_STATS: ("hopperd.LoopStats", object_schema("hopperd.LoopStats", LOOP_STATS_FIELDS)),
+        EVENTS: ("hopperd.Event", object_schema("hopperd.Event", EVENT_FIELDS)),
+        PARAMS: ("hopperd.Params", params_schema()),
+    }
+
+
+def event_message(ev: dict) -> dict:
+    """A supervisor event as its /events message: exactly EVENT_FIELDS (absent ones 0 or "")."""
+    msg = {k: ev.get(k, 0 if EVENT_FIELDS[k] != "string" else "") for k in EVENT_FIELDS}
+    msg["t"] = float(msg["t"])
+    msg["t_wall"] = float(msg["t_wall"])
+    return msg
+
+
+def loop_stats_message(t, wake, compute, overruns: int, missed: int, rows_lost: int) -> dict:
+    """The /loop_stats message of a block of ticks (about a second): their loop times `t` [s], wake-up
+    lateness and compute time [us] (numpy arrays), the loop's overrun and missed counts at its end."""
+    import numpy as np
+
+    return {
+        "t": float(t[-1]), "ticks": int(len(t)),
+        "wake_p50_us": float(np.percentile(wake, 50)), "wake_p99_us": float(np.percentile(wake, 99)),
+        "wake_max_us": float(wake.max()), "compute_p50_us": float(np.percentile(compute, 50)),
+        "compute_p99_us": float(np.percentile(compute, 99)), "compute_max_us": float(compute.max()),
+        "overruns": int(overruns), "missed": int(missed), "rows_lost": int(rows_lost),
+    }
+
+
 class StateEncoder:
     """Row of float64 → JSON bytes with the right JSON type per column (measured: a few µs per row)."""
 

@@ -17,6 +17,7 @@ TIERS = ("unit", "process", "realtime", "hil")
 
 _MODULE_TIER = {
     "test_daemon": "process",
+    "test_foxglove": "process",
     "test_recording": "process",
     "test_systemd_daemon": "process",
     "test_tui_console": "process",

@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import argparse
 import os
+import re
 import shutil
 import subprocess
 import uuid
@@ -184,3 +185,41 @@ def test_verify_catches_a_broken_unit(tmp_path):
     bad.write_text(install.render_unit("hopperd", "hopperd").replace("Type=notify", "Type=notifyy"))
     r = _verify(bad)
     assert "notifyy" in r.stdout + r.stderr
+
+
+# ----------------------------------------------------------------------------- systemd-analyze security
+EXPOSURE_LIMIT = 3.7  # what the unit was rated before the viewer server needed IP sockets: it must not rise
+
+
+def _exposure(unit_path) -> float:
+    r = subprocess.run([_systemd_analyze(), "security", "--offline=true", "--no-pager", str(unit_path)],
+                       capture_output=True, text=True, timeout=60)
+    m = re.search(r"Overall exposure level for \S+: ([0-9.]+)", r.stdout + r.stderr)
+    assert m, r.stdout + r.stderr
+    return float(m.group(1))
+
+
+def test_unit_network_is_loopback_only_and_system_calls_filtered():
+    assert set(one("RestrictAddressFamilies").split()) == {"AF_UNIX", "AF_CAN", "AF_NETLINK", "AF_INET", "AF_INET6"}
+    assert one("IPAddressDeny") == "any" and one("IPAddressAllow") == "localhost"
+    assert SVC["SystemCallFilter"] == ["@system-service", "~@privileged"]
+    assert one("ProtectProc") == "invisible" and one("ProcSubset") == "pid"
+
+
+def test_installed_unit_exposure_does_not_rise(tmp_path):
+    install.main(_args(tmp_path))
+    score = _exposure(tmp_path / "etc/systemd/system/hopperd.service")
+    assert score <= EXPOSURE_LIMIT, f"systemd-analyze security rates the unit {score}"
+
+
+def test_exposure_check_can_fail(tmp_path):
+    """The check above can fail: the same unit without its IP and system-call limits rates worse."""
+    unit = tmp_path / "hopperd.service"
+    text = install.render_unit("hopperd", "hopperd")
+    loose = "\n".join(line for line in text.splitlines()
+                      if not line.startswith(("IPAddress", "SystemCall", "ProtectProc", "ProcSubset")))
+    unit.write_text(loose + "\n")
+    strict = tmp_path / "strict" / "hopperd.service"
+    strict.parent.mkdir()
+    strict.write_text(text)
+    assert _exposure(unit) > _exposure(strict)

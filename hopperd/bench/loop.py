@@ -3,7 +3,9 @@
 The plant steps in its own device process (not counted as the loop's compute), a telemetry
 subscriber is attached over the socket and the recorder writes MCAP, as at the rig. Every
 tick's row is read from the ring, so the figures cover all ticks, not a sample of them.
-Right before, cyclictest runs as long on the same CPU at the same priority (hopperd.hostjitter):
+`--viewers N` measures a second stretch of the same run with N Foxglove viewers attached, one of
+them stalled, so the two sets of figures are side by side (hopperd.foxglove_live). Right before,
+cyclictest runs as long on the same CPU at the same priority (hopperd.hostjitter):
 the platform's own jitter, which the loop's wake-up figures are judged against (ratios in the
 JSON line). Where that host cannot hold the rig's freshness limits, they are widened to its
 measured jitter (timing.host_adapted, said in the output) so the daemon hops through the run;
@@ -59,63 +61,138 @@ async def _subscriber(path: str, counter: list[int]) -> None:
         raise
 
 
-async def _bench(seconds: float, overrides: dict, record_dir: str) -> dict:
-    cfg = cfgmod.load(overrides=cfgmod.merge({
-        "hal": {"backend": "sim"}, "sim": {"clock": "wallclock"},
-        "api": {"socket_path": os.path.join(record_dir, "bench.sock")},
-        "recording": {"enabled": True, "directory": record_dir},
-    }, overrides))
-    sup = Supervisor(cfg, log=lambda line: None)
-    await sup.start()
-    reader = TickRing(sup.ring.name, ROW_COLUMNS)
-    telemetry = [0]
-    sub = asyncio.create_task(_subscriber(cfg.api.socket_path, telemetry))
-    start_problem = ""
-    try:
-        try:
-            await sup.home_and_start()
-        except RuntimeError as exc:  # the loop keeps ticking (in FAULT): its timing is still measured
-            start_problem = str(exc)
-        reader.read_new()  # measure from the start of hopping
-        chunks, lost = [], 0
-        t_end = time.monotonic() + seconds
-        while time.monotonic() < t_end:
-            await asyncio.sleep(0.1)
-            rows, _, n_lost = reader.read_new()
-            chunks.append(rows)
-            lost += n_lost
-        mode_end, fault = sup.mode.name, sup.fault_reason
-        if sup.mode == Mode.RUNNING:
-            await sup.dispatch({"cmd": "stop"})
-        rows = np.concatenate(chunks)
-        granted = int(sup.box.q[I.GRANTED])
-        rec = sup.recorder.status() if sup.recorder else {}
-    finally:
-        sub.cancel()
-        reader.close()
-        await sup.shutdown()
+def _viewers_main(url: str, n_active: int, n_stalled: int, counts, ready, stop) -> None:
+    """Entry of the viewers' process: `n_active` Foxglove viewers that read everything, `n_stalled` that
+    subscribe and then never read; `counts[i]`: /state messages viewer i received."""
+    asyncio.run(_viewers(url, n_active, n_stalled, counts, ready, stop))
+
+
+async def _viewers(url: str, n_active: int, n_stalled: int, counts, ready, stop) -> None:
+    from hopperd.tools.foxglove_client import Viewer
+
+    viewers = [Viewer(url) for _ in range(n_active)] + [Viewer(url, stalled=True) for _ in range(n_stalled)]
+    for v in viewers:
+        await v.connect(topics_expected=4)
+        await v.subscribe(*v.channels)
+    ready.set()
+
+    async def read(i: int, v: Viewer) -> None:
+        while not stop.is_set():
+            await v.receive(0.1)
+            counts[i] = v.counts.get("/state", 0)
+
+    readers = [asyncio.create_task(read(i, v)) for i, v in enumerate(viewers[:n_active])]
+    while not stop.is_set():
+        await asyncio.sleep(0.05)
+    await asyncio.gather(*readers)
+
+
+def _figures(rows: np.ndarray, lost: int) -> dict:
+    """Loop timing of every tick in `rows` (from the bench's own ring reader)."""
     c = {n: i for i, n in enumerate(ROW_COLUMNS)}
     wake, comp = rows[:, c["wake_us"]], rows[:, c["compute_us"]]
-    running = rows[:, c["mode"]] == Mode.RUNNING
-    missed = int(rows[-1, c["missed"]] - rows[0, c["missed"]])
-    overruns = int(rows[-1, c["overruns"]] - rows[0, c["overruns"]])
     seq = rows[:, c["seq"]]
 
     def pct(a, q):
         return round(float(np.percentile(a, q)), 2)
 
     return {
-        "bench": "loop", "ticks": int(len(rows)), "missed_ticks": missed, "overruns": overruns,
+        "ticks": int(len(rows)), "missed_ticks": int(rows[-1, c["missed"]] - rows[0, c["missed"]]),
+        "overruns": int(rows[-1, c["overruns"]] - rows[0, c["overruns"]]),
         "rows_lost_by_bench_reader": int(lost + (seq[-1] - seq[0] + 1 - len(rows))),
         "wake_p50_us": pct(wake, 50), "wake_p99_us": pct(wake, 99), "wake_p999_us": pct(wake, 99.9),
         "wake_max_us": round(float(wake.max()), 2),
         "compute_p50_us": pct(comp, 50), "compute_p99_us": pct(comp, 99), "compute_max_us": round(float(comp.max()), 2),
-        "running_fraction": round(float(running.mean()), 4), "end_mode": mode_end, "fault_reason": fault,
-        "start_problem": start_problem,
+        "running_fraction": round(float((rows[:, c["mode"]] == Mode.RUNNING).mean()), 4),
+    }
+
+
+async def _measure(reader: TickRing, seconds: float) -> dict:
+    reader.read_new()  # from now on
+    chunks, lost = [], 0
+    t_end = time.monotonic() + seconds
+    while time.monotonic() < t_end:
+        await asyncio.sleep(0.1)
+        rows, _, n_lost = reader.read_new()
+        chunks.append(rows)
+        lost += n_lost
+    return _figures(np.concatenate(chunks), lost)
+
+
+async def _bench(seconds: float, overrides: dict, record_dir: str, viewers: int = 0) -> dict:
+    base = {"hal": {"backend": "sim"}, "sim": {"clock": "wallclock"},
+            "api": {"socket_path": os.path.join(record_dir, "bench.sock")},
+            "recording": {"enabled": True, "directory": record_dir}}
+    if viewers:  # the viewers' worst case: every tick to each of them
+        rate = cfgmod.load(overrides=overrides or None).loop.rate_hz
+        base["foxglove"] = {"enabled": True, "port": 0, "state_hz": rate}
+    cfg = cfgmod.load(overrides=cfgmod.merge(base, overrides))
+    sup = Supervisor(cfg, log=lambda line: None)
+    await sup.start()
+    reader = TickRing(sup.ring.name, ROW_COLUMNS)
+    telemetry = [0]
+    sub = asyncio.create_task(_subscriber(cfg.api.socket_path, telemetry))
+    start_problem = ""
+    ctx = mp.get_context("spawn")
+    stop, ready, counts, proc = ctx.Event(), ctx.Event(), ctx.Array("q", max(viewers, 1)), None
+    try:
+        try:
+            await sup.home_and_start()
+        except RuntimeError as exc:  # the loop keeps ticking (in FAULT): its timing is still measured
+            start_problem = str(exc)
+        fig = await _measure(reader, seconds)
+        if viewers:
+            if sup.foxglove is None:
+                raise RuntimeError("the Foxglove server did not start (see foxglove.* in the config)")
+            fig = {"without_viewers": fig}
+            proc = ctx.Process(target=_viewers_main, args=(sup.foxglove.url, viewers - 1, 1, counts, ready, stop),
+                               name="hopperd-bench-viewers", daemon=True)
+            proc.start()
+            t_end = time.monotonic() + 30.0
+            while not ready.is_set() and proc.is_alive() and time.monotonic() < t_end:
+                await asyncio.sleep(0.05)
+            if not ready.is_set():
+                raise RuntimeError("the bench's Foxglove viewers did not connect")
+            await asyncio.sleep(1.0)  # the stalled viewer's socket buffers fill: from here on its queue drops
+            fig["with_viewers"] = await _measure(reader, seconds)
+            fig["with_viewers"].update(viewers=viewers, stalled_viewers=1, state_hz=cfg.foxglove.state_hz,
+                                       viewer_state_messages=list(counts[:viewers]))
+        mode_end, fault = sup.mode.name, sup.fault_reason
+        if sup.mode == Mode.RUNNING:
+            await sup.dispatch({"cmd": "stop"})
+        granted = int(sup.box.q[I.GRANTED])
+        rec = sup.recorder.status() if sup.recorder else {}
+    finally:
+        stop.set()
+        if proc is not None:
+            proc.join(5)
+            if proc.is_alive():
+                proc.kill()
+        sub.cancel()
+        reader.close()
+        await sup.shutdown()
+    return {
+        "bench": "loop", **fig, "end_mode": mode_end, "fault_reason": fault, "start_problem": start_problem,
         "telemetry_messages": telemetry[0], "recorder_rows": rec.get("rows_written", 0),
         "recorder_rows_lost": rec.get("rows_lost", 0),
         "realtime": granted_dict(granted),
     }
+
+
+def _report(fig: dict, host, what: str) -> None:
+    """The human-readable lines of one measurement; with cyclictest's figures, the loop's ratios to them."""
+    if host:
+        fig["wake_p99_vs_cyclictest"] = round(fig["wake_p99_us"] / max(host.p99_us, 1.0), 3)
+        fig["wake_max_vs_cyclictest"] = round(fig["wake_max_us"] / max(host.max_us, 1.0), 3)
+    print(f"loop bench: {fig['ticks']} ticks hopping ({what})")
+    print(f"  missed ticks {fig['missed_ticks']}, overruns {fig['overruns']}")
+    print(f"  wake-up latency: p50 {fig['wake_p50_us']} us, p99 {fig['wake_p99_us']} us, "
+          f"p99.9 {fig['wake_p999_us']} us, max {fig['wake_max_us']} us")
+    print(f"  compute: p50 {fig['compute_p50_us']} us, p99 {fig['compute_p99_us']} us, max {fig['compute_max_us']} us")
+    if host:
+        print(f"  host reference: {host.line()}")
+        print(f"  loop / cyclictest: wake p99 x{fig['wake_p99_vs_cyclictest']}, max x{fig['wake_max_vs_cyclictest']}; "
+              f"missed ticks {fig['missed_ticks']} vs {host.over_1ms} cyclictest wake-ups over 1 ms")
 
 
 def main(argv: list[str]) -> int:
@@ -128,7 +205,13 @@ def main(argv: list[str]) -> int:
     ap.add_argument("--rig-limits", action="store_true",
                     help="keep the rig's timing limits even where cyclictest shows this host cannot hold them "
                          "(default: widen them to its measured jitter, as `hopperd selftest` does, so the run hops)")
+    ap.add_argument("--viewers", type=int, default=0, metavar="N",
+                    help="also measure, in the same run right after the plain measurement, as long again with N "
+                         "Foxglove viewers subscribed to every channel at the full loop rate, the last of them "
+                         "stalled (it never reads); both sets of figures are in the JSON line")
     args = ap.parse_args(argv)
+    if args.viewers < 0 or args.viewers == 1:
+        ap.error("--viewers: at least 2 (one reads, one is stalled)")
     over = cfgmod.assignments(args.set)
     lp = cfgmod.load(overrides=over or None).loop
     host, host_why = None, ""
@@ -153,26 +236,24 @@ def main(argv: list[str]) -> int:
             print(f"loop bench: {timing.host_adapted_line(host, widened)}", flush=True)
             over = cfgmod.merge(over, cfgmod.nest(widened))
         with tempfile.TemporaryDirectory(prefix="hopperd-bench-") as d:
-            fig = asyncio.run(_bench(args.seconds, over, d))
+            fig = asyncio.run(_bench(args.seconds, over, d, args.viewers))
     finally:
         if hog is not None:
             stop.set()
             hog.join(5)
     fig["hog"] = bool(args.hog)
     fig["cyclictest"] = host.as_dict() if host else {"unavailable": host_why or "skipped"}
-    if host:
-        fig["wake_p99_vs_cyclictest"] = round(fig["wake_p99_us"] / max(host.p99_us, 1.0), 3)
-        fig["wake_max_vs_cyclictest"] = round(fig["wake_max_us"] / max(host.max_us, 1.0), 3)
-    print(f"loop bench: {fig['ticks']} ticks hopping ({args.seconds:g} s){' with a CPU hog on the other core' if args.hog else ''}")
-    print(f"  missed ticks {fig['missed_ticks']}, overruns {fig['overruns']}")
-    print(f"  wake-up latency: p50 {fig['wake_p50_us']} us, p99 {fig['wake_p99_us']} us, "
-          f"p99.9 {fig['wake_p999_us']} us, max {fig['wake_max_us']} us")
-    print(f"  compute: p50 {fig['compute_p50_us']} us, p99 {fig['compute_p99_us']} us, max {fig['compute_max_us']} us")
-    if host:
-        print(f"  host reference: {host.line()}")
-        print(f"  loop / cyclictest: wake p99 x{fig['wake_p99_vs_cyclictest']}, max x{fig['wake_max_vs_cyclictest']}; "
-              f"missed ticks {fig['missed_ticks']} vs {host.over_1ms} cyclictest wake-ups over 1 ms")
+    hog_note = " with a CPU hog on the other core" if args.hog else ""
+    if args.viewers:
+        for key, label in (("without_viewers", "no viewer"),
+                           ("with_viewers", f"{args.viewers} Foxglove viewers attached, 1 of them stalled")):
+            _report(fig[key], host, f"{args.seconds:g} s, {label}{hog_note}")
+        w = fig["with_viewers"]
+        print(f"  viewers: /state at {w['state_hz']:g} Hz; messages received per viewer {w['viewer_state_messages']} "
+              "(the last one stalled)")
     else:
+        _report(fig, host, f"{args.seconds:g} s{hog_note}")
+    if not host:
         print(f"  host reference: cyclictest {fig['cyclictest']['unavailable']}")
     print(f"  telemetry messages {fig['telemetry_messages']}, recorder rows {fig['recorder_rows']} "
           f"(lost {fig['recorder_rows_lost']}); real-time: {fig['realtime']}")

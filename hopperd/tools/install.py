@@ -10,6 +10,7 @@ kept, the unit and the rule are ours and are rewritten. --dry-run changes nothin
 from __future__ import annotations
 
 import grp
+import ipaddress
 import os
 import pwd
 import re
@@ -47,11 +48,21 @@ def hopperd_command() -> str:
     return f"{sys.executable} -m hopperd"
 
 
-def render_unit(user: str, group: str, exec_cmd: str | None = None) -> str:
-    """The shipped unit with this installation's ExecStart=, User= and Group=."""
+def ip_allow(cfg: cfgmod.Config | None) -> str:
+    """IPAddressAllow= for the configuration: localhost, and foxglove.allow_from when the viewer server
+    listens on a non-loopback address (the config check refuses allow_from with a loopback host)."""
+    fox = cfg.foxglove if cfg is not None else None
+    if fox is None or not fox.enabled or not fox.allow_from:
+        return "localhost"
+    return " ".join(["localhost", *fox.allow_from])
+
+
+def render_unit(user: str, group: str, exec_cmd: str | None = None, cfg: cfgmod.Config | None = None) -> str:
+    """The shipped unit with this installation's ExecStart=, User=, Group= and IPAddressAllow= (from `cfg`)."""
     exec_cmd = exec_cmd or hopperd_command()
     text = shipped(UNIT_NAME)
-    for key, value in (("ExecStart", f"{exec_cmd} run --config {ETC_CONFIG}"), ("User", user), ("Group", group)):
+    for key, value in (("ExecStart", f"{exec_cmd} run --config {ETC_CONFIG}"), ("User", user), ("Group", group),
+                       ("IPAddressAllow", ip_allow(cfg))):
         text, n = re.subn(rf"^{key}=.*$", f"{key}={value}", text, count=1, flags=re.M)
         if n != 1:
             raise RuntimeError(f"shipped {UNIT_NAME} has no {key}= line")
@@ -113,8 +124,17 @@ def main(args) -> int:
     unit_path = prefix / "etc/systemd/system" / UNIT_NAME
     config_path = prefix / ETC_CONFIG.lstrip("/")
     rule_path = prefix / "etc/udev/rules.d" / RULE_NAME
-    unit = render_unit(args.user, args.group)
     config_text = cfgmod.dump_yaml(lab_config(args.group))
+    # the unit lets in the viewers the config that will be in force names (a kept file's, else the new one)
+    try:
+        effective = cfgmod.load(str(config_path)) if config_path.exists() else lab_config(args.group)
+    except cfgmod.ConfigError:
+        effective = lab_config(args.group)  # the check at the end names the kept file's problems
+    unit = render_unit(args.user, args.group, cfg=effective)
+    fox = effective.foxglove
+    if fox.enabled and not fox.allow_from and not ipaddress.ip_address(fox.host).is_loopback:
+        print(f"note: foxglove.host is {fox.host} but foxglove.allow_from is empty: the unit lets only this "
+              "machine reach the viewer server (IPAddressAllow=localhost)")
 
     # 1. accounts
     if system:

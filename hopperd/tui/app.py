@@ -32,8 +32,8 @@ from hopperd.tui.widgets.readouts import Readouts
 from hopperd.tui.widgets.stats import LoopStats
 
 DISPLAY_HZ = 20.0  # readouts and banner are redrawn at this rate (telemetry arrives at 50 Hz)
-# A plotext redraw costs 8-20 ms of CPU per plot (measured): at 5 Hz the two plots take ~15 % of a
-# core on the lab PC that also runs the loop, and a scroll step of 0.2 s is smooth enough for ~2 Hz hops.
+# A braille plot redraw is about 1.5 ms of CPU (the plotext figures it replaced cost 8-20 ms each);
+# a scroll step of 0.2 s is smooth enough for ~2 Hz hops.
 PLOT_HZ = 5.0
 STATUS_HZ = 2.0  # recorder and real-time status are polled at this rate
 ESTOP_KEY = "escape"
