@@ -34,7 +34,7 @@ if TYPE_CHECKING:
     from hopperd.supervisor import Supervisor
 
 FEED_PERIOD_S = 0.01  # [s] the ring is read this often: 10 rows per look at 1 kHz, well inside the ring
-PROTOCOL = "foxglove.websocket.v1"
+PROTOCOL = "foxglove.sdk.v1"  # the WebSocket subprotocol: foxglove.websocket.v1's messages under the SDK's name
 
 
 class Viewers:

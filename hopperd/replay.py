@@ -59,7 +59,9 @@ def config_of(rec: Recording) -> cfgmod.Config:
         raise RecordingError(f"{rec.path}: no hopperd config in the metadata")
     import yaml
 
-    return cfgmod.from_dict(yaml.load(meta["config_yaml"], Loader=cfgmod._Loader), str(rec.path))
+    recorded = yaml.load(meta["config_yaml"], Loader=cfgmod._Loader)
+    # a file from before a section existed (foxglove, say) replays with that section's defaults
+    return cfgmod.from_dict(cfgmod.merge(cfgmod.default_dict(), recorded), str(rec.path))
 
 
 def _controller(params: dict, changes: dict) -> Controller:

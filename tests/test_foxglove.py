@@ -1,5 +1,8 @@
 """The daemon as a Foxglove WebSocket source: a `foxglove.websocket.v1` viewer against a running, hopping daemon.
 
+foxglove-sdk names the subprotocol `foxglove.sdk.v1` (the same messages; the old name is refused
+at the handshake), which is what the Foxglove app offers today.
+
 The advertisement (four channels, the recording's schemas), the /state rate and its validity,
 /params and /events as they change, a viewer's attempts to act (refused, nothing changes), and
 the server's reach (loopback only unless configured).
@@ -51,6 +54,7 @@ def test_advertises_the_four_channels_with_the_recordings_schemas_and_no_capabil
         return v
 
     v = _run(look())
+    assert v.ws.subprotocol == "foxglove.sdk.v1"  # the foxglove.websocket.v1 messages, under the SDK's name
     assert set(v.channels) == TOPICS
     want = channel_schemas(ROW_COLUMNS, ROW_KINDS)
     for topic, ch in v.channels.items():
@@ -75,6 +79,7 @@ def test_state_at_the_configured_rate_every_message_valid(live):
 
     v, state, stats = _run(watch())
     n = len(state)
+    print(f"/state: {n} messages in {seconds:g} s = {n / seconds:.1f} Hz, configured {STATE_HZ:g} Hz")
     assert n >= 0.9 * STATE_HZ * seconds, f"{n} /state messages in {seconds} s, configured {STATE_HZ:g} Hz"
     check = Draft202012Validator(json.loads(want["/state"][1]))
     rows = [json.loads(data) for _, data in state]
@@ -135,8 +140,9 @@ def test_a_viewer_cannot_publish_call_a_service_or_set_a_parameter(live):
         return v
 
     v = _run(attempt())
-    errors = [s for s in v.statuses if s.get("op") == "serviceCallFailure" or s.get("level") == 2]
-    assert len(errors) >= 3, v.statuses  # each attempt is answered with an error
+    said = " | ".join(s["message"] for s in v.statuses if s.get("op") == "serviceCallFailure" or s.get("level") == 2)
+    for refusal in ("does not support clientPublish", "does not support services", "does not support parameters"):
+        assert refusal in said, v.statuses  # each attempt is answered with an error
     s = d.status()
     assert s["mode"] == "RUNNING"
     assert d.call("config")["config"]["controller"] == before

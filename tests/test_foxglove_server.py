@@ -7,6 +7,7 @@ from __future__ import annotations
 
 import asyncio
 import json
+import math
 import re
 import time
 from pathlib import Path
@@ -42,29 +43,27 @@ def test_decimation_keeps_the_first_tick_of_each_slot(state_hz, rate_hz, every):
 
 
 def test_a_stalled_viewer_loses_only_its_own_messages_and_never_slows_the_publisher():
-    viewers = _viewers(backlog=256)
-    row = [1.0] * len(ROW_COLUMNS)
-    data = StateEncoder(ROW_COLUMNS, ROW_KINDS).encode(list(row))
-    n = 2000
+    viewers = _viewers(backlog=64)
+    data = b"x" * 65536  # large messages: the stalled viewer's socket buffers (a few MB) fill within the test
+    n = 500
 
     async def run():
         reading, stalled = Viewer(viewers.url), Viewer(viewers.url, stalled=True)
         for v in (reading, stalled):
             await v.connect(topics_expected=4)
             await v.subscribe(STATE)
-        while not viewers.watched(STATE):
+        while viewers.status()["viewers"] < 2:
             await asyncio.sleep(0.01)
-        await asyncio.sleep(0.2)  # both subscriptions are in place
         worst = 0.0
-        counted = asyncio.create_task(reading.receive(4.0))
-        for i in range(n):  # 1 kHz for 2 s, ~1 kB each: the stalled one's socket and queue fill at once
+        counted = asyncio.create_task(reading.receive(2.0))  # publishing takes ~1.1 s
+        for i in range(n):
             t0 = time.perf_counter()
             viewers.publish(STATE, data, i)
             worst = max(worst, time.perf_counter() - t0)
-            if i % 10 == 9:
+            if i % 5 == 4:
                 await asyncio.sleep(0.01)
         await counted
-        await stalled.receive(0.5)  # what it can still read: what had fit in its window and its queue
+        await stalled.receive(0.5)  # what it can still read: what had fit in its socket buffers and its queue
         return reading.counts.get(STATE, 0), stalled.counts.get(STATE, 0), worst
 
     try:
@@ -102,7 +101,7 @@ def _recording(path: Path, n: int = 600) -> list[bytes]:
     for k in range(n):
         row = [0.0] * len(ROW_COLUMNS)
         row[COLUMN["tick"]], row[COLUMN["seq"]], row[COLUMN["t"]] = k, k, k * 1e-3
-        row[COLUMN["x_h"]] = 0.5 + 0.01 * np.sin(k / 50)
+        row[COLUMN["x_h"]] = 0.5 + 0.01 * math.sin(k / 50)
         data = enc.encode(row)
         out.append(data)
         f.add(STATE, 10**18 + k * 10**6, data)
@@ -129,8 +128,8 @@ def test_replay_serves_a_recording_as_recorded_decimated(tmp_path):
         return v, got[STATE]
 
     v, state = asyncio.run(watch())
-    assert [data for _, data in state] == recorded[5::5][:len(state)] and len(state) == 119  # ticks 5, 10 .. 595
-    assert [t for t, _ in state] == [10**18 + k * 10**6 for k in range(5, 600, 5)]  # the recorded log times
+    assert [data for _, data in state] == recorded[::5]  # ticks 0, 5 .. 595: the bytes as recorded
+    assert [t for t, _ in state] == [10**18 + k * 10**6 for k in range(0, 600, 5)]  # the recorded log times
     assert v.counts.get("/loop_stats") == 1
 
 

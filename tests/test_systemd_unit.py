@@ -1,4 +1,4 @@
-"""The shipped unit file (its options and `systemd-analyze verify`) and `hopperd install-service` into a prefix."""
+"""The shipped unit file (its options, `systemd-analyze verify` and `security`) and `hopperd install-service` into a prefix."""
 
 from __future__ import annotations
 
@@ -202,7 +202,7 @@ def _exposure(unit_path) -> float:
 def test_unit_network_is_loopback_only_and_system_calls_filtered():
     assert set(one("RestrictAddressFamilies").split()) == {"AF_UNIX", "AF_CAN", "AF_NETLINK", "AF_INET", "AF_INET6"}
     assert one("IPAddressDeny") == "any" and one("IPAddressAllow") == "localhost"
-    assert SVC["SystemCallFilter"] == ["@system-service", "~@privileged"]
+    assert SVC["SystemCallFilter"] == ["@system-service"]  # holds @resources (SCHED_FIFO), @chown (the socket)
     assert one("ProtectProc") == "invisible" and one("ProcSubset") == "pid"
 
 

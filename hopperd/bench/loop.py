@@ -145,6 +145,7 @@ async def _bench(seconds: float, overrides: dict, record_dir: str, viewers: int 
             if sup.foxglove is None:
                 raise RuntimeError("the Foxglove server did not start (see foxglove.* in the config)")
             fig = {"without_viewers": fig}
+            # a child of this process: it inherits the CPUs the supervisor kept off the loop's (rt_setup.keep_off_cpu)
             proc = ctx.Process(target=_viewers_main, args=(sup.foxglove.url, viewers - 1, 1, counts, ready, stop),
                                name="hopperd-bench-viewers", daemon=True)
             proc.start()

@@ -16,7 +16,9 @@ from urllib.parse import urlparse
 
 from websockets.exceptions import ConnectionClosed
 
-PROTOCOL = "foxglove.websocket.v1"
+# The foxglove.websocket.v1 messages; foxglove-sdk servers name the subprotocol foxglove.sdk.v1 (the same
+# protocol under its new name) and refuse the old name, older servers (foxglove_bridge 0.x) the other way round.
+SUBPROTOCOLS = ("foxglove.sdk.v1", "foxglove.websocket.v1")
 OP_MESSAGE_DATA = 0x01  # server → client binary: u8 op, u32 subscription id, u64 log time [ns], payload
 OP_CLIENT_MESSAGE = 0x01  # client → server binary: u8 op, u32 client channel id, payload
 OP_SERVICE_CALL = 0x02  # client → server binary: u8 op, u32 service id, u32 call id, u32 len, encoding, payload
@@ -48,8 +50,10 @@ class Viewer:
             sock.settimeout(timeout)
             sock.connect((u.hostname, u.port))
             sock.setblocking(False)
-        self.ws = await asyncio.wait_for(connect(self.url, subprotocols=[PROTOCOL], sock=sock, max_queue=1,
-                                                 max_size=None, open_timeout=timeout), timeout)
+        # a stalled viewer stops taking frames after the first; the others buffer what they have not read yet
+        self.ws = await asyncio.wait_for(connect(self.url, subprotocols=list(SUBPROTOCOLS), sock=sock,
+                                                 max_queue=1 if self.stalled else None, max_size=None,
+                                                 open_timeout=timeout, close_timeout=1.0), timeout)
         while len(self.channels) < topics_expected or not self.server_info:
             self._json(await asyncio.wait_for(self.ws.recv(), timeout))
 
