@@ -31,10 +31,11 @@ from hopperd.tui.widgets.plots import CURRENTS, HEIGHTS, TracePlot
 from hopperd.tui.widgets.readouts import Readouts
 from hopperd.tui.widgets.stats import LoopStats
 
-DISPLAY_HZ = 20.0  # readouts and banner are redrawn at this rate (telemetry arrives at 50 Hz)
-# A braille plot redraw is about 1.5 ms of CPU (the plotext figures it replaced cost 8-20 ms each);
-# a scroll step of 0.2 s is smooth enough for ~2 Hz hops.
-PLOT_HZ = 5.0
+# Readouts, banner and plots are redrawn together, at this rate (telemetry arrives at 50 Hz): every redraw
+# is one pass of Textual's compositor, ~15 ms of CPU at 80x24 whatever changed (`hopperd bench tui`,
+# cProfile): separate 20 Hz and 5 Hz timers made ~20 passes a second. 4 Hz is as fast as digits can be
+# read and a scroll step of 0.25 s is smooth enough for ~2 Hz hops; the e-stop key never waits for it.
+REFRESH_HZ = 4.0
 STATUS_HZ = 2.0  # recorder and real-time status are polled at this rate
 ESTOP_KEY = "escape"
 
@@ -109,8 +110,7 @@ class HopperConsole(App):
         self.params = self.query_one(ParamPanel)
         self.banner.say("connecting to " + self.socket_path)
         self.refresh_display()
-        self.set_interval(1.0 / DISPLAY_HZ, self.refresh_display)
-        self.set_interval(1.0 / PLOT_HZ, self.refresh_plots)
+        self.set_interval(1.0 / REFRESH_HZ, self.refresh_all)
         self.set_interval(1.0 / STATUS_HZ, self._poll_status)
         self.run_worker(self.link.run(), name="subscription", group="link", exit_on_error=False)
 
@@ -118,6 +118,10 @@ class HopperConsole(App):
         self.banner.refresh_banner()
         self.readouts.refresh_values()
         self.stats.refresh_stats()
+
+    def refresh_all(self) -> None:
+        self.refresh_display()
+        self.refresh_plots()
 
     def refresh_plots(self) -> None:
         if self.query_one(TabbedContent).active == "live":  # hidden plots cost nothing
