@@ -9,7 +9,7 @@ that drops its oldest messages when that viewer falls behind (`foxglove.backlog`
 viewer costs the others nothing and the loop, in its own process, never knows.
 
 `feed` is the supervisor's task: a TickRing reader of its own (like `telemetry.loop_stats`) that
-every 10 ms publishes the new rows decimated to `foxglove.state_hz`, the loop statistics of every
+every 10 ms (100 ms while nobody watches /state) publishes the new rows decimated to `foxglove.state_hz`, the loop statistics of every
 tick once a second, the controller parameters at start, on every change and for every new
 /params viewer, and (through `Supervisor.event_hooks`) each event as it happens.
 """
@@ -33,7 +33,8 @@ from logs.schema import (EVENTS, LOOP_STATS, PARAMS, STATE, StateEncoder, channe
 if TYPE_CHECKING:
     from hopperd.supervisor import Supervisor
 
-FEED_PERIOD_S = 0.01  # [s] the ring is read this often: 10 rows per look at 1 kHz, well inside the ring
+FEED_PERIOD_S = 0.01  # [s] the ring is read this often while /state is watched: 10 rows per look at 1 kHz
+IDLE_PERIOD_S = 0.1  # [s] and this often while nobody watches it (/loop_stats needs every row; the ring holds seconds)
 PROTOCOL = "foxglove.sdk.v1"  # the WebSocket subprotocol: foxglove.websocket.v1's messages under the SDK's name
 
 
@@ -177,7 +178,7 @@ async def feed(sup: Supervisor, viewers: Viewers) -> None:
     controller, params_subs = None, 0
     try:
         while True:
-            await asyncio.sleep(FEED_PERIOD_S)
+            await asyncio.sleep(FEED_PERIOD_S if viewers.watched(STATE) else IDLE_PERIOD_S)
             rows, _, lost = reader.read_new()
             state.rows(rows, lost, float(sup.box.d[F.START_T]))
             # /params has no history in a live stream: a new viewer of it gets the current set at once

@@ -34,6 +34,8 @@ def live(tmp_path_factory):
     try:
         d.home()
         d.call("start")
+        t0 = d.status()["telemetry"]["t"]
+        d.wait_for(lambda: d.status()["telemetry"]["t"] > t0 + 0.5, 10, "hopping")  # the feed has read past the READY rows
         yield d, d.status()["foxglove"]
     finally:
         d.close()

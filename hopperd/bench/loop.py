@@ -85,6 +85,7 @@ async def _viewers(url: str, n_active: int, n_stalled: int, counts, ready, stop)
     while not stop.is_set():
         await asyncio.sleep(0.05)
     await asyncio.gather(*readers)
+    await asyncio.gather(*(v.close() for v in viewers), return_exceptions=True)
 
 
 def _figures(rows: np.ndarray, lost: int) -> dict:
