@@ -170,7 +170,7 @@ def _cmd_replay(args) -> int:
             except RuntimeError as exc:  # the SDK's error for a taken port or an address it cannot bind
                 print(f"hopperd replay: no Foxglove server on {args.foxglove_host}:{args.foxglove_port}: {exc}")
             else:
-                print(f"hopperd replay: Foxglove viewers: {fox.url} (foxglove.websocket.v1; /state at "
+                print(f"hopperd replay: Foxglove viewers: {fox.url} (foxglove.sdk.v1; /state at "
                       f"{args.state_hz:g} Hz); playback there starts when the first viewer subscribes")
                 jobs.append(fox.play())
 
