@@ -59,7 +59,8 @@ def config_of(rec: Recording) -> cfgmod.Config:
         raise RecordingError(f"{rec.path}: no hopperd config in the metadata")
     import yaml
 
-    # a recording of an older hopperd: keys added since take today's defaults, removed ones are dropped
+    # a recording of an older hopperd: keys and sections added since (foxglove, say) take today's defaults,
+    # removed ones are dropped
     recorded = yaml.load(meta["config_yaml"], Loader=cfgmod._Loader)
     if isinstance(recorded, dict):
         recorded = cfgmod.merge(cfgmod.default_dict(), without_removed(recorded))
