@@ -7,7 +7,8 @@ tick's row is read from the ring, so the figures cover all ticks, not a sample o
 them stalled, so the two sets of figures are side by side (hopperd.foxglove_live). Right before,
 cyclictest runs as long on the same CPU at the same priority (hopperd.hostjitter):
 the platform's own jitter, which the loop's wake-up figures are judged against (ratios in the
-JSON line). Where that host cannot hold the rig's freshness limits, they are widened to its
+JSON line); a second cyclictest runs beside the loop during the measurement, one priority below it,
+so a host stall in that very minute shows on both sides (`cyclictest_beside`). Where that host cannot hold the rig's freshness limits, they are widened to its
 measured jitter (timing.host_adapted, said in the output) so the daemon hops through the run;
 `--rig-limits` keeps them.
 """
@@ -141,7 +142,15 @@ async def _bench(seconds: float, overrides: dict, record_dir: str, viewers: int 
             await sup.home_and_start()
         except RuntimeError as exc:  # the loop keeps ticking (in FAULT): its timing is still measured
             start_problem = str(exc)
-        fig = await _measure(reader, seconds)
+        # cyclictest beside the loop over the same minute, one priority below it: a host stall that hits the
+        # loop hits it too (the reference taken before the run may have caught a calmer minute)
+        with hostjitter.Alongside(cfg.loop.cpu, cfg.loop.rt_priority) as beside:
+            fig = await _measure(reader, seconds)
+        if isinstance(beside.result, hostjitter.HostJitter):
+            b = beside.result
+            fig["cyclictest_beside"] = b.as_dict()
+            fig["wake_max_vs_cyclictest_beside"] = round(fig["wake_max_us"] / max(b.max_us, 1.0), 3)
+            fig["missed_vs_beside_over_1ms"] = [fig["missed_ticks"], b.over_1ms]
         if viewers:
             if sup.foxglove is None:
                 raise RuntimeError("the Foxglove server did not start (see foxglove.* in the config)")
@@ -195,6 +204,10 @@ def _report(fig: dict, host, what: str) -> None:
         print(f"  host reference: {host.line()}")
         print(f"  loop / cyclictest: wake p99 x{fig['wake_p99_vs_cyclictest']}, max x{fig['wake_max_vs_cyclictest']}; "
               f"missed ticks {fig['missed_ticks']} vs {host.over_1ms} cyclictest wake-ups over 1 ms")
+    if "cyclictest_beside" in fig:
+        b = fig["cyclictest_beside"]
+        print(f"  beside the loop, same minute: cyclictest prio {b['priority']}: p99 {b['p99_us']:g} us, max {b['max_us']:g} us, "
+              f"{b['over_1ms']} wake-ups over 1 ms; loop max x{fig['wake_max_vs_cyclictest_beside']}")
 
 
 def main(argv: list[str]) -> int:
