@@ -306,7 +306,7 @@ api:
   max_clients: 32  # [-] connections served at once; one more is refused with the reason
 
 foxglove:
-  enabled: true  # serve the live channels to the Foxglove app over WebSocket (read-only; control stays on the Unix socket)
+  enabled: false  # serve the live channels to the Foxglove app over WebSocket (read-only; control stays on the Unix socket)
   host: "127.0.0.1"  # IP address the WebSocket server binds to (127.0.0.1 = this machine only; 0.0.0.0 = every interface)
   port: 8765  # [-] TCP port of the WebSocket server (0 = any free port, named in the start event and in status)
   state_hz: 200.0  # [Hz] /state message rate (decimated from the loop rate; loop.rate_hz = every tick)

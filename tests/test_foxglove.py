@@ -30,7 +30,7 @@ TOPICS = {"/state", "/events", "/loop_stats", "/params"}
 
 @pytest.fixture(scope="module")
 def live(tmp_path_factory):
-    d = Daemon(tmp_path_factory.mktemp("foxglove"), "recording.enabled=false", "foxglove.port=0")
+    d = Daemon(tmp_path_factory.mktemp("foxglove"), "recording.enabled=false", "foxglove.enabled=true", "foxglove.port=0")
     try:
         d.home()
         d.call("start")

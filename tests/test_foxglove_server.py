@@ -171,7 +171,7 @@ def test_config_refuses(over, message):
 
 def test_unit_lets_in_only_loopback_unless_the_config_names_clients():
     assert install.ip_allow(cfgmod.load()) == "localhost"
-    cfg = cfgmod.load(overrides={"foxglove": {"host": "0.0.0.0", "allow_from": ["192.168.1.0/24"]}})
+    cfg = cfgmod.load(overrides={"foxglove": {"enabled": True, "host": "0.0.0.0", "allow_from": ["192.168.1.0/24"]}})
     unit = install.render_unit("hop", "hop", "/usr/bin/hopperd", cfg=cfg)
     assert re.search(r"^IPAddressAllow=localhost 192\.168\.1\.0/24$", unit, re.M)
     assert re.search(r"^IPAddressDeny=any$", unit, re.M)
