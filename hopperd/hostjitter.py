@@ -15,6 +15,7 @@ import subprocess
 from dataclasses import asdict, dataclass
 
 HIST_MAX_US = 100_000  # histogram range; longer wake-ups are counted as overflows (and set the max)
+TAIL_US = 100  # wake-ups at least this late are kept one by one (the stalls that can explain a loop overrun)
 
 
 @dataclass(frozen=True)
@@ -29,9 +30,21 @@ class HostJitter:
     max_us: float
     avg_us: float
     over_1ms: int  # wake-ups later than one 1 kHz period
+    tail: tuple[tuple[int, int], ...] = ()  # (latency_us, count) of every wake-up at least TAIL_US late
+    interval_us: int = 1000  # cyclictest's wake-up period
 
     def as_dict(self) -> dict:
         return asdict(self)
+
+    def explained_overruns(self, period_us: float) -> int:
+        """How many loop overruns the host's own stalls over this run can explain. A stall S that cyclictest
+        saw L late began at most one of its intervals before the wake-up it delayed (an earlier wake-up would
+        have seen it), so S < L + interval. A loop overrun needs its tick to end two periods after its deadline: a stall
+        of at least 2 periods less the loop's own wake-up and compute, which the design keeps within half a
+        period. A stall the host broke into slices (the loop, higher in priority, ran catch-up ticks in the
+        gaps while cyclictest still waited) can hold several, but never more than floor((L + period) /
+        (1.5 period))."""
+        return sum(n * int((us + self.interval_us) // (1.5 * period_us)) for us, n in self.tail)
 
     def line(self) -> str:
         return (f"cyclictest cpu {self.cpu} prio {self.priority}, {self.seconds:g} s: p50 {self.p50_us:g} us, "
@@ -54,7 +67,7 @@ def _percentile(buckets: list[tuple[int, int]], total: int, q: float) -> float:
     return float(buckets[-1][0]) if buckets else 0.0
 
 
-def parse(text: str, seconds: float, cpu: int, priority: int) -> HostJitter:
+def parse(text: str, seconds: float, cpu: int, priority: int, interval_us: int = 1000) -> HostJitter:
     """cyclictest -q -h N output → the figures (overflows count at the reported maximum)."""
     buckets = [(int(a), int(b)) for a, b in re.findall(r"^(\d{6,}) (\d{6,})\s*$", text, re.M) if int(b)]
     field = {k: int(v) for k, v in re.findall(r"^# (Total|Min Latencies|Avg Latencies|Max Latencies|Histogram "
@@ -70,7 +83,8 @@ def parse(text: str, seconds: float, cpu: int, priority: int) -> HostJitter:
     return HostJitter(seconds=seconds, cpu=cpu, priority=priority, samples=total,
                       p50_us=_percentile(buckets, total, 50), p99_us=_percentile(buckets, total, 99),
                       p999_us=_percentile(buckets, total, 99.9), max_us=float(max_us),
-                      avg_us=float(field.get("Avg Latencies", 0)), over_1ms=over)
+                      avg_us=float(field.get("Avg Latencies", 0)), over_1ms=over,
+                      tail=tuple((us, n) for us, n in buckets if us >= TAIL_US), interval_us=interval_us)
 
 
 def measure(seconds: float, cpu: int, priority: int = 80, interval_us: int = 1000) -> HostJitter:
@@ -87,7 +101,7 @@ def measure(seconds: float, cpu: int, priority: int = 80, interval_us: int = 100
     r = subprocess.run(args, capture_output=True, text=True, timeout=seconds + 30)
     if r.returncode != 0:
         raise RuntimeError(f"cyclictest failed (exit {r.returncode}): {(r.stderr or r.stdout).strip()[-300:]}")
-    return parse(r.stdout, seconds, cpu, priority)
+    return parse(r.stdout, seconds, cpu, priority, interval_us)
 
 
 _measured: dict[tuple, HostJitter | str] = {}
@@ -153,7 +167,7 @@ class Alongside:
         proc.send_signal(signal.SIGINT)  # cyclictest prints its histogram on SIGINT
         try:
             out, _ = proc.communicate(timeout=10)
-            self.result = parse(out, round(seconds, 1), self.cpu, self.priority)
+            self.result = parse(out, round(seconds, 1), self.cpu, self.priority, self.interval_us)
         except (subprocess.TimeoutExpired, ValueError) as exc:
             proc.kill()
             proc.communicate()
@@ -193,13 +207,13 @@ class AlongsideAll:
         return max(got, key=lambda h: h.max_us) if got else self.loop.result
 
 
-def judge_overruns(overruns: int, host: HostJitter | str) -> tuple[bool, str]:
-    """A run's loop overruns against the host's own late wake-ups over the same run. A loop overrun means a
-    tick ended two periods after its deadline; a host stall that long shows in cyclictest as a wake-up over
-    1 ms. The loop does more per tick than cyclictest (and is awake twenty times as long), so it may
-    overrun at most twice as often as the host stalled, plus one. Without a reference, none allowed."""
+def judge_overruns(overruns: int, host: HostJitter | str, period_us: float) -> tuple[bool, str]:
+    """A run's loop overruns against the host's own stalls over the same run: at most the overruns those
+    stalls explain (HostJitter.explained_overruns), plus one. Counting stalls alone is not enough: one
+    122 ms stall in cyclictest's histogram came to the loop as four overruns of 13-46 ms, the host having
+    given the vCPU back in slices. Without a reference, none allowed."""
     if isinstance(host, str):
         return overruns == 0, f"loop overruns {overruns} (no host reference: {host}; none allowed)"
-    allowed = 2 * host.over_1ms + 1
-    return overruns <= allowed, (f"loop overruns {overruns}, allowed {allowed} by the host's own jitter over the "
-                                 f"same run ({host.line()})")
+    allowed = host.explained_overruns(period_us) + 1
+    return overruns <= allowed, (f"loop overruns {overruns}, allowed {allowed}: the host's own stalls over the "
+                                 f"same run explain {allowed - 1} ({host.line()})")

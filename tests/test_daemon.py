@@ -41,7 +41,7 @@ def _run_until(d: Daemon, t_loop: float) -> dict:
 def test_start_hop_stop_ends_ready_at_rest(daemon):
     with _host_reference() as host:
         _start_hop_stop(daemon)
-    ok, why = hostjitter.judge_overruns(daemon.status()["overruns"], host.stop())
+    ok, why = hostjitter.judge_overruns(daemon.status()["overruns"], host.stop(), 1e6 / _LOOP.rate_hz)
     assert ok, why
     assert not [e for e in daemon.call("events")["events"] if e["kind"] == "fault"]
 
@@ -166,7 +166,7 @@ def _hostile_payloads(n: int, rng: random.Random, max_line: int) -> list[bytes]:
 def test_thousand_hostile_requests_leave_the_loop_undisturbed(daemon):
     with _host_reference() as host:
         before, after = _hostile(daemon)
-    ok, why = hostjitter.judge_overruns(after["overruns"] - before["overruns"], host.stop())
+    ok, why = hostjitter.judge_overruns(after["overruns"] - before["overruns"], host.stop(), 1e6 / _LOOP.rate_hz)
     assert ok, why
 
 

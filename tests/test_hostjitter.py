@@ -32,10 +32,26 @@ def test_the_histogram_gives_percentiles_the_max_and_the_stalls():
         hostjitter.parse("garbage", 1.0, 1, 80)
 
 
-def test_overruns_are_allowed_twice_the_hosts_stalls_plus_one():
+def test_overruns_are_allowed_as_many_as_the_hosts_stalls_explain_plus_one():
     h = hostjitter.parse(HIST, 10.0, 1, 80)
-    assert hostjitter.judge_overruns(5, h)[0] and not hostjitter.judge_overruns(6, h)[0]
-    ok, why = hostjitter.judge_overruns(1, "cyclictest is not installed")
+    # 1.5 ms late: a stall under 2.5 ms, one overrun; 14 ms late: under 15 ms, at most 10 of 1.5 ms each
+    assert h.explained_overruns(1000) == 1 + 10
+    assert hostjitter.judge_overruns(12, h, 1000)[0] and not hostjitter.judge_overruns(13, h, 1000)[0]
+    assert "overruns 13, allowed 12" in hostjitter.judge_overruns(13, h, 1000)[1]
+
+
+def test_a_quiet_host_explains_no_overrun_and_a_sliced_stall_explains_several():
+    quiet = hostjitter.parse(HIST.replace("001500 000001", "000400 000001").replace("Max Latencies: 14000",
+                             "Max Latencies: 00400").replace("Overflows: 00001", "Overflows: 00000"), 10.0, 1, 80)
+    assert quiet.explained_overruns(1000) == 0
+    assert hostjitter.judge_overruns(1, quiet, 1000)[0] and not hostjitter.judge_overruns(2, quiet, 1000)[0]
+    # measured under the hog: cyclictest saw one 122.4 ms wake-up where the loop overran four times
+    # (46.6, 13.5, 39.0 and 15.3 ms late) while the host handed the vCPU back in slices
+    sliced = hostjitter.parse(HIST.replace("Max Latencies: 14000", "Max Latencies: 122387"), 10.0, 1, 80)
+    assert sliced.explained_overruns(1000) >= 4
+    # at a 2 ms loop period the same stalls explain fewer
+    assert hostjitter.parse(HIST, 10.0, 1, 80).explained_overruns(2000) == 0 + 5
+    ok, why = hostjitter.judge_overruns(1, "cyclictest is not installed", 1000)
     assert not ok and "none allowed" in why
 
 

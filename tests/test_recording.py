@@ -107,7 +107,7 @@ def test_slow_recorder_loses_rows_but_never_the_loop_and_says_which(tmp_path):
     finally:
         host.stop()
         d.close()
-    ok, why = hostjitter.judge_overruns(status["overruns"], host.result)  # the loop never waits for the recorder
+    ok, why = hostjitter.judge_overruns(status["overruns"], host.result, 1e6 / lp.rate_hz)  # the loop never waits for the recorder
     assert ok, why
     assert not [e for e in rec_events(rec_dir) if e["kind"] == "fault"]
     rec = Recording(_files(rec_dir)[0])

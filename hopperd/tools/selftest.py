@@ -64,7 +64,7 @@ def hopping_30s(work: Path) -> Result:
     wake = st["wake_us"][st["mode"] == MODE_RUNNING]
     compute = st["compute_us"][st["mode"] == MODE_RUNNING]
     faulted = bool((st["mode"] == MODE_FAULT).any())
-    ok_overruns, overrun_verdict = hostjitter.judge_overruns(overruns, _host.stop())
+    ok_overruns, overrun_verdict = hostjitter.judge_overruns(overruns, _host.stop(), 1e6 / cfgmod.load().loop.rate_hz)
     ok = ok_seq and not faulted and ok_overruns and len(hops) >= 8 and spread < APEX_SPREAD and tui_ok
     others = f" (outside the run: {', '.join(f'{n} in {m}' for m, n in other.items())})" if other else ""
     return Result("hopping_30s", ok, f"{len(hops)} hops, apex {late.mean() if len(late) else 0:.4f} m "
