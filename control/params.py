@@ -248,6 +248,23 @@ class Stopping(Params):
     timeout: num("[s] stopping ends at the latest this long after the ramp", gt=0, le=600)
 
 
+class Experiment(Params):
+    """Identification manoeuvres (control.experiments; `hopperd experiment NAME`)."""
+
+    i_max: num("[A] clamp of every manoeuvre current (the controller's clamp applies too)", gt=0, le=50)
+    drop_lift_current: num("[A] drop: the current that lifts the hip", gt=0, le=50)
+    drop_height: num("[m] drop: the drive goes off when the hip is this high", gt=0, le=2)
+    drop_lift_timeout: num("[s] drop: the manoeuvre fails if the hip is not that high within this long", gt=0, le=600)
+    drop_off_time: num("[s] drop: drive off this long (fall, landing, settling)", gt=0, le=60)
+    steps_current: num("[A] current steps: the highest level", gt=0, le=50)
+    steps_n: num("[-] current steps: levels k/n * steps_current for k = 1..n, each followed by zero", ge=1, le=100, kind=int)
+    steps_time: num("[s] current steps: how long each level (and each zero between) is held", gt=0, le=60)
+    push_speed: num("[m/s] slow push: screw carriage speed, out then back", gt=0, le=1)
+    push_time: num("[s] slow push: how long each direction lasts", gt=0, le=60)
+    push_kp: num("[A s/m] slow push: proportional gain on the carriage speed error", ge=0)
+    push_ki: num("[A/m] slow push: integral gain on the carriage speed error", ge=0)
+
+
 # --------------------------------------------------------------------------- safety
 class Safety(Params):
     x_h_min: num("[m] hip height plausible range, low end", ge=-1, le=2)

@@ -22,8 +22,8 @@ from msgspec import Meta
 
 from hal import registry
 from hopperd.config_check import Problems, check_struct, cross_checks, describe, host_checks, unwrap
-from control.params import (Calibration, Controller, DriveTrain, Estimator, Homing, Params, Safety, Stopping, TestBed,
-                            flag, num)
+from control.params import (Calibration, Controller, DriveTrain, Estimator, Experiment, Homing, Params, Safety,
+                            Stopping, TestBed, flag, num)
 from sim_backend.physics.params import Sim
 
 DEFAULT_CONFIG_NAME = "default_config.yaml"
@@ -136,6 +136,7 @@ class Config(Params):
     safety: Safety
     homing: Homing
     stopping: Stopping
+    experiment: Experiment
     loop: Loop
     hal: Hal
     sim: Sim

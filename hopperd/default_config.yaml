@@ -153,6 +153,20 @@ stopping:
   rest_speed: 0.01  # [m/s] stopping ends when the hip moves slower than this on its stop
   timeout: 5.0  # [s] stopping ends at the latest this long after the ramp
 
+experiment:
+  i_max: 8.0  # [A] clamp of every manoeuvre current (the controller's clamp applies too)
+  drop_lift_current: 8.0  # [A] drop: the current that lifts the hip
+  drop_height: 0.35  # [m] drop: the drive goes off when the hip is this high
+  drop_lift_timeout: 3.0  # [s] drop: the manoeuvre fails if the hip is not that high within this long
+  drop_off_time: 1.5  # [s] drop: drive off this long (fall, landing, settling)
+  steps_current: 7.0  # [A] current steps: the highest level
+  steps_n: 7  # [-] current steps: levels k/n * steps_current for k = 1..n, each followed by zero
+  steps_time: 0.3  # [s] current steps: how long each level (and each zero between) is held
+  push_speed: 0.001  # [m/s] slow push: screw carriage speed, out then back
+  push_time: 1.6  # [s] slow push: how long each direction lasts
+  push_kp: 1000.0  # [A s/m] slow push: proportional gain on the carriage speed error
+  push_ki: 50000.0  # [A/m] slow push: integral gain on the carriage speed error
+
 loop:
   rate_hz: 1000.0  # [Hz] control loop rate
   rt_priority: 80  # [-] SCHED_FIFO priority of the RT loop (0 = do not ask)

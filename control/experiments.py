@@ -1,0 +1,122 @@
+"""Identification manoeuvres as a pure state machine: the current (and drive enable) of each tick of a drop, current steps or a slow push.
+
+The RT loop owns the mode (EXPERIMENT) and the clock, as for homing and stopping: `begin()` when
+the mode is entered, `step()` once per tick with that tick's TickOutput, returning the current
+[A] (`enable` says whether the drive is on this tick); `outcome` says when the manoeuvre is over
+(DONE: the loop stops the leg as after a run; FAILED: the loop faults with `reason`). Every
+current is clamped to the smaller of `experiment.i_max` and the controller's clamp in force. Each manoeuvre
+starts from rest (READY) and is open-loop but for the slow push's speed loop, so replaying the
+recorded commands through the plant reproduces it (sim_backend.identify). Parameters: config
+section `experiment`.
+
+- drop: `drop_lift_current` extends the leg until the hip is at `drop_height`, then the drive is
+  off for `drop_off_time`: the hip falls, back-driving the screw, lands on its stop and settles,
+  the foot loaded and unloaded on the ground; bearing friction and ground contact.
+- current-steps: from rest, steps 0 -> k/n * `steps_current` -> 0 for k = 1..n, each level held
+  `steps_time`; ESCON lag, screw break-away and Coulomb friction, cable stiffness.
+- slow-push: from rest, the screw carriage driven at +`push_speed`, then at -`push_speed`, each for
+  `push_time`, by a PI loop on its encoder speed; Coulomb and viscous terms, the direction-
+  dependent efficiency.
+"""
+
+from __future__ import annotations
+
+from control.params import Experiment as ExperimentParams
+
+BUSY, DONE, FAILED = 0, 1, 2
+NAMES = ("drop", "current-steps", "slow-push")
+DROP, STEPS, PUSH = 0, 1, 2
+
+
+def kind_of(name: str) -> int:
+    """The manoeuvre's number for a name (ValueError listing the names)."""
+    try:
+        return NAMES.index(name)
+    except ValueError:
+        raise ValueError(f"unknown experiment {name!r}: one of {', '.join(NAMES)}") from None
+
+
+class Experiment:
+    """One manoeuvre at a time (`kind`: DROP, STEPS or PUSH)."""
+
+    __slots__ = ("p", "kind", "t0", "stage", "t_stage", "outcome", "reason", "enable",
+                 "e_int", "dt", "i_max")
+
+    def __init__(self, p: ExperimentParams, dt: float):
+        self.p = p
+        self.dt = dt  # [s] the loop period (the slow push's integral)
+        self.begin(DROP, 0.0, p.i_max)
+        self.outcome = DONE
+
+    def begin(self, kind: int, t: float, i_max: float) -> None:
+        """Start manoeuvre `kind` at loop time t [s]; `i_max` [A]: the controller's clamp in force."""
+        self.kind = kind
+        self.i_max = min(i_max, self.p.i_max)
+        self.t0 = self.t_stage = t
+        self.stage = 0
+        self.outcome = BUSY
+        self.reason = ""
+        self.enable = True
+        self.e_int = 0.0
+
+    def duration(self) -> float:
+        """[s] how long the scripted part lasts (the drop's lift not counted: it ends at an apex)."""
+        p = self.p
+        return (p.drop_off_time if self.kind == DROP else 2 * p.steps_n * p.steps_time if self.kind == STEPS
+                else 2 * p.push_time)
+
+    def _clamp(self, i: float) -> float:
+        i_max = self.i_max
+        return i_max if i > i_max else -i_max if i < -i_max else i
+
+    def step(self, out, t: float) -> float:
+        """One tick: the control core's output (estimates, the controller's i_cmd), the loop time [s]."""
+        if self.outcome != BUSY:
+            self.enable = False
+            return 0.0
+        if self.kind == DROP:
+            return self._drop(out, t)
+        if self.kind == STEPS:
+            return self._steps(t)
+        return self._push(out, t)
+
+    def _drop(self, out, t: float) -> float:
+        p = self.p
+        if self.stage == 0:  # lift: a constant current extends the leg until the hip is at drop_height
+            if out.x_h >= p.drop_height:
+                self.stage, self.t_stage = 1, t
+                self.enable = False
+                return 0.0
+            if t - self.t0 > p.drop_lift_timeout:
+                self.outcome = FAILED
+                self.enable = False
+                self.reason = (f"experiment drop: the hip did not reach {p.drop_height:g} m within "
+                               f"{p.drop_lift_timeout:g} s at {p.drop_lift_current:g} A")
+                return 0.0
+            return self._clamp(p.drop_lift_current)
+        self.enable = False  # drive off: the hip falls, back-driving the screw, and lands on its stop
+        if t - self.t_stage >= p.drop_off_time:
+            self.outcome = DONE
+        return 0.0
+
+    def _steps(self, t: float) -> float:
+        p = self.p
+        k = int((t - self.t0) / p.steps_time)  # even k: at zero; odd k: level (k + 1) / 2
+        if k >= 2 * p.steps_n:
+            self.outcome = DONE
+            return 0.0
+        return self._clamp(p.steps_current * ((k + 1) // 2) / p.steps_n) if k % 2 else 0.0
+
+    def _push(self, out, t: float) -> float:
+        p = self.p
+        into = t - self.t0
+        if into >= 2 * p.push_time:
+            self.outcome = DONE
+            return 0.0
+        up = into < p.push_time
+        if not up and self.stage == 0:
+            self.stage, self.t_stage = 1, t
+            self.e_int = 0.0  # the lowering starts its own integral: the load now back-drives the screw
+        err = (p.push_speed if up else -p.push_speed) - out.v_bs
+        self.e_int += err * self.dt
+        return self._clamp(p.push_kp * err + p.push_ki * self.e_int)
