@@ -322,9 +322,13 @@ def build_parser() -> argparse.ArgumentParser:
     sweep_arguments(psw)
     psw.set_defaults(func=_cmd_sweep)
 
-    from hopperd.tools import calibrate
+    from hopperd.tools import calibrate, identify
 
     calibrate.add_parser(sub)
+    pid = sub.add_parser("identify", help="fit plant parameters to recorded `hopperd experiment` manoeuvres: a "
+                         "report, a config overlay, a plot and one JSON line")
+    identify.add_arguments(pid)
+    pid.set_defaults(func=identify.command)
 
     pb = sub.add_parser("bench", help="run a benchmark; it ends by printing one JSON line of its figures")
     pb.add_argument("name", help=", ".join(BENCHMARKS))

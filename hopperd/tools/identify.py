@@ -1,0 +1,191 @@
+"""`hopperd identify REC.mcap ...`: fit plant parameters to recorded identification manoeuvres; report, overlay, plot, one JSON line.
+
+Each recording is replayed from its start under its own recorded configuration
+(sim_backend.identify.replay); the parameters asked for (`--params`, or those each manoeuvre in
+the recordings is meant for) are fitted to every manoeuvre at once (sim_backend.identify.fit).
+Determined parameters go into the overlay (`--out`, a YAML file `--config` accepts); an
+undetermined one is named with the reason and left out of it, never guessed.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import math
+import sys
+from pathlib import Path
+
+import msgspec
+import yaml
+
+from hopperd import config as cfgmod
+
+# What each manoeuvre is meant for (control.experiments): the parameters fitted when --params is not given.
+MEANT_FOR = {
+    "drop": ("sim.friction.hip.f_c", "sim.friction.hip.f_v", "sim.contacts.a_g", "sim.contacts.b_g"),
+    "current-steps": ("sim.escon.tau_i", "sim.friction.screw.f_s", "sim.friction.screw.f_c", "drivetrain.k_c"),
+    "slow-push": ("sim.friction.screw.f_c", "drivetrain.rho_bs"),
+}
+# The plant parameters a fit may touch: dotted-key prefixes (every number under them) and single keys.
+FITTABLE_PREFIXES = ("sim.friction.hip.", "sim.friction.foot.", "sim.friction.drivetrain.", "sim.friction.screw.",
+                     "sim.contacts.")
+FITTABLE_KEYS = ("sim.escon.tau_i", "drivetrain.k_c", "drivetrain.rho_bs", "drivetrain.d_m")
+
+
+class IdentifyError(ValueError):
+    """A request identify cannot carry out (a bad key, a recording without manoeuvres); the message says why."""
+
+
+def _value(cfg, key: str):
+    obj = cfg
+    for part in key.split("."):
+        if not hasattr(obj, part):
+            raise IdentifyError(f"--params {key}: no such configuration key")
+        obj = getattr(obj, part)
+    return obj
+
+
+def _check_key(cfg, key: str) -> float:
+    if not (key in FITTABLE_KEYS or key.startswith(FITTABLE_PREFIXES)):
+        raise IdentifyError(f"--params {key}: not a plant parameter identify fits (those under "
+                            f"{', '.join(p.rstrip('.') for p in FITTABLE_PREFIXES)}, or {', '.join(FITTABLE_KEYS)})")
+    v = _value(cfg, key)
+    if isinstance(v, bool) or not isinstance(v, (int, float)):
+        raise IdentifyError(f"--params {key}: not a number ({v!r})")
+    return float(v)
+
+
+def _bounds(key: str) -> tuple[float, float]:
+    """The key's allowed range from its declared constraints (ge/gt/le/lt), as a fit's bounds."""
+    section, _, field = key.rpartition(".")
+    info = msgspec.inspect.type_info(cfgmod.Config)
+    for part in section.split("."):
+        info = next(x for x in info.fields if x.name == part).type
+        info = getattr(info, "type", info)
+    t = next(x for x in info.fields if x.name == field).type
+    t = getattr(t, "type", t)  # the number type under its documentation (msgspec.inspect.Metadata)
+    lo = t.ge if getattr(t, "ge", None) is not None else (t.gt if getattr(t, "gt", None) is not None else -math.inf)
+    hi = t.le if getattr(t, "le", None) is not None else (t.lt if getattr(t, "lt", None) is not None else math.inf)
+    if getattr(t, "gt", None) is not None:
+        lo = lo + max(1e-12, 1e-9 * abs(lo))  # strictly above
+    return float(lo), float(hi)
+
+
+def load_cases(paths: list[str]):
+    """Each recording's manoeuvres, replayer and configuration builder (IdentifyError naming what is wrong)."""
+    from hopperd.replay import config_of
+    from logs.reader import Recording, RecordingError
+    from sim_backend.identify.fit import Case
+    from sim_backend.identify.replay import STATE_COLUMNS, Replayer, ReplayError, check_replayable, manoeuvres
+
+    cases, configs = [], []
+    for path in paths:
+        try:
+            rec = Recording(path)
+            cfg = config_of(rec)
+            state = rec.state(columns=("tick",) + STATE_COLUMNS)
+            names = [e.get("name", "") for e in rec.events() if e.get("kind") == "experiment" and "begins" in e.get("message", "")]
+            check_replayable(state, path)
+            mans = manoeuvres(state, names, path, cfg.loop.rate_hz)
+        except (OSError, RecordingError, ReplayError, KeyError) as exc:
+            raise IdentifyError(str(exc)) from None
+        base = cfgmod.to_dict(cfg)
+        cases.append(Case(mans, Replayer(state, mans[-1].stop),
+                          lambda values, base=base: cfgmod.from_dict(cfgmod.merge(base, cfgmod.nest(values)), "identify")))
+        configs.append(cfg)
+    return cases, configs
+
+
+def run(paths: list[str], keys: list[str] | None, out: str | None, plot: str | None) -> dict:
+    from sim_backend.identify.fit import fit
+
+    cases, configs = load_cases(paths)
+    names = [m.name for c in cases for m in c.manoeuvres]
+    if not keys:
+        unknown = sorted({n for n in names if n not in MEANT_FOR})
+        if unknown:
+            raise IdentifyError(f"no parameters are meant for manoeuvre(s) {', '.join(unknown)}: give --params")
+        keys = list(dict.fromkeys(k for n in names for k in MEANT_FOR[n]))
+    p0 = [_check_key(configs[0], k) for k in keys]
+    bounds = [_bounds(k) for k in keys]
+    for k, v, (lo, hi) in zip(keys, p0, bounds):
+        if not lo <= v <= hi:
+            raise IdentifyError(f"{k}: the recorded value {v:g} is outside its range [{lo:g}, {hi:g}]")
+    f = fit(cases, keys, p0, [b[0] for b in bounds], [b[1] for b in bounds])
+    determined = {k: v for k, v in f.values.items() if k not in f.undetermined}
+    figures = {"params": determined, "uncertainty": {k: f.sigma[k] for k in determined},
+               "fit_rms_m": f.x_h_rms, "n_samples": f.n_samples,
+               "undetermined": {k: {"value": f.values[k], "sigma": f.sigma[k], "why": why} for k, why in f.undetermined.items()},
+               "start": f.start, "manoeuvres": names, "rms": f.rms, "evaluations": f.evaluations}
+    out_path = Path(out) if out else Path(paths[0]).with_suffix(".identified.yaml")
+    header = (f"# hopperd identify: plant parameters fitted to {', '.join(names)} in {', '.join(map(str, paths))}\n"
+              f"# use with --config {out_path.name}; hip trajectory re-simulated within {1e3 * f.x_h_rms:.3f} mm rms\n")
+    out_path.write_text(header + yaml.safe_dump(cfgmod.nest(determined), sort_keys=False))
+    figures["overlay"] = str(out_path)
+    plot_path = Path(plot) if plot else out_path.with_suffix(".png")
+    _plot(f, plot_path)
+    figures["plot"] = str(plot_path)
+    return figures
+
+
+def _plot(f, path: Path) -> None:
+    """Measured against re-simulated, one row of panels per manoeuvre: hip height, screw carriage, ground force, current."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    chans = (("x_h", 1e3, "hip x_h [mm]"), ("x_bs", 1e3, "screw x_bs [mm]"), ("f_grf", 1.0, "ground F [N]"),
+             ("i_meas", 1.0, "current [A]"))
+    rows = len(f.traces)
+    fig, axes = plt.subplots(rows, len(chans), figsize=(4 * len(chans), 2.6 * rows), squeeze=False)
+    for r, (m, sim) in enumerate(f.traces):
+        t = m.t - m.t[0]
+        for c, (ch, k, label) in enumerate(chans):
+            ax = axes[r][c]
+            ax.plot(t, k * m.measured[ch], lw=1.0, label="measured")
+            ax.plot(t, k * sim[ch], lw=1.0, ls="--", label="re-simulated")
+            ax.set_title(f"{m.name}: {label} (change from rest)", fontsize=9)
+            ax.set_xlabel("t [s]", fontsize=8)
+            if r == 0 and c == 0:
+                ax.legend(fontsize=8)
+    fig.tight_layout()
+    fig.savefig(path, dpi=90)
+    plt.close(fig)
+
+
+def _report(fig: dict) -> None:
+    print(f"hopperd identify: {', '.join(fig['manoeuvres'])}; {fig['n_samples']} samples, {fig['evaluations']} re-simulations")
+    for k, v in fig["params"].items():
+        s = fig["uncertainty"][k]
+        print(f"  {k:32s} {v:12.6g} +- {s:.3g} ({100 * s / abs(v) if v else math.inf:.2g} %)   was {fig['start'][k]:g}")
+    for k, u in fig["undetermined"].items():
+        print(f"  {k:32s} UNDETERMINED: {u['why']} (fit {u['value']:.4g} +- {u['sigma']:.3g}); left out of the overlay")
+    print(f"  hip trajectory re-simulated within {1e3 * fig['fit_rms_m']:.3f} mm rms")
+    print(f"  overlay: {fig['overlay']}   plot: {fig['plot']}")
+
+
+def main(argv: list[str] | None = None) -> int:
+    ap = argparse.ArgumentParser(prog="hopperd identify", description=__doc__.splitlines()[0])
+    add_arguments(ap)
+    return command(ap.parse_args(argv))
+
+
+def add_arguments(ap: argparse.ArgumentParser) -> None:
+    ap.add_argument("recordings", nargs="+", help="MCAP recordings of `hopperd experiment` runs")
+    meant = "; ".join(f"{n}: {', '.join(k)}" for n, k in MEANT_FOR.items())
+    ap.add_argument("--params", nargs="+", metavar="KEY",
+                    help=f"dotted config keys to fit (default: what each manoeuvre is meant for: {meant})")
+    ap.add_argument("--out", help="the config overlay to write (default: next to the first recording, .identified.yaml)")
+    ap.add_argument("--plot", help="the PNG of measured against re-simulated traces (default: beside the overlay)")
+
+
+def command(args) -> int:
+    try:
+        fig = run(args.recordings, args.params, args.out, args.plot)
+    except IdentifyError as exc:
+        print(f"hopperd identify: {exc}", file=sys.stderr)
+        return 2
+    _report(fig)
+    print(json.dumps({k: fig[k] for k in ("params", "uncertainty", "fit_rms_m", "n_samples", "undetermined")}))
+    return 0
