@@ -29,8 +29,9 @@ FITTED = ("x_f", "x_bs", "f_grf", "i_meas")
 UNDETERMINED_REL = 0.25  # a parameter known no better than +-25 % (1 sigma) is not determined
 UNDETERMINED_CORR = 0.98  # nor one that moves with another this closely
 GRID = (0.5, 1.0, 2.0)  # start grid: factors on the configured value
-GRID_MAX_POINTS = 243  # 3^5: beyond, only the configured values start the fit
-DIFF_STEP = 1e-3  # relative finite-difference step (the plant's friction is smooth at this scale)
+GRID_FULL_MAX = 4  # parameters up to which the full grid is tried (3^4 = 81 re-simulations)
+DIFF_STEP = 1e-2  # relative finite-difference step: wide enough to step over the roughness stick-slip gives the cost
+TOL = 1e-6  # least_squares' tolerances: relative changes of 1e-6 are far below what any manoeuvre determines
 
 
 @dataclass
@@ -106,7 +107,8 @@ def fit(cases: list[Case], keys: list[str], p0: list[float], lower: list[float],
     lo = (np.asarray(lower, float) - obj.p0) / obj.scale
     hi = (np.asarray(upper, float) - obj.p0) / obj.scale
     theta0 = _best_start(obj, lo, hi)
-    res = least_squares(obj.residual, theta0, bounds=(lo, hi), diff_step=DIFF_STEP, x_scale=1.0, method="trf")
+    res = least_squares(obj.residual, theta0, bounds=(lo, hi), diff_step=DIFF_STEP, x_scale=1.0, method="trf",
+                        ftol=TOL, xtol=TOL, gtol=TOL)
     m, n = len(res.fun), len(keys)
     s2 = float(res.fun @ res.fun) / max(1, m - n)
     cov_theta, singular = _covariance(res.jac, s2)
@@ -135,19 +137,33 @@ def fit(cases: list[Case], keys: list[str], p0: list[float], lower: list[float],
 
 
 def _best_start(obj: Objective, lo: np.ndarray, hi: np.ndarray) -> np.ndarray:
-    """The point of the coarse grid (GRID factors on each configured value, within the bounds) with the least cost."""
+    """The least-cost point of the start grid: every combination of GRID factors on the configured values (3^n
+    re-simulations) up to GRID_FULL_MAX parameters; beyond, each parameter scanned alone (the others configured)
+    and the combination of each one's best factor. (A poor start costs more: from the configured values alone
+    the drop's four parameters took 2000 re-simulations to converge, from the grid's best 25.)"""
     n = len(obj.keys)
-    if len(GRID) ** n > GRID_MAX_POINTS:
-        return np.zeros(n)
-    best, best_cost = np.zeros(n), math.inf
-    for factors in itertools.product(GRID, repeat=n):
-        theta = np.array([(f - 1.0) * obj.p0[j] / obj.scale[j] for j, f in enumerate(factors)])
-        theta = np.clip(theta, lo, hi)
+
+    def cost(theta):
         r = obj.residual(theta)
-        cost = float(r @ r)
-        if cost < best_cost:
-            best, best_cost = theta, cost
-    return best
+        return float(r @ r)
+
+    def point(factors):
+        return np.clip([(f - 1.0) * obj.p0[j] / obj.scale[j] for j, f in enumerate(factors)], lo, hi)
+
+    if n <= GRID_FULL_MAX:
+        candidates = [point(fs) for fs in itertools.product(GRID, repeat=n)]
+        return min(candidates, key=cost)
+    best, best_cost = np.zeros(n), cost(np.zeros(n))
+    chosen = [1.0] * n
+    for j in range(n):
+        for f in GRID:
+            if f == 1.0:
+                continue
+            fs = [1.0] * n
+            fs[j] = f
+            if (c := cost(point(fs))) < best_cost:
+                best, best_cost, chosen[j] = point(fs), c, f
+    return min((best, point(chosen)), key=cost)
 
 
 def _covariance(jac: np.ndarray, s2: float) -> tuple[np.ndarray, list[bool]]:

@@ -1,0 +1,117 @@
+"""hopperd identify on recordings of `hopperd experiment --sim` with perturbed plants: the perturbation found, the overlay reproducing the run, the undeterminable named.
+
+Each group's recording is made by the daemon on the simulated test bed with its sensor noise on
+(the defaults), its plant perturbed as the issue asks (hip f_c x 2 and ground a_g x 0.5 for the
+drop, tau_i x 2 and screw f_s x 0.5 for the current steps, screw f_c x 1.4 and the screw's
+friction angle x 1.25 for the slow push); identify starts from the unperturbed defaults.
+"""
+
+from __future__ import annotations
+
+import json
+import subprocess
+import sys
+from pathlib import Path
+
+import numpy as np
+import pytest
+import yaml
+
+from hopperd import config as cfgmod
+from hopperd.tools import identify
+from logs.reader import Recording
+from sim_backend.identify.replay import STATE_COLUMNS, Replayer, manoeuvres
+
+pytestmark = pytest.mark.process
+
+DEFAULTS = cfgmod.load()
+GROUPS = {
+    "drop": {"sim.friction.hip.f_c": 2.0, "sim.contacts.a_g": 0.5},
+    "current-steps": {"sim.escon.tau_i": 2.0, "sim.friction.screw.f_s": 0.5},
+    "slow-push": {"sim.friction.screw.f_c": 1.4, "drivetrain.rho_bs": 1.25},
+}
+PACE = "loop.pace=4"  # the wall clock between ticks only: the physics is the same
+
+
+def _default(key: str) -> float:
+    return float(identify._value(DEFAULTS, key))
+
+
+def _experiment(name: str, out: Path, *args: str) -> Path:
+    r = subprocess.run([sys.executable, "-m", "hopperd", "experiment", name, "--sim", "--record", str(out),
+                        "--set", PACE, *args], capture_output=True, text=True, timeout=180, cwd=out.parent)
+    assert r.returncode == 0, r.stdout[-2000:] + r.stderr[-2000:]
+    files = sorted(out.glob("*.mcap"))
+    assert len(files) == 1, files
+    return files[0]
+
+
+@pytest.fixture(scope="module", params=list(GROUPS))
+def perturbed(request, tmp_path_factory):
+    """(manoeuvre, the recording of it on the perturbed plant, the perturbed values)."""
+    name = request.param
+    true = {k: f * _default(k) for k, f in GROUPS[name].items()}
+    sets = [a for k, v in true.items() for a in ("--set", f"{k}={v!r}")]
+    work = tmp_path_factory.mktemp(name)
+    return name, _experiment(name, work / "rec", *sets), true
+
+
+def _x_h_rms(path: Path, overlay: Path) -> float:
+    """The hip's measured trajectory against the plant of `--config overlay` (the defaults and the fitted values),
+    replayed with the recorded commands."""
+    rec = Recording(path)
+    cfg = cfgmod.load(overlay)
+    state = rec.state(columns=("tick",) + STATE_COLUMNS)
+    names = [e["name"] for e in rec.events() if e.get("kind") == "experiment" and "begins" in e["message"]]
+    (m,) = manoeuvres(state, names, str(path), cfg.loop.rate_hz)
+    sim = Replayer(state, m.stop).run(cfg)
+    x = sim[:, 1]  # kernel.TRACE_COLUMNS[1] == "x_h"
+    return float(np.sqrt(np.mean((m.measured["x_h"] - (x[m.start:m.stop] - x[m.ref].mean())) ** 2)))
+
+
+def test_identify_finds_the_perturbed_plant_within_ten_percent_and_the_overlay_reproduces_the_hip(perturbed, tmp_path):
+    name, path, true = perturbed
+    out = tmp_path / "overlay.yaml"
+    r = subprocess.run([sys.executable, "-m", "hopperd", "identify", str(path), "--out", str(out)],
+                       capture_output=True, text=True, timeout=300)
+    assert r.returncode == 0, r.stdout[-2000:] + r.stderr[-2000:]
+    fig = json.loads(r.stdout.strip().splitlines()[-1])
+    assert set(fig) == {"params", "uncertainty", "fit_rms_m", "n_samples", "undetermined"}
+    for key, value in true.items():
+        assert key in fig["params"], f"{key} not determined: {fig['undetermined']}"
+        err = fig["params"][key] / value - 1.0
+        assert abs(err) < 0.10, f"{key}: identified {fig['params'][key]:.5g}, perturbed value {value:.5g} ({100 * err:+.1f} %)"
+        assert 0 < fig["uncertainty"][key] < 0.1 * abs(value)
+    for key in identify.MEANT_FOR[name]:  # the unperturbed ones stay where they were
+        if key not in true and key in fig["params"]:
+            assert abs(fig["params"][key] / _default(key) - 1.0) < 0.10, (key, fig["params"][key])
+    assert fig["fit_rms_m"] < 1e-3 and fig["n_samples"] > 1000
+    assert out.exists() and out.with_suffix(".png").stat().st_size > 10_000
+    assert _x_h_rms(path, out) < 1e-3
+    print(f"{name}: " + ", ".join(f"{k} {fig['params'][k]:.5g} (perturbed {v:.5g}, {100 * (fig['params'][k] / v - 1):+.2f} %)"
+                                  for k, v in true.items()) + f"; hip re-simulated within {1e3 * fig['fit_rms_m']:.3f} mm rms")
+
+
+def test_a_parameter_the_manoeuvre_cannot_tell_is_named_and_left_out(perturbed, tmp_path):
+    name, path, _ = perturbed
+    if name != "drop":
+        pytest.skip("shown on the drop: the foot stands on the ground throughout, its bearing never slides")
+    out = tmp_path / "overlay.yaml"
+    fig = identify.run([str(path)], ["sim.friction.hip.f_c", "sim.friction.foot.f_c"], str(out), None)
+    assert "sim.friction.foot.f_c" in fig["undetermined"] and "sim.friction.foot.f_c" not in fig["params"]
+    written = yaml.safe_load(out.read_text())
+    assert "foot" not in written["sim"]["friction"] and "f_c" in written["sim"]["friction"]["hip"]
+
+
+def test_identify_refuses_what_it_cannot_do_with_the_reason(perturbed, tmp_path):
+    name, path, _ = perturbed
+    if name != "current-steps":
+        pytest.skip("once is enough")
+    with pytest.raises(identify.IdentifyError, match="not a plant parameter"):
+        identify.run([str(path)], ["controller.i_max"], str(tmp_path / "o.yaml"), None)
+    with pytest.raises(identify.IdentifyError, match="no such configuration key"):
+        identify.run([str(path)], ["sim.friction.hip.f_x"], str(tmp_path / "o.yaml"), None)
+    bad = tmp_path / "not.mcap"
+    bad.write_bytes(b"not an mcap")
+    r = subprocess.run([sys.executable, "-m", "hopperd", "identify", str(bad)], capture_output=True, text=True, timeout=60)
+    assert r.returncode == 2 and "hopperd identify:" in r.stderr and not (tmp_path / "not.identified.yaml").exists()
