@@ -29,10 +29,11 @@ class Mode(enum.IntEnum):
     STOPPING = 4
     ESTOP = 5
     FAULT = 6
+    EXPERIMENT = 7  # an identification manoeuvre (control.experiments) from READY, then STOPPING -> READY
 
 
 # Modes in which the drive may carry current (everything else commands exactly 0 A, disabled).
-POWERED = frozenset({Mode.HOMING, Mode.RUNNING, Mode.STOPPING})
+POWERED = frozenset({Mode.HOMING, Mode.RUNNING, Mode.STOPPING, Mode.EXPERIMENT})
 LATCHED = frozenset({Mode.ESTOP, Mode.FAULT})
 
 # --------------------------------------------------------------------------- fault codes
@@ -56,6 +57,7 @@ FAULT_COMMAND = 15  # the computed command was not finite (never expected; last 
 # RT loop
 FAULT_OVERRUN = 1001  # more than loop.overrun_budget late ticks within loop.overrun_window (real time only)
 FAULT_HOMING = 1002  # homing could not tare or take up the cable slack
+FAULT_EXPERIMENT = 1003  # an identification manoeuvre could not go on (the drop's hip never reached its height)
 # supervisor
 FAULT_RT_LOST = 2001  # the RT loop process died or stopped ticking
 
@@ -78,6 +80,7 @@ FAULT_NAMES = {
     FAULT_COMMAND: "non-finite current command",
     FAULT_OVERRUN: "loop overrun budget",
     FAULT_HOMING: "homing failed",
+    FAULT_EXPERIMENT: "experiment failed",
     FAULT_RT_LOST: "RT loop lost",
 }
 

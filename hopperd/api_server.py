@@ -17,6 +17,7 @@ from typing import TYPE_CHECKING, Any, Awaitable, Callable
 
 import msgspec
 
+from control.experiments import NAMES as EXPERIMENTS
 from hopperd import config as cfgmod
 from hopperd import recording, wire
 from hopperd.lifecycle import LATCHED, TransitionError, next_mode
@@ -65,6 +66,31 @@ async def _transition(sup: Supervisor, req: dict, at_tick: int) -> dict:
     if at_tick and applied > at_tick:
         sup.late_requests.append(f"{cmd} for tick {at_tick} applied at tick {applied}")
     return {"mode": mode}
+
+
+async def _experiment(sup: Supervisor, req: dict, at_tick: int) -> dict:
+    """An identification manoeuvre from READY (`"name"`: control.experiments.NAMES); refused, changing nothing,
+    for a name not among them or in another mode."""
+    name = req.get("name")
+    if name not in EXPERIMENTS:  # also a name that is not a string
+        got = f"unknown experiment {repr(name)[:64]}" if "name" in req else 'experiment needs "name"'
+        raise ApiError("bad_request", f"{got}: one of {', '.join(EXPERIMENTS)}")
+    if sup.rt_lost:
+        raise ApiError("invalid_state", f"cannot experiment in FAULT: {sup.fault_reason}; reset first")
+    try:
+        next_mode("experiment", sup.mode)
+    except TransitionError as exc:
+        raise ApiError("invalid_state", str(exc)) from None
+    refusal = recording.check_before_run(sup, f"experiment {name}")
+    if refusal:
+        raise ApiError("recording", refusal)
+    sup.event("operator", f"experiment {name}")
+    mode = await sup.loop_request(Verb.EXPERIMENT, name.encode(), at_tick=at_tick)
+    applied = int(sup.box.q[I.CMD_APPLIED_TICK])
+    if at_tick and applied > at_tick:
+        sup.late_requests.append(f"experiment {name} for tick {at_tick} applied at tick {applied}")
+    sup.experiment.began(name, applied)
+    return {"mode": mode, "experiment": name, "tick": applied}
 
 
 async def _reset(sup: Supervisor, req: dict, at_tick: int) -> dict:
@@ -158,18 +184,19 @@ Handler = Callable[["Supervisor", dict, int], Awaitable[dict]]
 COMMANDS: dict[str, Handler] = {
     "estop": _estop, "status": _status, "start": _transition, "stop": _transition, "home": _transition,
     "reset": _reset, "set": _set, "config": _config, "events": _events, "record": _record, "inject": _inject,
+    "experiment": _experiment,
 }
 
 
 async def dispatch(sup: Supervisor, req: Any, at_tick: int = 0) -> dict:
     """One API request (already parsed JSON) → the response object. `at_tick` (scripted runs, not the
-    socket): start, stop and home take effect at that loop tick, so a script repeats exactly."""
+    socket): start, stop, home and experiment take effect at that loop tick, so a script repeats exactly."""
     if not isinstance(req, dict):
         raise ApiError("bad_request", "a request is a JSON object like {\"cmd\": \"status\"}")
     cmd = req.get("cmd")
     if not isinstance(cmd, str):
         raise ApiError("bad_request", 'missing "cmd" (a string): status, start, stop, estop, reset, home, set, '
-                                      "record, config, events, subscribe")
+                                      "record, config, events, experiment, inject, subscribe")
     handler = COMMANDS.get(cmd)
     if handler is None:
         raise ApiError("unknown_command", f"unknown cmd {cmd!r}")

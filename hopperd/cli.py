@@ -326,6 +326,10 @@ def build_parser() -> argparse.ArgumentParser:
 
     calibrate.add_parser(sub)
 
+    from hopperd import experiment
+
+    experiment.add_parser(sub)
+
     pb = sub.add_parser("bench", help="run a benchmark; it ends by printing one JSON line of its figures")
     pb.add_argument("name", help=", ".join(BENCHMARKS))
     pb.add_argument("args", nargs=argparse.REMAINDER, help="the benchmark's own options (see hopperd bench NAME -h)")

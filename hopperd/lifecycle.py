@@ -1,6 +1,7 @@
 """The test-bed lifecycle: modes, which operator request is allowed in which mode, and where it leads.
 
-IDLE (sensors streaming, drive off) → HOMING → READY → RUNNING → STOPPING → READY.
+IDLE (sensors streaming, drive off) → HOMING → READY → RUNNING → STOPPING → READY; from READY an
+identification manoeuvre, EXPERIMENT → STOPPING → READY (the loop stops it when it is done).
 ESTOP is reachable from every mode and latched until `reset`; FAULT behaves like ESTOP and
 carries a reason. The table is pure data so the RT loop, the supervisor and the tests share it.
 """
@@ -13,8 +14,9 @@ from control.row import LATCHED, POWERED, Mode  # noqa: F401 - the lifecycle's v
 TRANSITIONS: dict[str, dict[Mode, Mode]] = {
     "home": {Mode.IDLE: Mode.HOMING, Mode.READY: Mode.HOMING},
     "start": {Mode.READY: Mode.RUNNING},
-    "stop": {Mode.RUNNING: Mode.STOPPING, Mode.HOMING: Mode.IDLE, Mode.STOPPING: Mode.STOPPING,
-             Mode.READY: Mode.READY, Mode.IDLE: Mode.IDLE},
+    "experiment": {Mode.READY: Mode.EXPERIMENT},
+    "stop": {Mode.RUNNING: Mode.STOPPING, Mode.EXPERIMENT: Mode.STOPPING, Mode.HOMING: Mode.IDLE,
+             Mode.STOPPING: Mode.STOPPING, Mode.READY: Mode.READY, Mode.IDLE: Mode.IDLE},
     "reset": {Mode.ESTOP: Mode.IDLE, Mode.FAULT: Mode.IDLE},
 }
 
@@ -24,9 +26,18 @@ _HINT = {
     ("start", Mode.STOPPING): "wait for the stop to finish",
     ("start", Mode.ESTOP): "e-stop is latched: reset, then home",
     ("start", Mode.FAULT): "a fault is latched: reset, then home",
+    ("start", Mode.EXPERIMENT): "an experiment is running: wait for it, or stop it",
+    ("experiment", Mode.IDLE): "home first",
+    ("experiment", Mode.HOMING): "wait for homing to finish",
+    ("experiment", Mode.RUNNING): "stop first",
+    ("experiment", Mode.STOPPING): "wait for the stop to finish",
+    ("experiment", Mode.EXPERIMENT): "one is running: wait for it, or stop it",
+    ("experiment", Mode.ESTOP): "e-stop is latched: reset, then home",
+    ("experiment", Mode.FAULT): "a fault is latched: reset, then home",
     ("home", Mode.ESTOP): "e-stop is latched: reset first",
     ("home", Mode.FAULT): "a fault is latched: reset first",
     ("home", Mode.RUNNING): "stop first",
+    ("home", Mode.EXPERIMENT): "stop first",
     ("stop", Mode.ESTOP): "e-stop is latched: reset",
     ("stop", Mode.FAULT): "a fault is latched: reset",
 }

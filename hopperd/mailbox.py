@@ -49,6 +49,8 @@ class I(enum.IntEnum):
     LATE_WORST_TICK = 26  # tick at which it happened
     HOLD = 27  # virtual time: the loop waits before its first tick while this is set (the supervisor is not up yet)
     LOOP_READY = 28  # the RT process has its backend open and is about to run the loop
+    EXPERIMENT_OUTCOME = 29  # how the last manoeuvre stood when its mode was left (control.experiments BUSY/DONE/FAILED)
+    EXPERIMENT_END_TICK = 30  # tick at which the loop left EXPERIMENT the last time
 
 
 class F(enum.IntEnum):
@@ -64,6 +66,7 @@ class Verb(enum.IntEnum):
     RESET = 3
     HOME = 4
     SET_PARAMS = 5  # payload: msgspec JSON of control.params.Controller
+    EXPERIMENT = 6  # payload: the manoeuvre's name (control.experiments.NAMES), UTF-8
 
 
 _NI, _NF = 64, 16

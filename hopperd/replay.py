@@ -1,8 +1,8 @@
 """`hopperd replay`: run a recording's samples through the controller again and report where commands differ.
 
 The same RtLoop code runs in lock-step on a ReplayBackend; the recorded lifecycle (home,
-start, stop, e-stop, reset) and parameter changes are re-issued at the ticks they took
-effect, so an unchanged controller reproduces the recorded commands bit for bit and a changed
+start, stop, experiment (its name from /events), e-stop, reset) and parameter changes are
+re-issued at the ticks they took effect, so an unchanged controller reproduces the recorded commands bit for bit and a changed
 one shows exactly where it departs.
 """
 
@@ -15,6 +15,7 @@ import msgspec.inspect as mi
 import numpy as np
 
 from hopperd import config as cfgmod
+from hopperd import experiment
 from hopperd.config_check import Problems, check_struct, without_removed
 from hopperd.lifecycle import Mode
 from control.params import Controller
@@ -29,6 +30,8 @@ from logs.replay import ReplayBackend
 _CAUSE = {
     (Mode.IDLE, Mode.HOMING): Verb.HOME, (Mode.READY, Mode.HOMING): Verb.HOME,
     (Mode.READY, Mode.RUNNING): Verb.START, (Mode.RUNNING, Mode.STOPPING): Verb.STOP,
+    # a manoeuvre that ends stops as a stop request in that tick does (hopperd.rt_loop): re-issued as one
+    (Mode.READY, Mode.EXPERIMENT): Verb.EXPERIMENT, (Mode.EXPERIMENT, Mode.STOPPING): Verb.STOP,
     (Mode.HOMING, Mode.IDLE): Verb.STOP, (Mode.ESTOP, Mode.IDLE): Verb.RESET, (Mode.FAULT, Mode.IDLE): Verb.RESET,
 }
 
@@ -115,11 +118,16 @@ def replay(path, changes: dict | None = None, t_start: float | None = None, dura
         ctl = _controller(params[0], changes) if params else cfgmod.replace(cfg, changes).controller
         cfg = msgspec.structs.replace(cfg, controller=ctl)
         loop = RtLoop(cfg, backend, box, ring)
+        loop.n = int(state["tick"][0])  # the recorded tick count: in virtual time the loop's clock is n * dt
         modes = state["mode"].astype(int)
         pseq = state["params_seq"].astype(int)
         estop = state["estop"].astype(int)
         first = Mode(modes[0])
         note = ""
+        manoeuvres = iter(experiment.begun(rec.events()))  # the names of the EXPERIMENT requests, in order
+        if first == Mode.EXPERIMENT:
+            raise RecordingError(f"{path}: the recording (or the window) starts in EXPERIMENT: the manoeuvre's "
+                                 "start is not in it")
         if first in (Mode.HOMING, Mode.RUNNING, Mode.STOPPING):
             loop._enter(first, float(state["t"][0]))
         else:
@@ -138,7 +146,8 @@ def replay(path, changes: dict | None = None, t_start: float | None = None, dura
                 box.post(Verb.SET_PARAMS, msgspec.json.encode(_controller(params[pseq[k] - p0], changes)))
                 applied = pseq[k]
             elif m != prev_mode and (prev_mode, m) in _CAUSE and loop.mode == prev_mode:
-                box.post(_CAUSE[(prev_mode, m)])
+                verb = _CAUSE[(prev_mode, m)]
+                box.post(verb, next(manoeuvres, "").encode() if verb == Verb.EXPERIMENT else b"")
             prev_mode, prev_estop = m, estop[k]
             t_ns = int(round(state["t"][k] * 1e9))
             loop.tick(t_ns, t_ns - int(round(state["wake_us"][k] * 1e3)))

@@ -20,10 +20,12 @@ import time
 
 import msgspec
 
+from control import experiments
 from control.core import ControlCore
+from control.experiments import Experiment, kind_of
 from control.procedures import DONE, FAILED, Homing, Stopping
-from control.row import (FAULT_HOMING, FAULT_LINK, FAULT_NAMES, FAULT_OVERRUN, OUT_COLUMNS, POWERED, ROW_COLUMNS,
-                         SAMPLE_COLUMNS, Mode)
+from control.row import (FAULT_EXPERIMENT, FAULT_HOMING, FAULT_LINK, FAULT_NAMES, FAULT_OVERRUN, OUT_COLUMNS, POWERED,
+                         ROW_COLUMNS, SAMPLE_COLUMNS, Mode)
 from control.params import Controller
 from hal.backend import Backend
 from hal.types import Command
@@ -61,6 +63,8 @@ class RtLoop:
         self._estop_applied = 0
         self.homing = Homing(cfg.homing, cfg.loop.rate_hz)
         self.stopping = Stopping(cfg.stopping, cfg.testbed.x_hs)
+        self.experiment = Experiment(cfg.experiment, self.dt)
+        self._experiment_kind = experiments.DROP  # the manoeuvre the next EXPERIMENT begins (set with its request)
         self._tare = self.core.tare  # bound once: no allocation per homing tick
         self._overrun_times = [-math.inf] * cfg.loop.overrun_budget
         self._ov_i = 0
@@ -75,12 +79,17 @@ class RtLoop:
             return
         if self.mode == Mode.RUNNING:
             self.core.stop()
+        elif self.mode == Mode.EXPERIMENT:  # how it ended, for the supervisor's event (done or interrupted)
+            self.box.q[I.EXPERIMENT_OUTCOME] = self.experiment.outcome
+            self.box.q[I.EXPERIMENT_END_TICK] = self.n
         if mode == Mode.RUNNING:
             self.core.start()
         elif mode == Mode.HOMING:
             self.homing.begin(t)
         elif mode == Mode.STOPPING:
             self.stopping.begin(self.cmd.i_set, t)
+        elif mode == Mode.EXPERIMENT:  # clamped to the controller's clamp in force as well
+            self.experiment.begin(self._experiment_kind, t, self.core.ctl.i_max)
         self.mode = mode
         self.box.q[I.MODE_TICK] = self.n
         self.box.q[I.MODE] = int(mode)
@@ -120,6 +129,14 @@ class RtLoop:
                 self._enter(next_mode("stop", self.mode), t)
             elif verb == Verb.HOME:
                 self._enter(next_mode("home", self.mode), t)
+            elif verb == Verb.EXPERIMENT:
+                target = next_mode("experiment", self.mode)
+                try:
+                    self._experiment_kind = kind_of(payload.decode(errors="replace"))
+                except ValueError as exc:
+                    self.box.answer(seq, 1, str(exc))
+                    return
+                self._enter(target, t)
             elif verb == Verb.RESET:
                 target = next_mode("reset", self.mode)
                 self.core.clear_fault()
@@ -165,6 +182,15 @@ class RtLoop:
         cmd = self.cmd
         if mode == Mode.RUNNING:
             i_set = out.i_cmd
+        elif mode == Mode.EXPERIMENT:
+            experiment = self.experiment
+            i_set = experiment.step(out, t)
+            if experiment.outcome == experiments.DONE:
+                # stopped as a stop request in this tick would have (a replay re-issues it as one)
+                self._enter(Mode.STOPPING, t)
+                i_set = self.stopping.step(out.x_h, out.v_f + out.l_dot, t)
+            elif experiment.outcome == experiments.FAILED:
+                self._fault(FAULT_EXPERIMENT, experiment.reason, t)
         elif mode == Mode.STOPPING:
             i_set = self.stopping.step(out.x_h, out.v_f + out.l_dot, t)
             if self.stopping.outcome == DONE:
@@ -179,6 +205,8 @@ class RtLoop:
         else:
             i_set = 0.0
         powered = self.mode in POWERED  # the homing/stopping steps may have changed the mode
+        if powered and self.mode == Mode.EXPERIMENT and not self.experiment.enable:
+            powered = False  # the manoeuvre has the drive off this tick (the drop's fall): 0 A, disabled
         if not powered or i_set != i_set:  # NaN can never reach the drive
             i_set = 0.0
         cmd.i_set = i_set

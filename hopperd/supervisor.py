@@ -18,7 +18,7 @@ from typing import Any, Callable
 
 from hal import registry
 from hopperd import config as cfgmod
-from hopperd import foxglove_live, recording, rt_setup, telemetry, timing
+from hopperd import experiment, foxglove_live, recording, rt_setup, telemetry, timing
 from hopperd.api_server import ApiError, ApiServer, dispatch
 from hopperd.lifecycle import LATCHED, POWERED, Mode
 from hopperd.mailbox import F, I, Mailbox, Verb
@@ -27,7 +27,6 @@ from hopperd.ring import TickRing
 from control.row import FAULT_RT_LOST, ROW_COLUMNS
 
 __all__ = ["ApiError", "FAULT_RT_LOST", "StartupError", "Supervisor"]
-
 
 
 class StartupError(RuntimeError):
@@ -74,6 +73,7 @@ class Supervisor:
         self.foxglove = None  # hopperd.foxglove_live.Viewers while the live view is served
         self.recorder_slow_s = recorder_slow_s  # test hook: an artificially slow recorder
         self.late_requests: list[str] = []  # scripted requests the loop applied after their tick (not reproducible)
+        self.experiment = experiment.Tracker(self)  # the identification manoeuvre in progress, its events
 
     # ----------------------------------------------------------------- events
     def event(self, kind: str, message: str, **extra: Any) -> None:
@@ -148,9 +148,8 @@ class Supervisor:
         self.recorder.params(time.monotonic(), self.cfg.controller)
 
     def rt_alive(self) -> bool:
-        if self.rt_proc is not None:
-            return self.rt_proc.is_alive()
-        return self.rt_thread is not None and self.rt_thread.is_alive()
+        rt = self.rt_proc or self.rt_thread  # a process, or a thread with --single-process
+        return rt is not None and rt.is_alive()
 
     async def wait_rt_up(self, timeout: float = 30.0, ticking: bool = True) -> None:
         """Until the loop ticks (or, `ticking=False`, until it is ready to: virtual time held at tick 0)."""
@@ -167,9 +166,9 @@ class Supervisor:
         """Layer 3: the loop is gone or frozen → FAULT and report. No backend here has a second path to the
         drive, so cutting the current is the device watchdog's job (layer 4), which needs no help from us."""
         self.mode = Mode.FAULT
-        self.fault_code = FAULT_RT_LOST
-        self.fault_reason = why
+        self.fault_code, self.fault_reason = FAULT_RT_LOST, why
         self.event("fault", why, code=FAULT_RT_LOST)
+        self.experiment.mode_changed(self.mode)
 
     async def _watch(self) -> None:
         """Heartbeat and mode watch, every 2 ms."""
@@ -220,6 +219,7 @@ class Supervisor:
                 self.event("fault", self.fault_reason or "fault", code=self.fault_code, previous=old.name)
             else:
                 self.event("transition", f"{old.name} -> {mode.name}", previous=old.name, mode=mode.name)
+            self.experiment.mode_changed(mode)
 
     # ----------------------------------------------------------------- requests
     async def loop_request(self, verb: Verb, payload: bytes = b"", timeout: float = 1.0, at_tick: int = 0) -> str:
@@ -286,10 +286,11 @@ class Supervisor:
         """One API request (parsed JSON) → its response (hopperd.api_server.COMMANDS); `at_tick`: see there."""
         return await dispatch(self, req, at_tick)
 
-    async def home_and_start(self, timeout: float = 10.0, home_tick: int = 0, settle_ticks: int = 0) -> int:
-        """Home (at loop tick `home_tick`, 0: now), wait for READY, start `settle_ticks` after READY was entered
-        (0: now); returns the tick at which RUNNING began. For scripted runs (`hopperd sim`, the benchmarks):
-        with fixed ticks on the virtual-time test bed the run repeats exactly."""
+    async def home_and_start(self, timeout: float = 10.0, home_tick: int = 0, settle_ticks: int = 0,
+                             request: dict | None = None) -> int:
+        """Home (at loop tick `home_tick`, 0: now), wait for READY, then start (or `request`) `settle_ticks` after
+        READY was entered (0: now); returns the tick it took effect. Scripted runs (`hopperd sim`, `experiment
+        --sim`, the benchmarks): with fixed ticks on the virtual-time test bed the run repeats exactly."""
         await self.dispatch({"cmd": "home"}, at_tick=home_tick)
         t_end = time.monotonic() + timeout
         while self.mode != Mode.READY:
@@ -297,7 +298,7 @@ class Supervisor:
                 raise RuntimeError(f"homing did not finish: {self.mode.name} {self.fault_reason}")
             await asyncio.sleep(0.002)
         at = int(self.box.q[I.MODE_TICK]) + settle_ticks if settle_ticks else 0
-        await self.dispatch({"cmd": "start"}, at_tick=at)
+        await self.dispatch(request or {"cmd": "start"}, at_tick=at)
         return int(self.box.q[I.CMD_APPLIED_TICK])
 
     # ----------------------------------------------------------------- whole life

@@ -14,6 +14,7 @@ MODE_STYLE = {
     "READY": ("●", "bold black on green"),
     "RUNNING": ("▶", "bold black on bright_cyan"),
     "STOPPING": ("▼", "bold black on yellow"),
+    "EXPERIMENT": ("◆", "bold black on magenta"),
     "ESTOP": ("■", "bold white on red"),
     "FAULT": ("✖", "bold white on red"),
 }
