@@ -19,6 +19,7 @@ import msgspec
 
 from control import experiments
 from hopperd import config as cfgmod
+from hopperd import timing
 from hopperd.lifecycle import LATCHED, Mode
 
 if TYPE_CHECKING:
@@ -27,9 +28,6 @@ if TYPE_CHECKING:
 NAMES = experiments.NAMES
 _BEGINS = re.compile(r"^experiment (\S+) begins")  # the begin event's message (a replay reads the name back)
 
-# The script of `hopperd experiment NAME --sim`, in loop time: home at 1 s, the manoeuvre 0.5 s after READY.
-SCRIPT_HOME_AT = 1.0  # [s]
-SCRIPT_SETTLE = 0.5  # [s]
 _MARGIN = 5.0  # [s] of loop time beyond the longest a manoeuvre and the stop after it can take
 
 
@@ -108,7 +106,7 @@ def run_on_daemon(name: str, path: str, poll: float = 0.05) -> int:
         if ours:  # a file of our own, with the rest before it (the recorder's pre-trigger)
             c.call("record", action="start", note=f"experiment {name}")
         try:
-            rate = cfg.loop.rate_hz * (cfg.loop.pace if st["timing"] == "virtual" else 1.0)  # ticks per wall second
+            rate = cfg.loop.rate_hz * (cfg.loop.pace if st["timing"] == timing.VIRTUAL else 1.0)  # ticks per wall s
             if st["mode"] == Mode.IDLE.name:
                 c.call("home")
                 st = _wait(c, lambda s: s["mode"] != Mode.HOMING.name, (cfg.homing.tare_time + cfg.homing.timeout
@@ -125,6 +123,11 @@ def run_on_daemon(name: str, path: str, poll: float = 0.05) -> int:
         except DaemonError as exc:
             out(exc.message)
             return 1
+        except KeyboardInterrupt:  # the operator gives up waiting: the leg does not go on alone
+            if c.call("status")["mode"] == Mode.EXPERIMENT.name:
+                c.call("stop")
+            out("interrupted: the manoeuvre was stopped")
+            return 130
         finally:
             if ours:
                 try:
@@ -160,10 +163,10 @@ def _wait(c, done, timeout: float, poll: float) -> dict:
 
 # --------------------------------------------------------------------------- its own simulated test bed
 async def run_sim(cfg: cfgmod.Config, name: str, single_process: bool = False) -> int:
-    """The daemon on the simulated test bed in virtual time, recording from tick 0: home at 1 s, `name` 0.5 s
-    after READY, wait for READY, shut down. Exit 0 only if it ended READY and no FAULT happened."""
+    """The daemon on the simulated test bed in virtual time, recording from tick 0: home and then `name` at the
+    ticks `hopperd sim` homes and starts at, wait for READY, shut down. Exit 0 only if it ended READY and no FAULT happened."""
     from hopperd import clash
-    from hopperd.daemon import _until_signal
+    from hopperd.daemon import SCRIPT_HOME_AT, SCRIPT_SETTLE, _until_signal  # `hopperd sim`'s script: the same ticks
     from hopperd.supervisor import ApiError, StartupError, Supervisor
 
     sup = Supervisor(cfg, single_process=single_process)

@@ -3,8 +3,8 @@
 It never blocks the loop: the ring overwrites when the recorder falls behind, and the
 recorder writes an event naming exactly which row sequence numbers it lost. It flushes a
 finished chunk at least once a second, so a killed recorder loses at most about a second.
-Runs are recorded automatically (a file opens when the leg is homed or started and closes
-once it has been idle for `linger` seconds) or on operator request (`record start|stop`).
+Runs are recorded automatically (a file opens when the leg is homed, started or runs an
+experiment, and closes once it has been idle for `linger` seconds) or on operator request (`record start|stop`).
 
 A disk that fills or a directory that cannot be written never kills it silently: below
 `min_free_mb` it closes the open file cleanly (indexed) and stops recording; an I/O error
@@ -55,7 +55,7 @@ class Recorder:
         self.file: McapFile | None = None
         self.files: list[str] = []
         self.manual = False
-        self.last_active = False  # mode of the last row seen was HOMING/RUNNING/STOPPING
+        self.last_active = False  # mode of the last row seen was a powered one (control.row.POWERED)
         self.pre: list[np.ndarray] = []  # pre-trigger rows while no file is open
         self.pre_rows = int(rec.get("pretrigger", 2.0) * rec.get("rate_hz", 1000.0))
         self.pending_events: list[dict] = []

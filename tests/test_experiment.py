@@ -1,0 +1,340 @@
+"""Identification manoeuvres: the pure procedure's currents, the EXPERIMENT mode in the lifecycle and the RT loop,
+`hopperd experiment NAME --sim` recorded from rest, and the daemon's request (refusals, stop, e-stop)."""
+
+from __future__ import annotations
+
+import os
+import re
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import msgspec
+import numpy as np
+import pytest
+
+from control import experiments as X
+from control.row import FAULT_EXPERIMENT, POWERED, TickOutput
+from hopperd import config as cfgmod
+from hopperd.lifecycle import TRANSITIONS, Mode, TransitionError, next_mode
+from hopperd.mailbox import I, Mailbox, Verb
+from hopperd.ring import TickRing
+from control.row import ROW_COLUMNS
+
+DT = 1e-3
+COL = {n: i for i, n in enumerate(ROW_COLUMNS)}
+
+
+def _params(cfg, **kw):
+    return msgspec.structs.replace(cfg.experiment, **kw)
+
+
+def _run(e: X.Experiment, out: TickOutput, t0: float, n: int) -> list[tuple[float, bool]]:
+    """n ticks from t0: (current, enable) of each."""
+    seen = []
+    for k in range(n):
+        i = e.step(out, t0 + k * DT)
+        seen.append((i, e.enable))
+    return seen
+
+
+# --------------------------------------------------------------------------- the pure procedure
+def test_current_steps_hold_each_level_then_zero_and_end(cfg):
+    p = _params(cfg, steps_n=3, steps_time=0.1, steps_current=6.0, i_max=8.0)
+    e = X.Experiment(p, DT)
+    e.begin(X.STEPS, 10.0, 20.0)
+    seen = _run(e, TickOutput(), 10.0, 600)
+    assert e.outcome == X.BUSY and all(on for _, on in seen)
+    currents = np.array([i for i, _ in seen])
+    per_level = currents.reshape(6, 100)[:, 5:-5]  # each interval away from its edges (float time)
+    assert np.array_equal(per_level, np.repeat([[0.0], [2.0], [0.0], [4.0], [0.0], [6.0]], 90, axis=1))
+    for level in (2.0, 4.0, 6.0):
+        assert abs(np.count_nonzero(currents == level) - 100) <= 1, level
+    assert e.step(TickOutput(), 10.0 + 601 * DT) == 0.0 and e.outcome == X.DONE
+    assert e.duration() == pytest.approx(0.6)
+
+
+@pytest.mark.parametrize("own, controller, expected", [(8.0, 5.0, 5.0), (4.0, 10.0, 4.0)])
+def test_every_current_is_clamped_to_the_smaller_i_max(cfg, own, controller, expected):
+    p = _params(cfg, steps_n=1, steps_time=0.05, steps_current=12.0, i_max=own)
+    e = X.Experiment(p, DT)
+    e.begin(X.STEPS, 0.0, controller)
+    assert max(i for i, _ in _run(e, TickOutput(), 0.0, 100)) == expected
+    lift = X.Experiment(_params(cfg, drop_lift_current=12.0, i_max=own), DT)
+    lift.begin(X.DROP, 0.0, controller)
+    out = TickOutput()
+    out.x_h = 0.2
+    assert lift.step(out, 0.0) == expected
+
+
+def test_drop_lifts_until_its_height_then_the_drive_is_off_until_the_end(cfg):
+    p = _params(cfg, drop_height=0.3, drop_lift_current=6.0, drop_off_time=0.5, drop_lift_timeout=1.0)
+    e = X.Experiment(p, DT)
+    e.begin(X.DROP, 2.0, 20.0)
+    out = TickOutput()
+    out.x_h = 0.2
+    assert _run(e, out, 2.0, 100) == [(6.0, True)] * 100
+    out.x_h = 0.3
+    assert e.step(out, 2.1) == 0.0 and not e.enable and e.outcome == X.BUSY
+    out.x_h = 0.2  # fallen: the drive stays off, no lift again
+    seen = _run(e, out, 2.101, 498)
+    assert seen == [(0.0, False)] * 498 and e.outcome == X.BUSY
+    e.step(out, 2.601)
+    assert e.outcome == X.DONE and not e.enable
+    assert e.step(out, 2.7) == 0.0 and not e.enable  # over: nothing more
+
+
+def test_a_drop_that_never_reaches_its_height_fails_with_the_reason(cfg):
+    p = _params(cfg, drop_height=0.3, drop_lift_timeout=0.2)
+    e = X.Experiment(p, DT)
+    e.begin(X.DROP, 0.0, 20.0)
+    out = TickOutput()
+    out.x_h = 0.2
+    _run(e, out, 0.0, 201)
+    i = e.step(out, 0.201)
+    assert e.outcome == X.FAILED and i == 0.0 and not e.enable
+    assert "did not reach 0.3 m within 0.2 s" in e.reason
+
+
+def test_slow_push_drives_the_carriage_speed_out_then_back_with_a_clamped_pi(cfg):
+    p = _params(cfg, push_speed=0.001, push_time=0.2, push_kp=1000.0, push_ki=50000.0, i_max=8.0)
+    e = X.Experiment(p, DT)
+    e.begin(X.PUSH, 0.0, 20.0)
+    out = TickOutput()
+    out.v_bs = 0.0  # slower than +push_speed: pushes out
+    assert e.step(out, 0.0) == pytest.approx(1000.0 * 0.001 + 50000.0 * 0.001 * DT)
+    out.v_bs = 0.003  # faster: the proportional term pulls back
+    assert e.step(out, DT) < e.step(TickOutput(), 2 * DT)
+    out.v_bs = -1.0  # far off: clamped
+    assert e.step(out, 3 * DT) == 8.0
+    out.v_bs = 1.0
+    assert e.step(out, 0.2) == -8.0  # the way back (target -push_speed), its own integral from zero
+    e2 = X.Experiment(p, DT)
+    e2.begin(X.PUSH, 0.0, 20.0)
+    out.v_bs = 0.0
+    _run(e2, out, 0.0, 200)
+    assert e2.step(out, 0.2) == pytest.approx(-(1000.0 * 0.001 + 50000.0 * 0.001 * DT))
+    assert e2.enable and e2.outcome == X.BUSY
+    e2.step(out, 0.4)
+    assert e2.outcome == X.DONE
+
+
+def test_names_and_unknown_names():
+    assert [X.kind_of(n) for n in X.NAMES] == [X.DROP, X.STEPS, X.PUSH]
+    with pytest.raises(ValueError, match="unknown experiment 'jump': one of drop, current-steps, slow-push"):
+        X.kind_of("jump")
+
+
+# --------------------------------------------------------------------------- the lifecycle
+def test_experiment_is_allowed_from_ready_only_and_powers_the_drive():
+    assert next_mode("experiment", Mode.READY) == Mode.EXPERIMENT and Mode.EXPERIMENT in POWERED
+    hints = {Mode.IDLE: "home first", Mode.HOMING: "wait for homing", Mode.RUNNING: "stop first",
+             Mode.STOPPING: "wait for the stop", Mode.EXPERIMENT: "one is running", Mode.ESTOP: "e-stop is latched",
+             Mode.FAULT: "a fault is latched"}
+    assert set(hints) | {Mode.READY} == set(Mode)
+    for mode, hint in hints.items():
+        with pytest.raises(TransitionError, match=f"cannot experiment in {mode.name}: {hint}"):
+            next_mode("experiment", mode)
+
+
+def test_stop_ends_an_experiment_and_nothing_else_is_allowed_in_it():
+    assert next_mode("stop", Mode.EXPERIMENT) == Mode.STOPPING
+    for request in ("start", "home", "reset"):
+        with pytest.raises(TransitionError, match=f"cannot {request} in EXPERIMENT"):
+            next_mode(request, Mode.EXPERIMENT)
+    assert [r for r, table in TRANSITIONS.items() if Mode.EXPERIMENT in table] == ["stop"]
+
+
+# --------------------------------------------------------------------------- the RT loop, ticked by hand
+@pytest.fixture
+def ready_loop():
+    """An RtLoop on the virtual-time test bed, homed (READY), ticked by hand."""
+    from hopperd.rt_loop import RtLoop
+    from sim_backend.devices.lockstep_device import SimLockstepLink, VirtualDevice
+
+    c = cfgmod.load(overrides={"hal": {"backend": "sim"}, "sim": {"clock": "lockstep"},
+                               "experiment": {"drop_lift_timeout": 0.05}})  # the drop fails fast here
+    dev = VirtualDevice(c)
+    dev.start()
+    box = Mailbox(create=True)
+    ring = TickRing(None, ROW_COLUMNS, capacity=4096, create=True)
+    link = SimLockstepLink(dev.name, c)
+    link.open()
+    loop = RtLoop(c, link, box, ring)
+    box.post(Verb.HOME)
+    _tick(loop, lambda: loop.mode == Mode.READY, 5000)
+    yield loop
+    link.close()
+    ring.close()
+    box.close()
+    dev.stop()
+
+
+def _tick(loop, until, limit: int) -> None:
+    for _ in range(limit):
+        now = time.monotonic_ns()
+        loop.tick(now, now)
+        if until():
+            return
+    raise AssertionError(f"not reached in {limit} ticks: mode {loop.mode.name}, {loop.box.fault_reason()}")
+
+
+def _experiment(loop, name: str) -> tuple[int, str]:
+    seq = loop.box.post(Verb.EXPERIMENT, name.encode())
+    _tick(loop, lambda: loop.box.answered(seq), 2)
+    return loop.box.result()
+
+
+def test_the_loop_refuses_an_unknown_manoeuvre_and_stays_ready(ready_loop):
+    assert _experiment(ready_loop, "jump") == (1, "unknown experiment 'jump': one of drop, current-steps, slow-push")
+    assert ready_loop.mode == Mode.READY
+
+
+def test_an_estop_in_an_experiment_zeroes_the_current_in_the_tick_it_is_seen(ready_loop):
+    loop = ready_loop
+    assert _experiment(loop, "current-steps") == (0, "EXPERIMENT")
+    _tick(loop, lambda: loop.cmd.i_set > 0.0, 1000)
+    loop.box.request_estop()
+    _tick(loop, lambda: True, 1)
+    assert loop.mode == Mode.ESTOP and loop.cmd.i_set == 0.0 and not loop.cmd.enable
+    assert loop.box.q[I.EXPERIMENT_OUTCOME] == X.BUSY  # interrupted, not done
+
+
+def test_a_failed_manoeuvre_latches_its_fault_with_the_reason(ready_loop):
+    loop = ready_loop
+    _experiment(loop, "drop")
+    _tick(loop, lambda: loop.mode != Mode.EXPERIMENT, 200)
+    assert loop.mode == Mode.FAULT and loop.box.q[I.FAULT] == FAULT_EXPERIMENT
+    assert "did not reach" in loop.box.fault_reason() and loop.cmd.i_set == 0.0 and not loop.cmd.enable
+
+
+# --------------------------------------------------------------------------- hopperd experiment NAME --sim
+def _cli(tmp_path, *args: str, timeout: float = 180) -> subprocess.CompletedProcess:
+    env = dict(os.environ, XDG_RUNTIME_DIR=str(tmp_path))  # this test's own simulator socket
+    return subprocess.run([sys.executable, "-m", "hopperd", "experiment", *args], capture_output=True, text=True,
+                          timeout=timeout, env=env, cwd=tmp_path)
+
+
+def _recorded(stdout: str, cwd: Path) -> Path:
+    paths = re.findall(r"^recording: (\S+)$", stdout, re.M)
+    assert len(paths) == 1, stdout
+    path = cwd / paths[0]
+    assert path.exists(), path
+    return path
+
+
+def _check_manoeuvre(path: Path, name: str, outcome: str = "done"):
+    from logs.reader import Recording
+
+    rec = Recording(path)
+    said = [e["message"] for e in rec.events() if e["kind"] == "experiment"]
+    assert len(said) == 2 and said[0].startswith(f"experiment {name} begins at tick "), said
+    assert said[1].startswith(f"experiment {name} ends: {outcome} at tick "), said
+    st = rec.state()
+    mode, enable, i_set = st["mode"].astype(int), st["enable"].astype(bool), st["i_set"]
+    rows = np.flatnonzero(mode == Mode.EXPERIMENT)
+    assert len(rows) and np.all(np.diff(rows) == 1), "one contiguous stretch of EXPERIMENT"
+    begin, end = (int(re.search(r"tick (\d+)", m).group(1)) for m in said)
+    assert st["tick"][rows[0]] == begin and st["tick"][rows[-1]] == end - 1
+    assert np.all(i_set[~enable] == 0.0), "current only with the drive enabled"
+    return st, rows
+
+
+@pytest.mark.process
+@pytest.mark.parametrize("name", X.NAMES)
+def test_each_manoeuvre_on_the_simulator_is_recorded_from_rest_and_replays(tmp_path, name):
+    from hopperd.replay import replay
+
+    r = _cli(tmp_path, name, "--sim", "--record", "rec", "--set", "loop.pace=4")
+    assert r.returncode == 0, r.stdout[-2000:] + r.stderr[-3000:]
+    assert f"experiment {name}: done after" in r.stdout and "ended READY" in r.stdout, r.stdout
+    path = _recorded(r.stdout, tmp_path)
+    st, rows = _check_manoeuvre(path, name)
+    mode = st["mode"].astype(int)
+    assert st["tick"][0] == 0 and mode[0] == Mode.IDLE, "the whole run, from rest"
+    assert np.all(np.diff(st["tick"]) == 1) and mode[-1] == Mode.READY
+    e = st["i_set"][rows]
+    if name == "drop":
+        off = ~st["enable"].astype(bool)[rows]
+        assert off.any() and np.all(np.diff(off.astype(int)) >= 0), "the drive off once, to the end of the drop"
+        assert st["x_h"][rows][off][0] >= cfgmod.load().experiment.drop_height  # off in the tick it got there
+    elif name == "current-steps":
+        assert e.max() == pytest.approx(cfgmod.load().experiment.steps_current)
+    else:
+        assert e.max() > 0 > e.min()  # out, then back
+    assert replay(path).differing == 0  # the loop-made stop at the end is re-issued as a stop request
+
+
+@pytest.mark.process
+def test_a_fault_during_an_experiment_exits_non_zero_with_the_reason(tmp_path):
+    r = _cli(tmp_path, "drop", "--sim", "--record", "rec", "--set", "loop.pace=4",
+             "--set", "experiment.drop_lift_timeout=0.05")
+    assert r.returncode == 1, r.stdout + r.stderr
+    assert "FAULT: experiment drop: the hip did not reach" in r.stderr, r.stderr[-2000:]
+    assert "ended FAULT" in r.stdout
+    _check_manoeuvre(_recorded(r.stdout, tmp_path), "drop", "fault")
+
+
+# --------------------------------------------------------------------------- the request on a running daemon
+@pytest.mark.process
+def test_the_command_on_a_running_daemon_homes_records_and_bad_requests_change_nothing(tmp_path):
+    from hopperd.client import DaemonError
+    from hopperd.tools.harness import Daemon
+
+    d = Daemon(tmp_path, "loop.pace=4")
+    try:
+        with pytest.raises(DaemonError, match="cannot experiment in IDLE: home first"):
+            d.call("experiment", name="drop")
+        r = _cli(tmp_path, "current-steps", "--socket", d.socket)
+        assert r.returncode == 0, r.stdout + r.stderr + d.log()[-3000:]
+        _check_manoeuvre(_recorded(r.stdout, tmp_path), "current-steps")
+        d.wait_for(lambda: not d.status()["recording"]["active"], 10, "its own file closed")
+        before = d.status()
+        assert before["mode"] == "READY"
+        n_events = len(_requests(d))
+        for req in ({"name": "jump"}, {}, {"name": 7}, {"name": None}, {"name": "x" * 5000}, {"name": ["drop"]}):
+            with pytest.raises(DaemonError, match="one of drop, current-steps, slow-push") as exc:
+                d.call("experiment", **req)
+            assert exc.value.code == "bad_request" and len(exc.value.message) < 200
+        after = d.status()
+        assert after["mode"] == "READY" and after["tick"] > before["tick"]
+        assert len(_requests(d)) == n_events, "a refused request is not even an event"
+    finally:
+        d.close()
+
+
+def _requests(d) -> list[dict]:
+    return [e for e in d.call("events")["events"] if e["kind"] in ("operator", "experiment", "transition")]
+
+
+@pytest.mark.process
+def test_stop_and_estop_during_an_experiment(tmp_path):
+    from hopperd.client import DaemonError
+    from hopperd.tools.harness import Daemon
+
+    d = Daemon(tmp_path, "recording.enabled=false", "loop.pace=4")
+    try:
+        d.home()
+        assert d.call("experiment", name="current-steps")["mode"] == "EXPERIMENT"
+        for verb in ("start", "home"):
+            with pytest.raises(DaemonError, match=f"cannot {verb} in EXPERIMENT"):
+                d.call(verb)
+        d.call("stop")
+        d.wait_mode("READY")
+        ends = [e for e in d.call("events")["events"] if e["kind"] == "experiment" and "ends" in e["message"]]
+        assert [e["outcome"] for e in ends] == ["stopped"]
+
+        d.call("experiment", name="slow-push")
+        d.wait_for(lambda: d.status()["telemetry"]["i_set"] != 0.0, 10, "current in the slow push")
+        assert d.call("estop")["mode"] == "ESTOP"
+        s = d.wait_mode("ESTOP", 2)
+        est = s["estop"]
+        assert est["applied_tick"] - est["request_tick"] <= 2, est
+        assert s["telemetry"]["i_set"] == 0.0
+        ends = [e for e in d.call("events")["events"] if e["kind"] == "experiment" and "ends" in e["message"]]
+        assert ends[-1]["outcome"] == "estop" and ends[-1]["name"] == "slow-push"
+        with pytest.raises(DaemonError, match="cannot experiment in ESTOP: e-stop is latched"):
+            d.call("experiment", name="drop")
+    finally:
+        d.close()
