@@ -83,6 +83,11 @@ class Experiment:
     def _drop(self, out, t: float) -> float:
         p = self.p
         if self.stage == 0:  # lift: a constant current extends the leg until the hip is at drop_height
+            if not out.est_valid:  # the lift ends on the hip estimate: without one it must not go on
+                self.outcome = FAILED
+                self.enable = False
+                self.reason = "experiment drop: the hip estimate is not valid, the lift cannot tell its height"
+                return 0.0
             if out.x_h >= p.drop_height:
                 self.stage, self.t_stage = 1, t
                 self.enable = False
@@ -101,7 +106,8 @@ class Experiment:
 
     def _steps(self, t: float) -> float:
         p = self.p
-        k = int((t - self.t0) / p.steps_time)  # even k: at zero; odd k: level (k + 1) / 2
+        # even k: at zero; odd k: level (k + 1) / 2 (half a tick of slack: an edge never moves by a rounding)
+        k = int((t - self.t0 + 0.5 * self.dt) / p.steps_time)
         if k >= 2 * p.steps_n:
             self.outcome = DONE
             return 0.0

@@ -39,6 +39,12 @@ def _run(e: X.Experiment, out: TickOutput, t0: float, n: int) -> list[tuple[floa
     return seen
 
 
+def _valid() -> TickOutput:
+    out = TickOutput()
+    out.est_valid = True
+    return out
+
+
 # --------------------------------------------------------------------------- the pure procedure
 def test_current_steps_hold_each_level_then_zero_and_end(cfg):
     p = _params(cfg, steps_n=3, steps_time=0.1, steps_current=6.0, i_max=8.0)
@@ -47,10 +53,8 @@ def test_current_steps_hold_each_level_then_zero_and_end(cfg):
     seen = _run(e, TickOutput(), 10.0, 600)
     assert e.outcome == X.BUSY and all(on for _, on in seen)
     currents = np.array([i for i, _ in seen])
-    per_level = currents.reshape(6, 100)[:, 5:-5]  # each interval away from its edges (float time)
-    assert np.array_equal(per_level, np.repeat([[0.0], [2.0], [0.0], [4.0], [0.0], [6.0]], 90, axis=1))
-    for level in (2.0, 4.0, 6.0):
-        assert abs(np.count_nonzero(currents == level) - 100) <= 1, level
+    # each level exactly its 100 ticks (the edges at whole ticks, whatever the rounding of the loop time)
+    assert np.array_equal(currents, np.repeat([0.0, 2.0, 0.0, 4.0, 0.0, 6.0], 100))
     assert e.step(TickOutput(), 10.0 + 601 * DT) == 0.0 and e.outcome == X.DONE
     assert e.duration() == pytest.approx(0.6)
 
@@ -63,7 +67,7 @@ def test_every_current_is_clamped_to_the_smaller_i_max(cfg, own, controller, exp
     assert max(i for i, _ in _run(e, TickOutput(), 0.0, 100)) == expected
     lift = X.Experiment(_params(cfg, drop_lift_current=12.0, i_max=own), DT)
     lift.begin(X.DROP, 0.0, controller)
-    out = TickOutput()
+    out = _valid()
     out.x_h = 0.2
     assert lift.step(out, 0.0) == expected
 
@@ -72,7 +76,7 @@ def test_drop_lifts_until_its_height_then_the_drive_is_off_until_the_end(cfg):
     p = _params(cfg, drop_height=0.3, drop_lift_current=6.0, drop_off_time=0.5, drop_lift_timeout=1.0)
     e = X.Experiment(p, DT)
     e.begin(X.DROP, 2.0, 20.0)
-    out = TickOutput()
+    out = _valid()
     out.x_h = 0.2
     assert _run(e, out, 2.0, 100) == [(6.0, True)] * 100
     out.x_h = 0.3
@@ -89,12 +93,23 @@ def test_a_drop_that_never_reaches_its_height_fails_with_the_reason(cfg):
     p = _params(cfg, drop_height=0.3, drop_lift_timeout=0.2)
     e = X.Experiment(p, DT)
     e.begin(X.DROP, 0.0, 20.0)
-    out = TickOutput()
+    out = _valid()
     out.x_h = 0.2
     _run(e, out, 0.0, 201)
     i = e.step(out, 0.201)
     assert e.outcome == X.FAILED and i == 0.0 and not e.enable
     assert "did not reach 0.3 m within 0.2 s" in e.reason
+
+
+def test_a_drop_without_a_valid_hip_estimate_fails_at_once_with_the_drive_off(cfg):
+    e = X.Experiment(_params(cfg, drop_height=0.3), DT)
+    e.begin(X.DROP, 0.0, 20.0)
+    out = _valid()
+    out.x_h = 0.2
+    assert e.step(out, 0.0) > 0.0
+    out.est_valid = False
+    assert e.step(out, DT) == 0.0 and not e.enable and e.outcome == X.FAILED
+    assert "hip estimate is not valid" in e.reason
 
 
 def test_slow_push_drives_the_carriage_speed_out_then_back_with_a_clamped_pi(cfg):

@@ -18,6 +18,7 @@ import pytest
 import yaml
 
 from hopperd import config as cfgmod
+from hopperd.experiment import begun
 from hopperd.tools import identify
 from logs.reader import Recording
 from sim_backend.identify.replay import STATE_COLUMNS, Replayer, manoeuvres
@@ -46,14 +47,18 @@ def _experiment(name: str, out: Path, *args: str) -> Path:
     return files[0]
 
 
-@pytest.fixture(scope="module", params=list(GROUPS))
-def perturbed(request, tmp_path_factory):
-    """(manoeuvre, the recording of it on the perturbed plant, the perturbed values)."""
-    name = request.param
-    true = {k: f * _default(k) for k, f in GROUPS[name].items()}
-    sets = [a for k, v in true.items() for a in ("--set", f"{k}={v!r}")]
-    work = tmp_path_factory.mktemp(name)
-    return name, _experiment(name, work / "rec", *sets), true
+@pytest.fixture(scope="module")
+def recordings(tmp_path_factory):
+    """Manoeuvre name -> (the recording of it on its perturbed plant, the perturbed values), made once."""
+    made: dict = {}
+
+    def get(name: str):
+        if name not in made:
+            true = {k: f * _default(k) for k, f in GROUPS[name].items()}
+            sets = [a for k, v in true.items() for a in ("--set", f"{k}={v!r}")]
+            made[name] = _experiment(name, tmp_path_factory.mktemp(name) / "rec", *sets), true
+        return made[name]
+    return get
 
 
 def _x_h_rms(path: Path, overlay: Path) -> float:
@@ -62,15 +67,15 @@ def _x_h_rms(path: Path, overlay: Path) -> float:
     rec = Recording(path)
     cfg = cfgmod.load(overlay)
     state = rec.state(columns=("tick",) + STATE_COLUMNS)
-    names = [e["name"] for e in rec.events() if e.get("kind") == "experiment" and "begins" in e["message"]]
-    (m,) = manoeuvres(state, names, str(path), cfg.loop.rate_hz)
+    (m,) = manoeuvres(state, begun(rec.events()), str(path), cfg.loop.rate_hz)
     sim = Replayer(state, m.stop).run(cfg)
     x = sim[:, 1]  # kernel.TRACE_COLUMNS[1] == "x_h"
     return float(np.sqrt(np.mean((m.measured["x_h"] - (x[m.start:m.stop] - x[m.ref].mean())) ** 2)))
 
 
-def test_identify_finds_the_perturbed_plant_within_ten_percent_and_the_overlay_reproduces_the_hip(perturbed, tmp_path):
-    name, path, true = perturbed
+@pytest.mark.parametrize("name", list(GROUPS))
+def test_identify_finds_the_perturbed_plant_within_ten_percent_and_the_overlay_reproduces_the_hip(recordings, name, tmp_path):
+    path, true = recordings(name)
     out = tmp_path / "overlay.yaml"
     r = subprocess.run([sys.executable, "-m", "hopperd", "identify", str(path), "--out", str(out)],
                        capture_output=True, text=True, timeout=300)
@@ -92,21 +97,18 @@ def test_identify_finds_the_perturbed_plant_within_ten_percent_and_the_overlay_r
                                   for k, v in true.items()) + f"; hip re-simulated within {1e3 * fig['fit_rms_m']:.3f} mm rms")
 
 
-def test_a_parameter_the_manoeuvre_cannot_tell_is_named_and_left_out(perturbed, tmp_path):
-    name, path, _ = perturbed
-    if name != "drop":
-        pytest.skip("shown on the drop: the foot stands on the ground throughout, its bearing never slides")
+def test_a_parameter_the_manoeuvre_cannot_tell_is_named_and_left_out(recordings, tmp_path):
+    path, _ = recordings("drop")  # from 0.35 m the leg never reaches its knee stop
     out = tmp_path / "overlay.yaml"
-    fig = identify.run([str(path)], ["sim.friction.hip.f_c", "sim.friction.foot.f_c"], str(out), None)
-    assert "sim.friction.foot.f_c" in fig["undetermined"] and "sim.friction.foot.f_c" not in fig["params"]
+    fig = identify.run([str(path)], ["sim.friction.hip.f_c", "sim.contacts.k_ks"], str(out), None)
+    assert "no sensitivity" in fig["undetermined"]["sim.contacts.k_ks"]["why"]
+    assert "sim.contacts.k_ks" not in fig["params"] and "sim.friction.hip.f_c" in fig["params"]
     written = yaml.safe_load(out.read_text())
-    assert "foot" not in written["sim"]["friction"] and "f_c" in written["sim"]["friction"]["hip"]
+    assert written == {"sim": {"friction": {"hip": {"f_c": fig["params"]["sim.friction.hip.f_c"]}}}}
 
 
-def test_identify_refuses_what_it_cannot_do_with_the_reason(perturbed, tmp_path):
-    name, path, _ = perturbed
-    if name != "current-steps":
-        pytest.skip("once is enough")
+def test_identify_refuses_what_it_cannot_do_with_the_reason(recordings, tmp_path):
+    path, _ = recordings("current-steps")
     with pytest.raises(identify.IdentifyError, match="not a plant parameter"):
         identify.run([str(path)], ["controller.i_max"], str(tmp_path / "o.yaml"), None)
     with pytest.raises(identify.IdentifyError, match="no such configuration key"):

@@ -73,6 +73,7 @@ def _bounds(key: str) -> tuple[float, float]:
 
 def load_cases(paths: list[str]):
     """Each recording's manoeuvres, replayer and configuration builder (IdentifyError naming what is wrong)."""
+    from hopperd.experiment import begun
     from hopperd.replay import config_of
     from logs.reader import Recording, RecordingError
     from sim_backend.identify.fit import Case
@@ -84,7 +85,7 @@ def load_cases(paths: list[str]):
             rec = Recording(path)
             cfg = config_of(rec)
             state = rec.state(columns=("tick",) + STATE_COLUMNS)
-            names = [e.get("name", "") for e in rec.events() if e.get("kind") == "experiment" and "begins" in e.get("message", "")]
+            names = begun(rec.events())
             check_replayable(state, path)
             mans = manoeuvres(state, names, path, cfg.loop.rate_hz)
         except (OSError, RecordingError, ReplayError, KeyError) as exc:

@@ -36,6 +36,7 @@ _host = hostjitter.AlongsideAll(-1, 0)
 # within ~1-2 %) or a slow creep against the screw's static friction (every ~3.3 s, apex within ~12 %).
 # Both are the plant, not the loop; the bound catches a run that is not hopping steadily at all.
 APEX_SPREAD = 0.15
+GROUND_STEP = 0.02  # [m] the ground's step under the hopping leg (up, then back down to where it was)
 
 
 def hopping_30s(work: Path) -> Result:
@@ -170,34 +171,40 @@ def imu_spike_storm(work: Path) -> Result:
                   f"mode after the storm {mode}" + (f" ({faults[0]})" if faults else ""), {"spikes": spikes})
 
 
-def ground_step(work: Path, step: float) -> Result:
-    name = f"ground_step_{'+' if step > 0 else '-'}{abs(step) * 100:.0f}cm"
+def ground_steps(work: Path) -> Result:
+    """The ground steps up by GROUND_STEP under the hopping leg, and later back down: recovery from both in one run."""
     rig = Rig(work)
     try:
-        rig.begin(f"selftest: ground step {step:+.2f} m")
+        rig.begin(f"selftest: ground step {GROUND_STEP:+.2f} m and back")
         rig.hop_for(9.0)  # three hops or more: the first is dropped, the rest are the undisturbed apex
-        t_step = rig.t()
-        rig.d.call("inject", name="ground_height", value=step)
-        rig.hop_for(12.0)  # four hops or more after the step: recovery is judged within five
+        t_up = rig.t()
+        rig.d.call("inject", name="ground_height", value=GROUND_STEP)
+        rig.hop_for(12.0)  # four hops or more after each step: recovery is judged within five
+        t_down = rig.t()
+        rig.d.call("inject", name="ground_height", value=0.0)
+        rig.hop_for(12.0)
         mode, rec = rig.end()
     finally:
         rig.close()
     st = running(state(rec))
-    # contact is judged against the ground under the foot, which moved by `step` at t_step
-    ground = np.where(st["t"] >= t_step, step, 0.0)
+    # contact is judged against the ground under the foot, which moved at t_up and back at t_down
+    ground = np.where((st["t"] >= t_up) & (st["t"] < t_down), GROUND_STEP, 0.0)
     hs = analysis.hops(dict(st, x_f=st["x_f"] - ground))
-    before = np.array([h.apex_x_h for h in hs if h.t_takeoff < t_step])[1:]
-    after = [h.apex_x_h for h in hs if h.t_takeoff >= t_step]
+    before = np.array([h.apex_x_h for h in hs if h.t_takeoff < t_up])[1:]
     ref = float(before.mean()) if len(before) else float("nan")
-    # the leg now stands `step` higher or lower: compare the apex above the ground
-    rel = [(a - step - ref) / ref for a in after]
-    within = next((i for i, r in enumerate(rel) if abs(r) <= 0.10), None)
-    ok = mode == "RUNNING" and len(after) >= 2
-    recov = (f"back within 10 % of the undisturbed apex at hop {within + 1} after the step" if within is not None
-             and within < 5 else f"not back within 10 % in 5 hops: apex deviations "
-             f"{', '.join(f'{100 * r:+.1f} %' for r in rel[:5])}")
-    return Result(name, ok, f"{len(before)} hops before, {len(after)} after; {recov}; mode at the end {mode}" + fault_summary(rec),
-                  {"recovered_at_hop": within, "deviations": rel[:5]})
+    figures, says, ok = {}, [], mode == "RUNNING"
+    for what, t0, t1, height in (("up", t_up, t_down, GROUND_STEP), ("down", t_down, np.inf, 0.0)):
+        after = [h.apex_x_h for h in hs if t0 <= h.t_takeoff < t1]
+        # the leg stands on ground `height` above the first: compare the apex above the ground
+        rel = [(a - height - ref) / ref for a in after]
+        within = next((i for i, r in enumerate(rel) if abs(r) <= 0.10), None)
+        ok = ok and len(after) >= 2
+        says.append(f"step {what}: {len(after)} hops, " + (
+            f"back within 10 % of the undisturbed apex at hop {within + 1}" if within is not None and within < 5
+            else f"not back within 10 % in 5 hops: apex deviations {', '.join(f'{100 * r:+.1f} %' for r in rel[:5])}"))
+        figures[what] = {"recovered_at_hop": within, "deviations": rel[:5]}
+    return Result("ground_steps", ok, f"{len(before)} hops before; {'; '.join(says)}; mode at the end {mode}"
+                  + fault_summary(rec), figures)
 
 
 def sigkill_and_restart(work: Path) -> Result:
@@ -247,8 +254,7 @@ SCENARIOS = {
     "estop_mid_flight": estop_mid_flight,
     "supply_sag": supply_sag,
     "imu_spike_storm": imu_spike_storm,
-    "ground_step_up": lambda w: ground_step(w, +0.02),
-    "ground_step_down": lambda w: ground_step(w, -0.02),
+    "ground_steps": ground_steps,
     "sigkill_and_restart": sigkill_and_restart,
 }
 

@@ -80,7 +80,7 @@ def check_replayable(state: dict, source: str) -> None:
 def manoeuvres(state: dict, names: list[str], source: str, rate_hz: float) -> list[Manoeuvre]:
     """The EXPERIMENT stretches of a recording's /state, named in order by `names` (from its events)."""
     mode = state["mode"].astype(int)
-    inside = mode == int(getattr(Mode, "EXPERIMENT", 7))  # TODO after the merge: Mode.EXPERIMENT
+    inside = mode == int(Mode.EXPERIMENT)
     edges = np.flatnonzero(np.diff(np.concatenate(([0], inside.astype(int), [0]))))
     spans = list(zip(edges[::2], edges[1::2]))
     if not spans:
