@@ -77,7 +77,9 @@ def _x_h_rms(path: Path, overlay: Path) -> float:
 def test_identify_finds_the_perturbed_plant_within_ten_percent_and_the_overlay_reproduces_the_hip(recordings, name, tmp_path):
     path, true = recordings(name)
     out = tmp_path / "overlay.yaml"
-    r = subprocess.run([sys.executable, "-m", "hopperd", "identify", str(path), "--out", str(out)],
+    model = tmp_path / "model.yaml"  # the shipped defaults: the recording holds the perturbed plant it ran
+    model.write_text("# the shipped defaults\n")
+    r = subprocess.run([sys.executable, "-m", "hopperd", "identify", str(path), "--out", str(out), "--config", str(model)],
                        capture_output=True, text=True, timeout=300)
     assert r.returncode == 0, r.stdout[-2000:] + r.stderr[-2000:]
     fig = json.loads(r.stdout.strip().splitlines()[-1])
@@ -87,6 +89,7 @@ def test_identify_finds_the_perturbed_plant_within_ten_percent_and_the_overlay_r
         err = fig["params"][key] / value - 1.0
         assert abs(err) < 0.10, f"{key}: identified {fig['params'][key]:.5g}, perturbed value {value:.5g} ({100 * err:+.1f} %)"
         assert 0 < fig["uncertainty"][key] < 0.1 * abs(value)
+    assert abs(_default(key) / value - 1.0) > 0.15, "the fit must not start at the answer"
     for key in identify.MEANT_FOR[name]:  # the unperturbed ones stay where they were
         if key not in true and key in fig["params"]:
             assert abs(fig["params"][key] / _default(key) - 1.0) < 0.10, (key, fig["params"][key])
@@ -100,7 +103,9 @@ def test_identify_finds_the_perturbed_plant_within_ten_percent_and_the_overlay_r
 def test_a_parameter_the_manoeuvre_cannot_tell_is_named_and_left_out(recordings, tmp_path):
     path, _ = recordings("drop")  # from 0.35 m the leg never reaches its knee stop
     out = tmp_path / "overlay.yaml"
-    fig = identify.run([str(path)], ["sim.friction.hip.f_c", "sim.contacts.k_ks"], str(out), None)
+    model = tmp_path / "model.yaml"
+    model.write_text("# the shipped defaults\n")
+    fig = identify.run([str(path)], ["sim.friction.hip.f_c", "sim.contacts.k_ks"], str(out), None, str(model))
     assert "no sensitivity" in fig["undetermined"]["sim.contacts.k_ks"]["why"]
     assert "sim.contacts.k_ks" not in fig["params"] and "sim.friction.hip.f_c" in fig["params"]
     written = yaml.safe_load(out.read_text())

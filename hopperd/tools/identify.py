@@ -2,7 +2,9 @@
 
 Each recording is replayed from its start under its own recorded configuration
 (sim_backend.identify.replay); the parameters asked for (`--params`, or those each manoeuvre in
-the recordings is meant for) are fitted to every manoeuvre at once (sim_backend.identify.fit).
+the recordings is meant for) are fitted to every manoeuvre at once (sim_backend.identify.fit),
+starting from the recorded values or from those of a model file (`--config`: a simulated test
+bed run with a perturbed plant records the perturbed values, which a fit must not start from).
 Determined parameters go into the overlay (`--out`, a YAML file `--config` accepts); an
 undetermined one is named with the reason and left out of it, never guessed.
 """
@@ -97,21 +99,24 @@ def load_cases(paths: list[str]):
     return cases, configs
 
 
-def run(paths: list[str], keys: list[str] | None, out: str | None, plot: str | None) -> dict:
+def run(paths: list[str], keys: list[str] | None, out: str | None, plot: str | None, model: str | None = None) -> dict:
+    """Fit, write the overlay and the plot; the figures. `model`: a config file whose values of the fitted keys
+    the fit starts from (default: the values recorded in the first file, i.e. the model the daemon ran with)."""
     from sim_backend.identify.fit import fit
 
     cases, configs = load_cases(paths)
+    start_cfg = configs[0] if model is None else cfgmod.load(model)
     names = [m.name for c in cases for m in c.manoeuvres]
     if not keys:
         unknown = sorted({n for n in names if n not in MEANT_FOR})
         if unknown:
             raise IdentifyError(f"no parameters are meant for manoeuvre(s) {', '.join(unknown)}: give --params")
         keys = list(dict.fromkeys(k for n in names for k in MEANT_FOR[n]))
-    p0 = [_check_key(configs[0], k) for k in keys]
+    p0 = [_check_key(start_cfg, k) for k in keys]
     bounds = [_bounds(k) for k in keys]
     for k, v, (lo, hi) in zip(keys, p0, bounds):
         if not lo <= v <= hi:
-            raise IdentifyError(f"{k}: the recorded value {v:g} is outside its range [{lo:g}, {hi:g}]")
+            raise IdentifyError(f"{k}: the starting value {v:g} is outside its range [{lo:g}, {hi:g}]")
     f = fit(cases, keys, p0, [b[0] for b in bounds], [b[1] for b in bounds])
     determined = {k: v for k, v in f.values.items() if k not in f.undetermined}
     figures = {"params": determined, "uncertainty": {k: f.sigma[k] for k in determined},
@@ -179,12 +184,14 @@ def add_arguments(ap: argparse.ArgumentParser) -> None:
                     help=f"dotted config keys to fit (default: what each manoeuvre is meant for: {meant})")
     ap.add_argument("--out", help="the config overlay to write (default: next to the first recording, .identified.yaml)")
     ap.add_argument("--plot", help="the PNG of measured against re-simulated traces (default: beside the overlay)")
+    ap.add_argument("--config", metavar="MODEL", help="start the fitted keys from this config file's values "
+                    "(default: the values recorded in the first file); everything else replays as recorded")
 
 
 def command(args) -> int:
     try:
-        fig = run(args.recordings, args.params, args.out, args.plot)
-    except IdentifyError as exc:
+        fig = run(args.recordings, args.params, args.out, args.plot, args.config)
+    except (IdentifyError, cfgmod.ConfigError) as exc:
         print(f"hopperd identify: {exc}", file=sys.stderr)
         return 2
     _report(fig)
