@@ -10,8 +10,9 @@ recorded commands through the plant reproduces it (sim_backend.identify). Parame
 section `experiment`.
 
 - drop: `drop_lift_current` extends the leg until the hip is at `drop_height`, then the drive is
-  off for `drop_off_time`: the hip falls, back-driving the screw, lands on its stop and settles,
-  the foot loaded and unloaded on the ground; bearing friction and ground contact.
+  off for `drop_off_time`: the leg, still rising, leaves the ground (about 80 ms with the
+  defaults), falls back and lands, its length held by the screw's static friction (or, where the
+  load exceeds it, back-driving the screw), and settles; bearing friction and ground contact.
 - current-steps: from rest, steps 0 -> k/n * `steps_current` -> 0 for k = 1..n, each level held
   `steps_time`; ESCON lag, screw break-away and Coulomb friction, cable stiffness.
 - slow-push: from rest, the screw carriage driven at +`push_speed`, then at -`push_speed`, each for
