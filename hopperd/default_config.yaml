@@ -155,7 +155,7 @@ stopping:
 
 experiment:
   i_max: 10.0  # [A] clamp of every manoeuvre current (the controller's clamp applies too)
-  drop_lift_current: 10.0  # [A] drop: the current that lifts the hip (8 A stalls against a hip bearing twice as stiff)
+  drop_lift_current: 10.0  # [A] drop: the current that lifts the hip
   drop_height: 0.35  # [m] drop: the drive goes off when the hip is this high
   drop_lift_timeout: 3.0  # [s] drop: the manoeuvre fails if the hip is not that high within this long
   drop_off_time: 1.5  # [s] drop: drive off this long (fall, landing, settling)

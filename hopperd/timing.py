@@ -94,3 +94,26 @@ def timing_limit(cfg) -> float:
     lp, sf, ser = cfg.loop, cfg.safety, cfg.hal.serial
     return min(lp.heartbeat_timeout, sf.stale_ticks / lp.rate_hz, sf.max_sample_age, ser.link_timeout,
                ser.watchdog_timeout, cfg.sim.device.link_timeout, cfg.sim.watchdog_timeout)
+
+
+def host_explains(fault: str, host, cfg) -> str:
+    """Why a timing FAULT (`fault`: its reason or any text holding it) is the host's own stall over the same run,
+    both figures named; '' when it is not (not a timing fault, no reference, or the host did not stall enough).
+
+    An overrun budget exceeded is the host's when its stalls explain that many overruns
+    (hostjitter.HostJitter.explained_overruns); any other timing fault when the host stalled at least as long
+    as the tightest timing limit in force (timing_limit)."""
+    if isinstance(host, str) or not timing_fault_in(fault):
+        return ""
+    lp = cfg.loop
+    if "overran" in fault:
+        explained = host.explained_overruns(1e6 / lp.rate_hz)
+        if explained >= lp.overrun_budget:
+            return (f"the host's own stalls over this run explain {explained} loop overruns, the FAULT's budget is "
+                    f"{lp.overrun_budget} within {lp.overrun_window:g} s: {host.line()}")
+        return ""
+    limit = timing_limit(cfg)
+    if host.max_us * 1e-6 >= limit:
+        return (f"the host itself stalled {host.max_us / 1e3:.1f} ms over this run, beyond the {limit * 1e3:.1f} ms "
+                f"timing limit in force: {host.line()}")
+    return ""

@@ -88,3 +88,19 @@ def test_the_reference_covers_the_cpus_the_emulated_devices_run_on():
     assert [o.cpu for o in others] == [c for c in cpus if c != loop_cpu] and all(o.priority == 69 for o in others)
     assert all(o.samples > 100 for o in [ref.loop.result, *others])
     assert ref.worst().max_us == max(o.max_us for o in [ref.loop.result, *others])
+
+
+def test_a_timing_fault_is_the_hosts_only_when_its_stalls_explain_it():
+    from hopperd import config as cfgmod
+    from hopperd import timing
+
+    cfg = cfgmod.load()  # overrun budget 10 within 1 s; tightest timing limit 5 ms
+    h = hostjitter.parse(HIST, 10.0, 1, 80)  # stalls explaining 11 overruns, the longest 14 ms
+    assert "explain 11 loop overruns" in timing.host_explains("loop overran 10 times within 1 s", h, cfg)
+    assert "stalled 14.0 ms" in timing.host_explains("RT loop heartbeat lost (no tick for 28 ms)", h, cfg)
+    assert timing.host_explains("knee angle out of range", h, cfg) == ""  # not a timing fault
+    assert timing.host_explains("loop overran 10 times within 1 s", "cyclictest is not installed", cfg) == ""
+    few = hostjitter.parse(HIST.replace("Max Latencies: 14000", "Max Latencies: 01200"), 10.0, 1, 80)
+    assert few.explained_overruns(1000) == 2
+    assert timing.host_explains("loop overran 10 times within 1 s", few, cfg) == ""
+    assert timing.host_explains("RT loop heartbeat lost", few, cfg) == ""

@@ -2,10 +2,13 @@
 
 from __future__ import annotations
 
+import os
 import time
 
 import pytest
 
+from hopperd import config as cfgmod
+from hopperd import hostjitter, timing
 from hopperd.tools.harness import Daemon
 
 # The bridge's 5 ms command watchdog is the rig's value; on this shared VM whole processes stall
@@ -15,9 +18,22 @@ BRIDGE = ("hal.serial.watchdog_timeout=0.05", "hal.serial.link_timeout=0.05", "r
 
 @pytest.fixture
 def bridge_daemon(tmp_path):
-    d = Daemon(tmp_path, *BRIDGE, extra_args=("--bridge",))
-    yield d
-    d.close()
+    """The daemon behind the emulated bridge, with cyclictest beside it on every CPU it uses (`d.host`)."""
+    lp = cfgmod.load().loop
+    # the emulated bridge runs on the other CPUs at the loop's priority - 10 (rt_setup.device_realtime)
+    with hostjitter.AlongsideAll(lp.cpu, lp.rt_priority, sorted(os.sched_getaffinity(0)), lp.rt_priority - 11) as host:
+        d = Daemon(tmp_path, *BRIDGE, extra_args=("--bridge",))
+        d.host = host
+        yield d
+        d.close()
+
+
+def _unless_the_host_explains(d, fault: str) -> None:
+    """A timing FAULT the host's own stall over the same run explains is a SKIP naming both figures."""
+    d.host.stop()
+    why = timing.host_explains(fault, d.host.worst(), cfgmod.load(overrides=cfgmod.assignments(d.sets)))
+    if why:
+        pytest.skip(f"{fault} [{why}]")
 
 
 def test_daemon_hops_through_the_emulated_bridge_with_a_clean_link(bridge_daemon):
@@ -28,6 +44,8 @@ def test_daemon_hops_through_the_emulated_bridge_with_a_clean_link(bridge_daemon
     t0 = d.status()["telemetry"]["t"]
     phases, x_f_max = set(), 0.0
     while (s := d.status())["telemetry"]["t"] < t0 + 6.0:
+        if s["mode"] != "RUNNING":
+            _unless_the_host_explains(d, s["fault_reason"])
         assert s["mode"] == "RUNNING", (s["mode"], s["fault_reason"])
         phases.add(s["telemetry"]["phase"])
         x_f_max = max(x_f_max, s["device"]["x_f"])
@@ -49,6 +67,8 @@ def test_unplugging_the_bridge_faults_and_its_watchdog_cuts_the_current(bridge_d
     d.wait_for(lambda: d.status()["telemetry"]["t"] > t0 + 1.0, 10, "hopping")
     d.call("inject", name="unplug", value=True)
     s = d.wait_mode("FAULT", 2)
+    if "link" not in s["fault_reason"]:
+        _unless_the_host_explains(d, s["fault_reason"])
     assert "link" in s["fault_reason"], s["fault_reason"]
     dev = d.wait_for(lambda: (x := d.status()["device"])["watchdog_tripped"] and x, 2, "bridge watchdog")
     assert not dev["drive_enabled"]

@@ -53,7 +53,8 @@ class Daemon:
         if wallclock:
             args.append("--wallclock")
         limits = wallclock_limits(lambda line: print(f"hopperd harness: {line}", file=sys.stderr)) if realtime else []
-        for s in (*limits, *sets):
+        self.sets = (*limits, *sets)  # the --set assignments in force (cfgmod.assignments of them: the config)
+        for s in self.sets:
             args += ["--set", s]
         self._log = open(self.log_path, "wb")
         # in its own directory: a relative path in the config (recording.directory: recordings) lands there,

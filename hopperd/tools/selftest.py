@@ -281,11 +281,9 @@ def run(name: str, work: Path) -> Result:
                        detail=text + logs)
     _host.stop()
     host = _host.worst()
-    if not r.ok and not isinstance(host, str) and timing.timing_fault_in(r.summary + r.detail):
-        limit = timing.timing_limit(cfgmod.load(overrides=cfgmod.assignments(wallclock_limits())))
-        if host.max_us * 1e-6 >= limit:
-            r.host_stalled = (f"the host itself stalled {host.max_us / 1e3:.1f} ms over this run, beyond the "
-                              f"{limit * 1e3:.1f} ms timing limit in force: {host.line()}")
+    if not r.ok:
+        r.host_stalled = timing.host_explains(r.summary + r.detail, host,
+                                              cfgmod.load(overrides=cfgmod.assignments(wallclock_limits())))
     return r
 
 
