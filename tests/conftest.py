@@ -27,6 +27,7 @@ _MODULE_TIER = {
     "test_recording_failures": "process",
     "test_cli_errors": "process",
     "test_sweep_backends": "process",
+    "test_identify": "process",
     "test_serial_daemon": "realtime",
     "test_bridge_device": "realtime",
     "test_canopen_kill": "realtime",
@@ -48,6 +49,20 @@ def pytest_collection_modifyitems(config, items):
         tier = _MODULE_TIER.get(item.module.__name__.rsplit(".", 1)[-1], "unit")
         if tier not in have and not (tier == "unit" and have):
             item.add_marker(getattr(pytest.mark, tier))
+
+
+@pytest.fixture(scope="session")
+def experiment_run(tmp_path_factory):
+    """name -> tests.experiment_runs.Run: `hopperd experiment NAME --sim` on its perturbed plant, run once a session."""
+    from tests.experiment_runs import perturbed_run
+
+    made: dict = {}
+
+    def get(name: str):
+        if name not in made:
+            made[name] = perturbed_run(name, tmp_path_factory.mktemp(name))
+        return made[name]
+    return get
 
 
 @pytest.fixture(scope="module")

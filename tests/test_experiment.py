@@ -3,10 +3,7 @@
 
 from __future__ import annotations
 
-import os
 import re
-import subprocess
-import sys
 import time
 from pathlib import Path
 
@@ -20,6 +17,7 @@ from hopperd import config as cfgmod
 from hopperd.lifecycle import TRANSITIONS, Mode, TransitionError, next_mode
 from hopperd.mailbox import I, Mailbox, Verb
 from hopperd.ring import TickRing
+from tests.experiment_runs import cli
 from control.row import ROW_COLUMNS
 
 DT = 1e-3
@@ -225,12 +223,6 @@ def test_a_failed_manoeuvre_latches_its_fault_with_the_reason(ready_loop):
 
 
 # --------------------------------------------------------------------------- hopperd experiment NAME --sim
-def _cli(tmp_path, *args: str, timeout: float = 180) -> subprocess.CompletedProcess:
-    env = dict(os.environ, XDG_RUNTIME_DIR=str(tmp_path))  # this test's own simulator socket
-    return subprocess.run([sys.executable, "-m", "hopperd", "experiment", *args], capture_output=True, text=True,
-                          timeout=timeout, env=env, cwd=tmp_path)
-
-
 def _recorded(stdout: str, cwd: Path) -> Path:
     paths = re.findall(r"^recording: (\S+)$", stdout, re.M)
     assert len(paths) == 1, stdout
@@ -258,13 +250,13 @@ def _check_manoeuvre(path: Path, name: str, outcome: str = "done"):
 
 @pytest.mark.process
 @pytest.mark.parametrize("name", X.NAMES)
-def test_each_manoeuvre_on_the_simulator_is_recorded_from_rest_and_replays(tmp_path, name):
+def test_each_manoeuvre_on_the_simulator_is_recorded_from_rest_and_replays(experiment_run, name):
+    """On the perturbed plants the identification tests fit (tests.experiment_runs): the same runs, made once."""
     from hopperd.replay import replay
 
-    r = _cli(tmp_path, name, "--sim", "--record", "rec", "--set", "loop.pace=4")
-    assert r.returncode == 0, r.stdout[-2000:] + r.stderr[-3000:]
-    assert f"experiment {name}: done after" in r.stdout and "ended READY" in r.stdout, r.stdout
-    path = _recorded(r.stdout, tmp_path)
+    run = experiment_run(name)
+    assert f"experiment {name}: done after" in run.stdout and "ended READY" in run.stdout, run.stdout
+    path = _recorded(run.stdout, run.path.parent.parent)
     st, rows = _check_manoeuvre(path, name)
     mode = st["mode"].astype(int)
     assert st["tick"][0] == 0 and mode[0] == Mode.IDLE, "the whole run, from rest"
@@ -283,7 +275,7 @@ def test_each_manoeuvre_on_the_simulator_is_recorded_from_rest_and_replays(tmp_p
 
 @pytest.mark.process
 def test_a_fault_during_an_experiment_exits_non_zero_with_the_reason(tmp_path):
-    r = _cli(tmp_path, "drop", "--sim", "--record", "rec", "--set", "loop.pace=4",
+    r = cli(tmp_path, "drop", "--sim", "--record", "rec", "--set", "loop.pace=4",
              "--set", "experiment.drop_lift_timeout=0.05")
     assert r.returncode == 1, r.stdout + r.stderr
     assert "FAULT: experiment drop: the hip did not reach" in r.stderr, r.stderr[-2000:]
@@ -301,7 +293,7 @@ def test_the_command_on_a_running_daemon_homes_records_and_bad_requests_change_n
     try:
         with pytest.raises(DaemonError, match="cannot experiment in IDLE: home first"):
             d.call("experiment", name="drop")
-        r = _cli(tmp_path, "current-steps", "--socket", d.socket)
+        r = cli(tmp_path, "current-steps", "--socket", d.socket)
         assert r.returncode == 0, r.stdout + r.stderr + d.log()[-3000:]
         _check_manoeuvre(_recorded(r.stdout, tmp_path), "current-steps")
         d.wait_for(lambda: not d.status()["recording"]["active"], 10, "its own file closed")

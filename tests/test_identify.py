@@ -1,9 +1,9 @@
 """hopperd identify on recordings of `hopperd experiment --sim` with perturbed plants: the perturbation found, the overlay reproducing the run, the undeterminable named.
 
 Each group's recording is made by the daemon on the simulated test bed with its sensor noise on
-(the defaults), its plant perturbed as the issue asks (hip f_c x 2 and ground a_g x 0.5 for the
-drop, tau_i x 2 and screw f_s x 0.5 for the current steps, screw f_c x 1.4 and the screw's
-friction angle x 1.25 for the slow push); identify starts from the unperturbed defaults.
+(the defaults), its plant perturbed (tests.experiment_runs); identify starts from the shipped
+defaults. The CLI is run as users run it once (its report and JSON line); the other fits call the
+same `identify.run` in the test process.
 """
 
 from __future__ import annotations
@@ -22,43 +22,9 @@ from hopperd.experiment import begun
 from hopperd.tools import identify
 from logs.reader import Recording
 from sim_backend.identify.replay import STATE_COLUMNS, Replayer, manoeuvres
+from tests.experiment_runs import GROUPS, default
 
-pytestmark = pytest.mark.process
-
-DEFAULTS = cfgmod.load()
-GROUPS = {
-    "drop": {"sim.friction.hip.f_c": 2.0, "sim.contacts.a_g": 0.5},
-    "current-steps": {"sim.escon.tau_i": 2.0, "sim.friction.screw.f_s": 0.5},
-    "slow-push": {"sim.friction.screw.f_c": 1.4, "drivetrain.rho_bs": 1.25},
-}
-PACE = "loop.pace=4"  # the wall clock between ticks only: the physics is the same
-
-
-def _default(key: str) -> float:
-    return float(identify._value(DEFAULTS, key))
-
-
-def _experiment(name: str, out: Path, *args: str) -> Path:
-    r = subprocess.run([sys.executable, "-m", "hopperd", "experiment", name, "--sim", "--record", str(out),
-                        "--set", PACE, *args], capture_output=True, text=True, timeout=180, cwd=out.parent)
-    assert r.returncode == 0, r.stdout[-2000:] + r.stderr[-2000:]
-    files = sorted(out.glob("*.mcap"))
-    assert len(files) == 1, files
-    return files[0]
-
-
-@pytest.fixture(scope="module")
-def recordings(tmp_path_factory):
-    """Manoeuvre name -> (the recording of it on its perturbed plant, the perturbed values), made once."""
-    made: dict = {}
-
-    def get(name: str):
-        if name not in made:
-            true = {k: f * _default(k) for k, f in GROUPS[name].items()}
-            sets = [a for k, v in true.items() for a in ("--set", f"{k}={v!r}")]
-            made[name] = _experiment(name, tmp_path_factory.mktemp(name) / "rec", *sets), true
-        return made[name]
-    return get
+MODEL = "# the shipped defaults: a simulated run records the perturbed plant it ran, not the model\n"
 
 
 def _x_h_rms(path: Path, overlay: Path) -> float:
@@ -74,37 +40,39 @@ def _x_h_rms(path: Path, overlay: Path) -> float:
 
 
 @pytest.mark.parametrize("name", list(GROUPS))
-def test_identify_finds_the_perturbed_plant_within_ten_percent_and_the_overlay_reproduces_the_hip(recordings, name, tmp_path):
-    path, true = recordings(name)
-    out = tmp_path / "overlay.yaml"
-    model = tmp_path / "model.yaml"  # the shipped defaults: the recording holds the perturbed plant it ran
-    model.write_text("# the shipped defaults\n")
-    r = subprocess.run([sys.executable, "-m", "hopperd", "identify", str(path), "--out", str(out), "--config", str(model)],
-                       capture_output=True, text=True, timeout=300)
-    assert r.returncode == 0, r.stdout[-2000:] + r.stderr[-2000:]
-    fig = json.loads(r.stdout.strip().splitlines()[-1])
-    assert set(fig) == {"params", "uncertainty", "fit_rms_m", "n_samples", "undetermined"}
-    for key, value in true.items():
+def test_identify_finds_the_perturbed_plant_within_ten_percent_and_the_overlay_reproduces_the_hip(experiment_run, name, tmp_path):
+    run = experiment_run(name)
+    out, model = tmp_path / "overlay.yaml", tmp_path / "model.yaml"
+    model.write_text(MODEL)
+    if name == "drop":  # as users run it: the report, then one JSON line
+        r = subprocess.run([sys.executable, "-m", "hopperd", "identify", str(run.path), "--out", str(out), "--config",
+                            str(model)], capture_output=True, text=True, timeout=300)
+        assert r.returncode == 0, r.stdout[-2000:] + r.stderr[-2000:]
+        assert "hip trajectory re-simulated within" in r.stdout
+        fig = json.loads(r.stdout.strip().splitlines()[-1])
+        assert set(fig) == {"params", "uncertainty", "fit_rms_m", "n_samples", "undetermined"}
+    else:
+        fig = identify.run([str(run.path)], None, str(out), None, str(model))
+    for key, value in run.true.items():
         assert key in fig["params"], f"{key} not determined: {fig['undetermined']}"
+        assert abs(default(key) / value - 1.0) > 0.15, "the fit must not start at the answer"
         err = fig["params"][key] / value - 1.0
         assert abs(err) < 0.10, f"{key}: identified {fig['params'][key]:.5g}, perturbed value {value:.5g} ({100 * err:+.1f} %)"
         assert 0 < fig["uncertainty"][key] < 0.1 * abs(value)
-    assert abs(_default(key) / value - 1.0) > 0.15, "the fit must not start at the answer"
     for key in identify.MEANT_FOR[name]:  # the unperturbed ones stay where they were
-        if key not in true and key in fig["params"]:
-            assert abs(fig["params"][key] / _default(key) - 1.0) < 0.10, (key, fig["params"][key])
+        if key not in run.true and key in fig["params"]:
+            assert abs(fig["params"][key] / default(key) - 1.0) < 0.10, (key, fig["params"][key])
     assert fig["fit_rms_m"] < 1e-3 and fig["n_samples"] > 1000
     assert out.exists() and out.with_suffix(".png").stat().st_size > 10_000
-    assert _x_h_rms(path, out) < 1e-3
+    assert _x_h_rms(run.path, out) < 1e-3
     print(f"{name}: " + ", ".join(f"{k} {fig['params'][k]:.5g} (perturbed {v:.5g}, {100 * (fig['params'][k] / v - 1):+.2f} %)"
-                                  for k, v in true.items()) + f"; hip re-simulated within {1e3 * fig['fit_rms_m']:.3f} mm rms")
+                                  for k, v in run.true.items()) + f"; hip re-simulated within {1e3 * fig['fit_rms_m']:.3f} mm rms")
 
 
-def test_a_parameter_the_manoeuvre_cannot_tell_is_named_and_left_out(recordings, tmp_path):
-    path, _ = recordings("drop")  # from 0.35 m the leg never reaches its knee stop
-    out = tmp_path / "overlay.yaml"
-    model = tmp_path / "model.yaml"
-    model.write_text("# the shipped defaults\n")
+def test_a_parameter_the_manoeuvre_cannot_tell_is_named_and_left_out(experiment_run, tmp_path):
+    path = experiment_run("drop").path  # from 0.35 m the leg never reaches its knee stop
+    out, model = tmp_path / "overlay.yaml", tmp_path / "model.yaml"
+    model.write_text(MODEL)
     fig = identify.run([str(path)], ["sim.friction.hip.f_c", "sim.contacts.k_ks"], str(out), None, str(model))
     assert "no sensitivity" in fig["undetermined"]["sim.contacts.k_ks"]["why"]
     assert "sim.contacts.k_ks" not in fig["params"] and "sim.friction.hip.f_c" in fig["params"]
@@ -112,8 +80,8 @@ def test_a_parameter_the_manoeuvre_cannot_tell_is_named_and_left_out(recordings,
     assert written == {"sim": {"friction": {"hip": {"f_c": fig["params"]["sim.friction.hip.f_c"]}}}}
 
 
-def test_identify_refuses_what_it_cannot_do_with_the_reason(recordings, tmp_path):
-    path, _ = recordings("current-steps")
+def test_identify_refuses_what_it_cannot_do_with_the_reason(experiment_run, tmp_path):
+    path = experiment_run("current-steps").path
     with pytest.raises(identify.IdentifyError, match="not a plant parameter"):
         identify.run([str(path)], ["controller.i_max"], str(tmp_path / "o.yaml"), None)
     with pytest.raises(identify.IdentifyError, match="no such configuration key"):
