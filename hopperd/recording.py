@@ -32,10 +32,11 @@ def _recorder_main(ring_name: str, rec: dict, metadata: dict, inbox, outbox, slo
     import os
     import signal
 
-    from hopperd.rt_setup import die_with_parent
+    from hopperd.rt_setup import die_with_parent, leave_interrupts_to_the_supervisor
     from logs.recorder import Recorder
 
     die_with_parent(signal.SIGTERM, parent_pid)
+    leave_interrupts_to_the_supervisor()
 
     try:
         os.nice(5)  # below the loop and the supervisor

@@ -308,10 +308,11 @@ def process_main(cfg_dict: dict, backend_spec: dict, box_name: str, ring_name: s
 
     from hal.registry import make_backend
     from hopperd import config as cfgmod
-    from hopperd.rt_setup import die_with_parent, setup_realtime
+    from hopperd.rt_setup import die_with_parent, leave_interrupts_to_the_supervisor, setup_realtime
 
     if parent_pid is not None:
         die_with_parent(signal.SIGKILL, parent_pid)
+        leave_interrupts_to_the_supervisor()
 
     cfg = cfgmod.from_dict(cfg_dict, "rt")
     box = Mailbox(box_name)

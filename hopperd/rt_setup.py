@@ -139,6 +139,15 @@ def die_with_parent(sig: int, parent_pid: int) -> None:
         os.kill(os.getpid(), sig)
 
 
+def leave_interrupts_to_the_supervisor() -> None:
+    """Ignore SIGINT in a child of the supervisor. Ctrl-C at a terminal signals the whole process group: the
+    loop and the recorder must not die of it mid-run (a FAULT, the leg left up, a recorder restarted) while
+    the supervisor, which got it too, stops the leg, lets the recorder close its file, then ends them."""
+    import signal
+
+    signal.signal(signal.SIGINT, signal.SIG_IGN)
+
+
 def granted_dict(mask: int) -> dict[str, bool]:
     return {name: bool(mask & bit) for bit, name in GRANT_NAMES.items()}
 

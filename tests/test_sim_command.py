@@ -102,3 +102,27 @@ def test_status_finds_a_running_sim_daemon_without_flags(tmp_path):
         proc.terminate()
         proc.wait(20)
         log.close()
+
+
+def test_ctrl_c_at_the_terminal_stops_the_leg_and_ends_cleanly(tmp_path):
+    """Ctrl-C signals the whole foreground process group: loop and recorder included. Before, both died of it
+    (tracebacks, FAULT 'RT loop process died', a recorder restarted); now the supervisor alone acts on it."""
+    import signal
+
+    rec = tmp_path / "rec"
+    p = subprocess.Popen([sys.executable, "-m", "hopperd", "sim", "--duration", "60", "--record", str(rec)],
+                         stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True, env=_env(tmp_path),
+                         start_new_session=True)  # its own process group, as a terminal's foreground job
+    seen = []
+    for line in p.stdout:
+        seen.append(line)
+        if "-> RUNNING" in line:
+            break
+    os.killpg(p.pid, signal.SIGINT)
+    out, _ = p.communicate(timeout=60)
+    text = "".join(seen) + out
+    assert p.returncode == 0, text[-3000:]
+    assert "Traceback" not in text and "hopperd: fault" not in text and "FAULT:" not in text and "died" not in text, text[-3000:]
+    assert "RUNNING -> STOPPING" in text and "STOPPING -> READY" in text, text[-2000:]
+    st = _state(rec)
+    assert int(st["mode"][-1]) == 2 and np.all(np.diff(st["tick"]) == 1), "the file closed, READY at its end"

@@ -21,7 +21,10 @@ def _device_main(cfg, conn, status_path: str, linger: float) -> None:  # pragma:
     """The device. Like hardware it outlives a dead host: its watchdog cuts the current, it keeps
     reporting to `status_path` for `linger` seconds, then it ends."""
     import json
+    import signal
     import time
+
+    signal.signal(signal.SIGINT, signal.SIG_IGN)  # hardware gets no Ctrl-C from the host's terminal
 
     from sim_backend.devices.lockstep_backend import SimBackend
     from sim_backend.devices.daq_bridge import FirmwareBridge, LockstepBackendModel

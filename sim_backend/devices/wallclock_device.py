@@ -152,8 +152,11 @@ def _device_main(shm_name: str, cfg, seed, parent_pid: int = 0) -> None:  # prag
     Like hardware it outlives a killed host (its watchdog cuts the current), but it ends itself
     ORPHAN_LINGER seconds later so no simulated device is left running for ever."""
     import os
+    import signal
 
     from sim_backend.physics.machine import SimMachine, Watchdog
+
+    signal.signal(signal.SIGINT, signal.SIG_IGN)  # hardware gets no Ctrl-C from the host's terminal
 
     shm = _attach(shm_name)
     w = np.ndarray((N_WORDS,), dtype=np.float64, buffer=shm.buf)
