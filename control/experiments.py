@@ -4,7 +4,8 @@ The RT loop owns the mode (EXPERIMENT) and the clock, as for homing and stopping
 the mode is entered, `step()` once per tick with that tick's TickOutput, returning the current
 [A] (`enable` says whether the drive is on this tick); `outcome` says when the manoeuvre is over
 (DONE: the loop stops the leg as after a run; FAILED: the loop faults with `reason`). Every
-current is clamped to the smaller of `experiment.i_max` and the controller's clamp in force. Each manoeuvre
+current is clamped, tick by tick, to the smaller of `experiment.i_max` and the controller's clamp
+in force (`TickOutput.i_limit`: its `i_max` derated by the I^2t budget). Each manoeuvre
 starts from rest (READY) and is open-loop but for the slow push's speed loop, so replaying the
 recorded commands through the plant reproduces it (sim_backend.identify). Parameters: config
 section `experiment`.
@@ -66,20 +67,33 @@ class Experiment:
         return (p.drop_off_time if self.kind == DROP else 2 * p.steps_n * p.steps_time if self.kind == STEPS
                 else 2 * p.push_time)
 
-    def _clamp(self, i: float) -> float:
-        i_max = self.i_max
-        return i_max if i > i_max else -i_max if i < -i_max else i
+    def _limit(self, out) -> float:
+        """[A] this tick's clamp: the manoeuvre's own, and the controller's in force (its I^2t derating)."""
+        lim = out.i_limit
+        return self.i_max if self.i_max < lim else lim
 
     def step(self, out, t: float) -> float:
-        """One tick: the control core's output (estimates, the controller's i_cmd), the loop time [s]."""
+        """One tick: the control core's output (estimates, the controller's clamp), the loop time [s]."""
         if self.outcome != BUSY:
             self.enable = False
             return 0.0
         if self.kind == DROP:
-            return self._drop(out, t)
-        if self.kind == STEPS:
-            return self._steps(t)
-        return self._push(out, t)
+            i = self._drop(out, t)
+        elif self.kind == STEPS:
+            i = self._steps(t)
+        else:
+            i = self._push(out, t)
+        lim = self._limit(out)
+        if i > lim:
+            return lim
+        if i < -lim:
+            return -lim
+        if not -1e300 < i < 1e300:  # NaN or inf (a non-finite speed estimate in the push, say)
+            self.outcome = FAILED
+            self.enable = False
+            self.reason = f"experiment {NAMES[self.kind]}: non-finite current {i!r}"
+            return 0.0
+        return i
 
     def _drop(self, out, t: float) -> float:
         p = self.p
@@ -97,9 +111,9 @@ class Experiment:
                 self.outcome = FAILED
                 self.enable = False
                 self.reason = (f"experiment drop: the hip did not reach {p.drop_height:g} m within "
-                               f"{p.drop_lift_timeout:g} s at {p.drop_lift_current:g} A")
+                               f"{p.drop_lift_timeout:g} s at {min(p.drop_lift_current, self._limit(out)):g} A")
                 return 0.0
-            return self._clamp(p.drop_lift_current)
+            return p.drop_lift_current
         self.enable = False  # drive off: the hip falls, back-driving the screw, and lands on its stop
         if t - self.t_stage >= p.drop_off_time:
             self.outcome = DONE
@@ -112,7 +126,7 @@ class Experiment:
         if k >= 2 * p.steps_n:
             self.outcome = DONE
             return 0.0
-        return self._clamp(p.steps_current * ((k + 1) // 2) / p.steps_n) if k % 2 else 0.0
+        return p.steps_current * ((k + 1) // 2) / p.steps_n if k % 2 else 0.0
 
     def _push(self, out, t: float) -> float:
         p = self.p
@@ -125,5 +139,8 @@ class Experiment:
             self.stage, self.t_stage = 1, t
             self.e_int = 0.0  # the lowering starts its own integral: the load now back-drives the screw
         err = (p.push_speed if up else -p.push_speed) - out.v_bs
-        self.e_int += err * self.dt
-        return self._clamp(p.push_kp * err + p.push_ki * self.e_int)
+        i = p.push_kp * err + p.push_ki * (self.e_int + err * self.dt)
+        lim = self._limit(out)
+        if -lim < i < lim or (i >= lim and err < 0.0) or (i <= -lim and err > 0.0):
+            self.e_int += err * self.dt  # no wind-up against the clamp (static friction holds the screw a while)
+        return i

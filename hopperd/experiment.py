@@ -27,6 +27,8 @@ if TYPE_CHECKING:
 
 NAMES = experiments.NAMES
 _BEGINS = re.compile(r"^experiment (\S+) begins")  # the begin event's message (a replay reads the name back)
+_BEGINS_AT = re.compile(r"^experiment (\S+) begins at tick (\d+)")
+_ENDS = re.compile(r"^experiment (\S+) ends: (\w+) at tick (\d+)")
 
 _MARGIN = 5.0  # [s] of loop time beyond the longest a manoeuvre and the stop after it can take
 
@@ -68,6 +70,26 @@ class Tracker:
 def begun(events: list[dict]) -> list[str]:
     """The names of the manoeuvres begun, in order, from a recording's /events."""
     return [m.group(1) for ev in events if ev.get("kind") == "experiment" and (m := _BEGINS.match(ev.get("message", "")))]
+
+
+def labeller(events: list[dict]):
+    """From a recording's /events: label(first_tick, end_tick) -> (name, outcome) of the manoeuvre whose
+    EXPERIMENT rows span those ticks, or None. Matched by tick, not by order: the end event is recorded even
+    when the begin event came before the file opened (auto-recording opens on the EXPERIMENT row), and a
+    window of the file may start after an earlier manoeuvre. (The message is parsed: /events keeps no fields.)"""
+    ends, begins = {}, {}
+    for ev in events:
+        if ev.get("kind") != "experiment":
+            continue
+        text = ev.get("message", "")
+        if m := _ENDS.match(text):
+            ends[int(m.group(3))] = (m.group(1), m.group(2))
+        elif m := _BEGINS_AT.match(text):
+            begins[int(m.group(2))] = (m.group(1), "")
+
+    def label(first_tick: int, end_tick: int):
+        return ends.get(end_tick) or begins.get(first_tick)
+    return label
 
 
 def loop_time_bound(cfg: cfgmod.Config, name: str) -> float:
@@ -114,6 +136,12 @@ def run_on_daemon(name: str, path: str, poll: float = 0.05) -> int:
                 if st["mode"] != Mode.READY.name:
                     out(f"homing ended {st['mode']}: {st['fault_reason']}")
                     return 1
+            # at rest in READY a while first, as `--sim` does: identify measures the manoeuvre's changes from there
+            from hopperd.daemon import SCRIPT_SETTLE
+
+            rest_until = st["tick"] + round(SCRIPT_SETTLE * cfg.loop.rate_hz)
+            st = _wait(c, lambda s: s["tick"] >= rest_until or s["mode"] != Mode.READY.name,
+                       2.0 * SCRIPT_SETTLE * cfg.loop.rate_hz / rate + _MARGIN, poll)
             begin = c.call("experiment", name=name)
             bound = loop_time_bound(cfg, name) * cfg.loop.rate_hz / rate
             st = _wait(c, lambda s: s["mode"] in (Mode.READY.name, *(m.name for m in LATCHED))
@@ -203,6 +231,12 @@ async def run_sim(cfg: cfgmod.Config, name: str, single_process: bool = False) -
                     problem = f"still {sup.mode.name} after {loop_time_bound(cfg, name):g} s of loop time"
                     break
                 await asyncio.sleep(0.01)
+            if stop.is_set() and sup.mode == Mode.EXPERIMENT:  # Ctrl-C: the leg stopped and lowered, not e-stopped
+                from hopperd.daemon import _wait_mode
+
+                await sup.dispatch({"cmd": "stop"})
+                sp = cfg.stopping
+                await _wait_mode(sup, {Mode.READY}, 5.0 + sp.timeout + cfg.experiment.i_max / sp.ramp)
         except (RuntimeError, ApiError) as exc:
             problem = str(exc)
     finally:

@@ -96,24 +96,46 @@ def timing_limit(cfg) -> float:
                ser.watchdog_timeout, cfg.sim.device.link_timeout, cfg.sim.watchdog_timeout)
 
 
-def host_explains(fault: str, host, cfg) -> str:
-    """Why a timing FAULT (`fault`: its reason or any text holding it) is the host's own stall over the same run,
-    both figures named; '' when it is not (not a timing fault, no reference, or the host did not stall enough).
+def _link(cfg):
+    """The link section of the backend in force (the serial bridge, the CANopen drive, the wall-clock device)."""
+    return {"serial": cfg.hal.serial, "canopen": cfg.hal.canopen}.get(cfg.hal.backend, cfg.sim.device)
 
-    An overrun budget exceeded is the host's when its stalls explain that many overruns
-    (hostjitter.HostJitter.explained_overruns); any other timing fault when the host stalled at least as long
-    as the tightest timing limit in force (timing_limit)."""
-    if isinstance(host, str) or not timing_fault_in(fault):
+
+# A timing FAULT's wording -> the limits that can trip it (a stall must reach the tightest of them in force).
+_FAULT_LIMITS = (
+    ("heartbeat lost", lambda c: (c.loop.heartbeat_timeout,)),
+    ("link lost", lambda c: (_link(c).link_timeout,)),
+    ("loss budget", lambda c: (_link(c).link_timeout,)),
+    ("watchdog tripped", lambda c: (c.hal.serial.watchdog_timeout if c.hal.backend == "serial" else c.sim.watchdog_timeout,)),
+    ("unchanged for", lambda c: (c.safety.stale_ticks / c.loop.rate_hz,)),
+    ("stale sensor data", lambda c: (c.safety.stale_ticks / c.loop.rate_hz,)),
+    ("seq jumped", lambda c: (c.safety.max_seq_gap / c.loop.rate_hz,)),
+    ("t_dev stepped", lambda c: (c.safety.max_sample_age,)),
+)
+
+
+def host_explains(fault: str, cfg, loop, worst=None) -> str:
+    """Why a timing FAULT (`fault`: its reason, or any text holding it) is the host's own stall over the same
+    run, both figures named; '' when it is not (not a timing fault, no reference, too short a stall).
+
+    `loop`: the loop CPU's reference (hostjitter.HostJitter, or why there is none); `worst`: the reference
+    with the longest stall of all the CPUs the run used (default: the loop's). An overrun budget exceeded
+    is the host's when the loop CPU's stalls explain that many overruns (HostJitter.explained_overruns);
+    any other timing fault when the longest stall, which lasted at most its latency plus one cyclictest
+    interval, reached the limit that trips that fault."""
+    worst = loop if worst is None else worst
+    if isinstance(loop, str) or isinstance(worst, str) or not timing_fault_in(fault):
         return ""
     lp = cfg.loop
     if "overran" in fault:
-        explained = host.explained_overruns(1e6 / lp.rate_hz)
+        explained = loop.explained_overruns(1e6 / lp.rate_hz)
         if explained >= lp.overrun_budget:
             return (f"the host's own stalls over this run explain {explained} loop overruns, the FAULT's budget is "
-                    f"{lp.overrun_budget} within {lp.overrun_window:g} s: {host.line()}")
+                    f"{lp.overrun_budget} within {lp.overrun_window:g} s: {loop.line()}")
         return ""
-    limit = timing_limit(cfg)
-    if host.max_us * 1e-6 >= limit:
-        return (f"the host itself stalled {host.max_us / 1e3:.1f} ms over this run, beyond the {limit * 1e3:.1f} ms "
-                f"timing limit in force: {host.line()}")
+    limit = next((min(lims(cfg)) for words, lims in _FAULT_LIMITS if words in fault), timing_limit(cfg))
+    stall_s = (worst.max_us + worst.interval_us) * 1e-6
+    if stall_s >= limit:
+        return (f"the host itself stalled up to {stall_s * 1e3:.1f} ms over this run, reaching the {limit * 1e3:.1f} ms "
+                f"limit that trips this fault: {worst.line()}")
     return ""

@@ -37,9 +37,11 @@ def _run(e: X.Experiment, out: TickOutput, t0: float, n: int) -> list[tuple[floa
     return seen
 
 
-def _valid() -> TickOutput:
+def _valid(i_limit: float = 1e3) -> TickOutput:
+    """A tick's output as the core gives it: a valid estimate, the controller's clamp in force."""
     out = TickOutput()
     out.est_valid = True
+    out.i_limit = i_limit
     return out
 
 
@@ -48,12 +50,12 @@ def test_current_steps_hold_each_level_then_zero_and_end(cfg):
     p = _params(cfg, steps_n=3, steps_time=0.1, steps_current=6.0, i_max=8.0)
     e = X.Experiment(p, DT)
     e.begin(X.STEPS, 10.0, 20.0)
-    seen = _run(e, TickOutput(), 10.0, 600)
+    seen = _run(e, _valid(), 10.0, 600)
     assert e.outcome == X.BUSY and all(on for _, on in seen)
     currents = np.array([i for i, _ in seen])
     # each level exactly its 100 ticks (the edges at whole ticks, whatever the rounding of the loop time)
     assert np.array_equal(currents, np.repeat([0.0, 2.0, 0.0, 4.0, 0.0, 6.0], 100))
-    assert e.step(TickOutput(), 10.0 + 601 * DT) == 0.0 and e.outcome == X.DONE
+    assert e.step(_valid(), 10.0 + 601 * DT) == 0.0 and e.outcome == X.DONE
     assert e.duration() == pytest.approx(0.6)
 
 
@@ -62,7 +64,7 @@ def test_every_current_is_clamped_to_the_smaller_i_max(cfg, own, controller, exp
     p = _params(cfg, steps_n=1, steps_time=0.05, steps_current=12.0, i_max=own)
     e = X.Experiment(p, DT)
     e.begin(X.STEPS, 0.0, controller)
-    assert max(i for i, _ in _run(e, TickOutput(), 0.0, 100)) == expected
+    assert max(i for i, _ in _run(e, _valid(), 0.0, 100)) == expected
     lift = X.Experiment(_params(cfg, drop_lift_current=12.0, i_max=own), DT)
     lift.begin(X.DROP, 0.0, controller)
     out = _valid()
@@ -114,11 +116,11 @@ def test_slow_push_drives_the_carriage_speed_out_then_back_with_a_clamped_pi(cfg
     p = _params(cfg, push_speed=0.001, push_time=0.2, push_kp=1000.0, push_ki=50000.0, i_max=8.0)
     e = X.Experiment(p, DT)
     e.begin(X.PUSH, 0.0, 20.0)
-    out = TickOutput()
+    out = _valid()
     out.v_bs = 0.0  # slower than +push_speed: pushes out
     assert e.step(out, 0.0) == pytest.approx(1000.0 * 0.001 + 50000.0 * 0.001 * DT)
     out.v_bs = 0.003  # faster: the proportional term pulls back
-    assert e.step(out, DT) < e.step(TickOutput(), 2 * DT)
+    assert e.step(out, DT) < e.step(_valid(), 2 * DT)
     out.v_bs = -1.0  # far off: clamped
     assert e.step(out, 3 * DT) == 8.0
     out.v_bs = 1.0
@@ -131,6 +133,29 @@ def test_slow_push_drives_the_carriage_speed_out_then_back_with_a_clamped_pi(cfg
     assert e2.enable and e2.outcome == X.BUSY
     e2.step(out, 0.4)
     assert e2.outcome == X.DONE
+
+
+def test_the_clamp_follows_the_controllers_i2t_derating_tick_by_tick_and_the_push_does_not_wind_up(cfg):
+    e = X.Experiment(_params(cfg, steps_n=1, steps_time=0.05, steps_current=9.0, i_max=10.0), DT)
+    e.begin(X.STEPS, 0.0, 10.5)
+    assert [i for i, _ in _run(e, _valid(10.5), 0.0, 100)][60] == 9.0
+    hot = _valid(5.0)  # the controller's I^2t budget spent: its clamp derated to i_cont
+    assert e.step(hot, 0.07) == 5.0
+    push = X.Experiment(_params(cfg, push_speed=0.001, push_time=1.0, push_kp=1000.0, push_ki=50000.0, i_max=8.0), DT)
+    push.begin(X.PUSH, 0.0, 20.0)
+    held = _valid()
+    held.v_bs = 0.0  # static friction holds the screw: the integral takes the command to the clamp, and it stays
+    assert all(i == 8.0 for i, _ in _run(push, held, 0.0, 500)[200:])
+    held.v_bs = 0.001  # it breaks away at the target speed: the integral did not grow while clamped
+    assert push.step(held, 0.5) < 8.0
+
+
+def test_a_non_finite_current_fails_the_manoeuvre_with_the_drive_off(cfg):
+    e = X.Experiment(_params(cfg), DT)
+    e.begin(X.PUSH, 0.0, 20.0)
+    out = _valid()
+    out.v_bs = float("nan")
+    assert e.step(out, 0.0) == 0.0 and not e.enable and e.outcome == X.FAILED and "non-finite" in e.reason
 
 
 def test_names_and_unknown_names():

@@ -48,7 +48,7 @@ def test_a_quiet_host_explains_no_overrun_and_a_sliced_stall_explains_several():
     # measured under the hog: cyclictest saw one 122.4 ms wake-up where the loop overran four times
     # (46.6, 13.5, 39.0 and 15.3 ms late) while the host handed the vCPU back in slices
     sliced = hostjitter.parse(HIST.replace("Max Latencies: 14000", "Max Latencies: 122387"), 10.0, 1, 80)
-    assert sliced.explained_overruns(1000) >= 4
+    assert sliced.explained_overruns(1000) == 1 + 82  # (122387 + 1000) // 1500: room for the four and more
     # at a 2 ms loop period the same stalls explain fewer
     assert hostjitter.parse(HIST, 10.0, 1, 80).explained_overruns(2000) == 0 + 5
     ok, why = hostjitter.judge_overruns(1, "cyclictest is not installed", 1000)
@@ -94,13 +94,18 @@ def test_a_timing_fault_is_the_hosts_only_when_its_stalls_explain_it():
     from hopperd import config as cfgmod
     from hopperd import timing
 
-    cfg = cfgmod.load()  # overrun budget 10 within 1 s; tightest timing limit 5 ms
-    h = hostjitter.parse(HIST, 10.0, 1, 80)  # stalls explaining 11 overruns, the longest 14 ms
-    assert "explain 11 loop overruns" in timing.host_explains("loop overran 10 times within 1 s", h, cfg)
-    assert "stalled 14.0 ms" in timing.host_explains("RT loop heartbeat lost (no tick for 28 ms)", h, cfg)
-    assert timing.host_explains("knee angle out of range", h, cfg) == ""  # not a timing fault
-    assert timing.host_explains("loop overran 10 times within 1 s", "cyclictest is not installed", cfg) == ""
+    cfg = cfgmod.load()  # overrun budget 10 within 1 s; heartbeat 20 ms; serial link 10 ms
+    h = hostjitter.parse(HIST, 10.0, 1, 80)  # stalls explaining 11 overruns, the longest under 15 ms
+    assert "explain 11 loop overruns" in timing.host_explains("loop overran 10 times within 1 s", cfg, h)
+    assert "up to 15.0 ms" in timing.host_explains("link lost: no valid frame for 12 ms", cfg, h)
+    # a stall under 15 ms cannot make a heartbeat 28 ms late, nor trip the 20 ms limit
+    assert timing.host_explains("RT loop heartbeat lost (no tick for 28 ms)", cfg, h) == ""
+    wide = cfgmod.load(overrides=cfgmod.nest({"hal.backend": "serial", "hal.serial.link_timeout": 0.05}))
+    assert timing.host_explains("link lost: no valid frame for 52 ms", wide, h) == ""  # its own limit, not the tightest
+    assert timing.host_explains("knee angle out of range", cfg, h) == ""  # not a timing fault
+    assert timing.host_explains("loop overran 10 times within 1 s", cfg, "cyclictest is not installed") == ""
     few = hostjitter.parse(HIST.replace("Max Latencies: 14000", "Max Latencies: 01200"), 10.0, 1, 80)
     assert few.explained_overruns(1000) == 2
-    assert timing.host_explains("loop overran 10 times within 1 s", few, cfg) == ""
-    assert timing.host_explains("RT loop heartbeat lost", few, cfg) == ""
+    assert timing.host_explains("loop overran 10 times within 1 s", cfg, few) == ""
+    # the other CPUs' worst stall counts for stalls, the loop CPU's alone for overruns
+    assert timing.host_explains("link lost", cfg, few, h) != "" and timing.host_explains("loop overran", cfg, few, h) == ""

@@ -18,10 +18,10 @@ import pytest
 import yaml
 
 from hopperd import config as cfgmod
-from hopperd.experiment import begun
+from hopperd.experiment import labeller
 from hopperd.tools import identify
 from logs.reader import Recording
-from sim_backend.identify.replay import STATE_COLUMNS, Replayer, manoeuvres
+from sim_backend.identify.replay import STATE_COLUMNS, Replayer, manoeuvres, resimulated
 from tests.experiment_runs import GROUPS, default
 
 MODEL = "# the shipped defaults: a simulated run records the perturbed plant it ran, not the model\n"
@@ -33,10 +33,9 @@ def _x_h_rms(path: Path, overlay: Path) -> float:
     rec = Recording(path)
     cfg = cfgmod.load(overlay)
     state = rec.state(columns=("tick",) + STATE_COLUMNS)
-    (m,) = manoeuvres(state, begun(rec.events()), str(path), cfg.loop.rate_hz)
-    sim = Replayer(state, m.stop).run(cfg)
-    x = sim[:, 1]  # kernel.TRACE_COLUMNS[1] == "x_h"
-    return float(np.sqrt(np.mean((m.measured["x_h"] - (x[m.start:m.stop] - x[m.ref].mean())) ** 2)))
+    (m,) = manoeuvres(state, labeller(rec.events()), str(path), cfg.loop.rate_hz)
+    sim = resimulated(Replayer(state, m.stop).run(cfg), m)
+    return float(np.sqrt(np.mean((m.measured["x_h"] - sim["x_h"]) ** 2)))
 
 
 @pytest.mark.parametrize("name", list(GROUPS))
@@ -64,7 +63,9 @@ def test_identify_finds_the_perturbed_plant_within_ten_percent_and_the_overlay_r
             assert abs(fig["params"][key] / default(key) - 1.0) < 0.10, (key, fig["params"][key])
     assert fig["fit_rms_m"] < 1e-3 and fig["n_samples"] > 1000
     assert out.exists() and out.with_suffix(".png").stat().st_size > 10_000
-    assert _x_h_rms(run.path, out) < 1e-3
+    rms_fitted, rms_shipped = _x_h_rms(run.path, out), _x_h_rms(run.path, model)
+    # the overlay is what does it (down to the hip estimator's own ~0.13 mm rms; the slow push moves the hip least)
+    assert rms_fitted < 1e-3 and rms_fitted < rms_shipped, (rms_fitted, rms_shipped)
     print(f"{name}: " + ", ".join(f"{k} {fig['params'][k]:.5g} (perturbed {v:.5g}, {100 * (fig['params'][k] / v - 1):+.2f} %)"
                                   for k, v in run.true.items()) + f"; hip re-simulated within {1e3 * fig['fit_rms_m']:.3f} mm rms")
 

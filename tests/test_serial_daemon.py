@@ -31,7 +31,8 @@ def bridge_daemon(tmp_path):
 def _unless_the_host_explains(d, fault: str) -> None:
     """A timing FAULT the host's own stall over the same run explains is a SKIP naming both figures."""
     d.host.stop()
-    why = timing.host_explains(fault, d.host.worst(), cfgmod.load(overrides=cfgmod.assignments(d.sets)))
+    in_force = cfgmod.load(overrides=cfgmod.assignments((*d.sets, "hal.backend=serial")))  # what --bridge runs
+    why = timing.host_explains(fault, in_force, d.host.loop.result, d.host.worst())
     if why:
         pytest.skip(f"{fault} [{why}]")
 

@@ -10,6 +10,7 @@ import time
 
 import numpy as np
 
+from control.row import Mode
 from logs.reader import Recording
 
 # Wall-clock timing columns: the only ones two runs of the virtual-time test bed may differ in.
@@ -113,11 +114,17 @@ def test_ctrl_c_at_the_terminal_stops_the_leg_and_ends_cleanly(tmp_path):
     p = subprocess.Popen([sys.executable, "-m", "hopperd", "sim", "--duration", "60", "--record", str(rec)],
                          stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True, env=_env(tmp_path),
                          start_new_session=True)  # its own process group, as a terminal's foreground job
+    import threading
+
+    give_up = threading.Timer(60.0, p.kill)  # never RUNNING: the read below ends at EOF and the test fails
+    give_up.start()
     seen = []
     for line in p.stdout:
         seen.append(line)
         if "-> RUNNING" in line:
             break
+    give_up.cancel()
+    assert "-> RUNNING" in "".join(seen), "".join(seen)[-3000:]
     os.killpg(p.pid, signal.SIGINT)
     out, _ = p.communicate(timeout=60)
     text = "".join(seen) + out
@@ -125,4 +132,4 @@ def test_ctrl_c_at_the_terminal_stops_the_leg_and_ends_cleanly(tmp_path):
     assert "Traceback" not in text and "hopperd: fault" not in text and "FAULT:" not in text and "died" not in text, text[-3000:]
     assert "RUNNING -> STOPPING" in text and "STOPPING -> READY" in text, text[-2000:]
     st = _state(rec)
-    assert int(st["mode"][-1]) == 2 and np.all(np.diff(st["tick"]) == 1), "the file closed, READY at its end"
+    assert int(st["mode"][-1]) == Mode.READY and np.all(np.diff(st["tick"]) == 1), "the file closed, READY at its end"

@@ -70,33 +70,43 @@ def _bounds(key: str) -> tuple[float, float]:
     hi = t.le if getattr(t, "le", None) is not None else (t.lt if getattr(t, "lt", None) is not None else math.inf)
     if getattr(t, "gt", None) is not None:
         lo = lo + max(1e-12, 1e-9 * abs(lo))  # strictly above
+    if getattr(t, "le", None) is None and getattr(t, "lt", None) is not None:
+        hi = hi - max(1e-12, 1e-9 * abs(hi))  # strictly below
     return float(lo), float(hi)
 
 
 def load_cases(paths: list[str]):
-    """Each recording's manoeuvres, replayer and configuration builder (IdentifyError naming what is wrong)."""
-    from hopperd.experiment import begun
+    """Each recording's completed manoeuvres, replayer and configuration builder, and the manoeuvres left out
+    (stopped, e-stopped or faulted: not what the script meant; IdentifyError naming what is wrong)."""
+    from hopperd.experiment import labeller
     from hopperd.replay import config_of
     from logs.reader import Recording, RecordingError
     from sim_backend.identify.fit import Case
     from sim_backend.identify.replay import STATE_COLUMNS, Replayer, ReplayError, check_replayable, manoeuvres
 
-    cases, configs = [], []
+    cases, configs, left_out = [], [], []
     for path in paths:
         try:
             rec = Recording(path)
             cfg = config_of(rec)
             state = rec.state(columns=("tick",) + STATE_COLUMNS)
-            names = begun(rec.events())
             check_replayable(state, path)
-            mans = manoeuvres(state, names, path, cfg.loop.rate_hz)
+            events = rec.events()
+            if any(e.get("kind") == "inject" for e in events):
+                raise IdentifyError(f"{path}: faults were injected during this run (see its /events): the plant the "
+                                    f"recording shows is not the one a replay runs")
+            found = manoeuvres(state, labeller(events), path, cfg.loop.rate_hz)
         except (OSError, RecordingError, ReplayError, KeyError) as exc:
             raise IdentifyError(str(exc)) from None
-        base = cfgmod.to_dict(cfg)
-        cases.append(Case(mans, Replayer(state, mans[-1].stop),
-                          lambda values, base=base: cfgmod.from_dict(cfgmod.merge(base, cfgmod.nest(values)), "identify")))
-        configs.append(cfg)
-    return cases, configs
+        mans = [m for m in found if m.outcome in ("done", "")]
+        left_out += [f"{m.name} at t = {m.t[0]:.2f} s in {path} ({m.outcome})" for m in found if m not in mans]
+        if mans:
+            cases.append(Case(mans, Replayer(state, mans[-1].stop),
+                              lambda values, cfg=cfg: cfgmod.replace(cfg, values)))
+            configs.append(cfg)
+    if not cases:
+        raise IdentifyError(f"no completed manoeuvre to fit: {'; '.join(left_out)}")
+    return cases, configs, left_out
 
 
 def run(paths: list[str], keys: list[str] | None, out: str | None, plot: str | None, model: str | None = None) -> dict:
@@ -104,7 +114,7 @@ def run(paths: list[str], keys: list[str] | None, out: str | None, plot: str | N
     the fit starts from (default: the values recorded in the first file, i.e. the model the daemon ran with)."""
     from sim_backend.identify.fit import fit
 
-    cases, configs = load_cases(paths)
+    cases, configs, left_out = load_cases(paths)
     start_cfg = configs[0] if model is None else cfgmod.load(model)
     names = [m.name for c in cases for m in c.manoeuvres]
     if not keys:
@@ -122,10 +132,11 @@ def run(paths: list[str], keys: list[str] | None, out: str | None, plot: str | N
     figures = {"params": determined, "uncertainty": {k: f.sigma[k] for k in determined},
                "fit_rms_m": f.x_h_rms, "n_samples": f.n_samples,
                "undetermined": {k: {"value": f.values[k], "sigma": f.sigma[k], "why": why} for k, why in f.undetermined.items()},
-               "start": f.start, "manoeuvres": names, "rms": f.rms, "evaluations": f.evaluations}
+               "start": f.start, "manoeuvres": names, "rms": f.rms, "evaluations": f.evaluations, "left_out": left_out}
     out_path = Path(out) if out else Path(paths[0]).with_suffix(".identified.yaml")
     header = (f"# hopperd identify: plant parameters fitted to {', '.join(names)} in {', '.join(map(str, paths))}\n"
-              f"# use with --config {out_path.name}; hip trajectory re-simulated within {1e3 * f.x_h_rms:.3f} mm rms\n")
+              f"# hip trajectory re-simulated within {1e3 * f.x_h_rms:.3f} mm rms. `--config {out_path.name}` is the shipped\n"
+              f"# defaults with these values; merge them into a site config rather than replace it\n")
     out_path.write_text(header + yaml.safe_dump(cfgmod.nest(determined), sort_keys=False))
     figures["overlay"] = str(out_path)
     plot_path = Path(plot) if plot else out_path.with_suffix(".png")
@@ -167,8 +178,19 @@ def _report(fig: dict) -> None:
         print(f"  {k:32s} {v:12.6g} +- {s:.3g} ({100 * s / abs(v) if v else math.inf:.2g} %)   was {fig['start'][k]:g}")
     for k, u in fig["undetermined"].items():
         print(f"  {k:32s} UNDETERMINED: {u['why']} (fit {u['value']:.4g} +- {u['sigma']:.3g}); left out of the overlay")
+    for what in fig["left_out"]:
+        print(f"  left out: {what}, not fitted")
     print(f"  hip trajectory re-simulated within {1e3 * fig['fit_rms_m']:.3f} mm rms")
     print(f"  overlay: {fig['overlay']}   plot: {fig['plot']}")
+
+
+def _finite(x):
+    """The figures with every non-finite number as null (an undetermined parameter's infinite sigma): strict JSON."""
+    if isinstance(x, dict):
+        return {k: _finite(v) for k, v in x.items()}
+    if isinstance(x, float) and not math.isfinite(x):
+        return None
+    return x
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -195,5 +217,6 @@ def command(args) -> int:
         print(f"hopperd identify: {exc}", file=sys.stderr)
         return 2
     _report(fig)
-    print(json.dumps({k: fig[k] for k in ("params", "uncertainty", "fit_rms_m", "n_samples", "undetermined")}))
+    print(json.dumps(_finite({k: fig[k] for k in ("params", "uncertainty", "fit_rms_m", "n_samples", "undetermined")}),
+                     allow_nan=False))
     return 0

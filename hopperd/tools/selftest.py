@@ -280,10 +280,9 @@ def run(name: str, work: Path) -> Result:
             r = Result(name, False, f"{type(exc).__name__}: {text.splitlines()[0] if text else ''}",
                        detail=text + logs)
     _host.stop()
-    host = _host.worst()
     if not r.ok:
-        r.host_stalled = timing.host_explains(r.summary + r.detail, host,
-                                              cfgmod.load(overrides=cfgmod.assignments(wallclock_limits())))
+        in_force = cfgmod.load(overrides=cfgmod.assignments([*wallclock_limits(), "hal.backend=serial"]))  # the bridge
+        r.host_stalled = timing.host_explains(r.summary + r.detail, in_force, _host.loop.result, _host.worst())
     return r
 
 

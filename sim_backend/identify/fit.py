@@ -81,18 +81,27 @@ class Objective:
     def values(self, theta) -> dict:
         return {k: float(v) for k, v in zip(self.keys, self.p0 + self.scale * np.asarray(theta))}
 
-    def traces(self, theta) -> list:
+    def traces(self, theta) -> list | None:
+        """(manoeuvre, re-simulated channels) of every case; None when the values make no valid configuration
+        (a screw friction angle at its lead angle, say: the config's own checks refuse it)."""
         values = self.values(theta)
         self.evaluations += 1
         out = []
         for case in self.cases:
-            rec = case.replayer.run(case.build(values))
+            try:
+                cfg = case.build(values)
+            except ValueError:  # ConfigError
+                return None
+            rec = case.replayer.run(cfg)
             out.extend((m, resimulated(rec, m)) for m in case.manoeuvres)
         return out
 
     def residual(self, theta) -> np.ndarray:
+        traces = self.traces(theta)
+        if traces is None:  # outside what the configuration allows: as wrong as it gets
+            return np.full(sum((m.stop - m.start) * len(FITTED) for c in self.cases for m in c.manoeuvres), 1e6)
         parts = []
-        for m, sim in self.traces(theta):
+        for m, sim in traces:
             for ch in FITTED:
                 r = (m.measured[ch] - sim[ch]) / m.scale[ch]
                 parts.append(np.where(np.isfinite(r), r, 1e6))  # a diverged plant is as wrong as it gets
@@ -110,7 +119,9 @@ def fit(cases: list[Case], keys: list[str], p0: list[float], lower: list[float],
     res = least_squares(obj.residual, theta0, bounds=(lo, hi), diff_step=DIFF_STEP, x_scale=1.0, method="trf",
                         ftol=TOL, xtol=TOL, gtol=TOL)
     m, n = len(res.fun), len(keys)
-    s2 = float(res.fun @ res.fun) / max(1, m - n)
+    # the residuals of neighbouring ticks are correlated (the plant and the estimator low-pass them): fewer
+    # independent samples than rows, so the variance grows by (1 + r1) / (1 - r1), r1 their lag-1 correlation
+    s2 = float(res.fun @ res.fun) / max(1, m - n) * _correlation_factor(obj, res.x)
     cov_theta, singular = _covariance(res.jac, s2)
     sd_theta = np.sqrt(np.abs(np.diag(cov_theta)))
     sd = sd_theta * obj.scale
@@ -121,7 +132,12 @@ def fit(cases: list[Case], keys: list[str], p0: list[float], lower: list[float],
     for j, k in enumerate(keys):
         rel = sd[j] / abs(values[k]) if values[k] else math.inf
         partner = [keys[i] for i in range(n) if i != j and abs(corr[j, i]) > UNDETERMINED_CORR]
-        if singular[j] or not math.isfinite(rel):
+        if res.active_mask[j]:
+            why[k] = f"the fit ended on its bound ({values[k]:g}): the data want it beyond what is allowed"
+        elif singular[j] and len(partner) == 0 and sum(singular) > 1:
+            others = [keys[i] for i in range(n) if i != j and singular[i]]
+            why[k] = f"no sensitivity, or only in combination with {', '.join(others)}"
+        elif singular[j] or not math.isfinite(rel):
             why[k] = "the manoeuvres do not move the measurements with it (no sensitivity)"
         elif partner:
             why[k] = f"correlated with {', '.join(partner)} (|r| > {UNDETERMINED_CORR:g}): only a combination is determined"
@@ -134,6 +150,18 @@ def fit(cases: list[Case], keys: list[str], p0: list[float], lower: list[float],
                sigma={k: float(v) for k, v in zip(keys, sd)}, corr=corr, undetermined=why, rms=rms,
                n_samples=int(sum((mm.stop - mm.start) * len(FITTED) for c in cases for mm in c.manoeuvres)), cost=float(res.cost),
                evaluations=obj.evaluations, traces=traces)
+
+
+def _correlation_factor(obj: Objective, theta) -> float:
+    """(1 + r1) / (1 - r1) for the most correlated fitted channel's residuals at theta (1: white)."""
+    worst = 0.0
+    for m, sim in obj.traces(theta) or ():
+        for ch in FITTED:
+            r = m.measured[ch] - sim[ch]
+            if len(r) > 2 and np.std(r) > 0:
+                worst = max(worst, float(np.corrcoef(r[1:], r[:-1])[0, 1]))
+    worst = min(worst, 0.999)
+    return (1.0 + worst) / (1.0 - worst)
 
 
 def _best_start(obj: Objective, lo: np.ndarray, hi: np.ndarray) -> np.ndarray:

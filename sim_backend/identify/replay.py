@@ -49,6 +49,7 @@ class Manoeuvre:
     """One identification manoeuvre in a recording: rows [start, stop) of its /state, the rest rows `ref` before it."""
 
     name: str
+    outcome: str  # how it ended: done, stopped, estop, fault ('' when only its begin is known)
     source: str  # the recording's path
     start: int
     stop: int
@@ -56,10 +57,6 @@ class Manoeuvre:
     t: np.ndarray  # [s] loop time of the rows [start, stop)
     measured: dict  # channel -> its change from the rest, rows [start, stop)
     scale: dict  # channel -> residual scale (noise at rest, floored)
-
-    @property
-    def n_samples(self) -> int:
-        return (self.stop - self.start) * len(self.measured)
 
 
 def check_replayable(state: dict, source: str) -> None:
@@ -77,23 +74,31 @@ def check_replayable(state: dict, source: str) -> None:
                               f"the commands of the missing rows are unknown")
 
 
-def manoeuvres(state: dict, names: list[str], source: str, rate_hz: float) -> list[Manoeuvre]:
-    """The EXPERIMENT stretches of a recording's /state, named in order by `names` (from its events)."""
+def manoeuvres(state: dict, label, source: str, rate_hz: float) -> list[Manoeuvre]:
+    """The EXPERIMENT stretches of a recording's /state; `label(first_tick, end_tick)` -> (name, outcome) or None
+    (hopperd.experiment.labeller: from the recording's events). Each must follow REF_S of rest (IDLE or READY,
+    the drive off): its changes are measured from there."""
     mode = state["mode"].astype(int)
     inside = mode == int(Mode.EXPERIMENT)
     edges = np.flatnonzero(np.diff(np.concatenate(([0], inside.astype(int), [0]))))
     spans = list(zip(edges[::2], edges[1::2]))
     if not spans:
         raise ReplayError(f"{source}: no experiment in this recording (no /state row in mode EXPERIMENT)")
-    if len(names) != len(spans):
-        raise ReplayError(f"{source}: {len(spans)} experiment stretch(es) in /state but {len(names)} experiment "
-                          f"event(s) naming them")
     n_ref = max(2, int(round(REF_S * rate_hz)))
+    tick = state["tick"].astype(int) if "tick" in state else np.arange(len(mode))
     out = []
-    for name, (a, b) in zip(names, spans):
-        if a < n_ref:
-            raise ReplayError(f"{source}: experiment {name} starts {a} rows in, no rest of {REF_S:g} s before it")
+    for a, b in spans:
+        said = label(int(tick[a]), int(tick[b - 1]) + 1)
+        if said is None:
+            raise ReplayError(f"{source}: no experiment event names the manoeuvre at ticks {int(tick[a])}.."
+                              f"{int(tick[b - 1])}")
+        name, outcome = said
         ref = slice(a - n_ref, a)
+        rest = (a >= n_ref and np.all(np.isin(mode[ref], (int(Mode.IDLE), int(Mode.READY))))
+                and not np.any(state["enable"][ref]))
+        if not rest:
+            raise ReplayError(f"{source}: experiment {name} at tick {int(tick[a])} does not follow {REF_S:g} s of rest "
+                              f"(READY, drive off) to measure its changes from: wait in READY before asking for it")
         measured, scale = {}, {}
         for ch, (_, floor, _) in CHANNELS.items():
             y = state[ch]
@@ -101,7 +106,7 @@ def manoeuvres(state: dict, names: list[str], source: str, rate_hz: float) -> li
                 raise ReplayError(f"{source}: {ch} is not finite during experiment {name}")
             measured[ch] = y[a:b] - y[ref].mean()
             scale[ch] = max(floor, float(np.std(np.diff(y[ref]))) / np.sqrt(2.0))
-        out.append(Manoeuvre(name, source, int(a), int(b), ref, state["t"][a:b], measured, scale))
+        out.append(Manoeuvre(name, outcome, source, int(a), int(b), ref, state["t"][a:b], measured, scale))
     return out
 
 
