@@ -370,3 +370,17 @@ def test_stop_and_estop_during_an_experiment(tmp_path):
             d.call("experiment", name="drop")
     finally:
         d.close()
+
+
+def test_a_recordings_manoeuvres_are_named_by_their_ticks_even_without_the_begin_event():
+    from hopperd.experiment import labeller
+
+    events = [{"kind": "experiment", "message": "experiment drop begins at tick 2077"},
+              {"kind": "experiment", "message": "experiment drop ends: done at tick 3958"},
+              {"kind": "operator", "message": "experiment slow-push"},  # its begin event came before the file opened
+              {"kind": "experiment", "message": "experiment slow-push ends: stopped at tick 9001"}]
+    label = labeller(events)
+    assert label(2077, 3958) == ("drop", "done")
+    assert label(8000, 9001) == ("slow-push", "stopped")
+    assert label(2077, 3000) == ("drop", "")  # its end not in the file: named by its begin
+    assert label(5, 6) is None
