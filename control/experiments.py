@@ -104,6 +104,12 @@ class Experiment:
                 self.reason = "experiment drop: the hip estimate is not valid, the lift cannot tell its height"
                 return 0.0
             if out.x_h >= p.drop_height:
+                if t == self.t0:  # no lift at all: nothing would be dropped
+                    self.outcome = FAILED
+                    self.enable = False
+                    self.reason = (f"experiment drop: the hip is at {out.x_h:.3f} m already, not below drop_height "
+                                   f"{p.drop_height:g} m")
+                    return 0.0
                 self.stage, self.t_stage = 1, t
                 self.enable = False
                 return 0.0

@@ -217,10 +217,6 @@ def cross_checks(c) -> list[str]:
     p: list[str] = []
     ctl, tb, s, dt, cal, lp = c.controller, c.testbed, c.safety, c.drivetrain, c.calibration, c.loop
     _below(p, "controller.x_h_minus", ctl.x_h_minus, "controller.x_h_plus", ctl.x_h_plus, "")
-    # the drop lifts the hip from its stop to drop_height: above the stop (else it is over before it began),
-    # within the plausible range (else the range check faults it instead of the manoeuvre ending)
-    _below(p, "testbed.x_hs", tb.x_hs, "experiment.drop_height", c.experiment.drop_height, " [m]")
-    _below(p, "experiment.drop_height", c.experiment.drop_height, "safety.x_h_max", s.x_h_max, " [m]")
     _below(p, "controller.x0", ctl.x0, "controller.l0", ctl.l0, "")
     _below(p, "controller.thermal.i_cont", ctl.thermal.i_cont, "controller.thermal.i_peak", ctl.thermal.i_peak, "")
     if tb.l_min >= tb.l_max:

@@ -87,6 +87,10 @@ def test_drop_lifts_until_its_height_then_the_drive_is_off_until_the_end(cfg):
     e.step(out, 2.601)
     assert e.outcome == X.DONE and not e.enable
     assert e.step(out, 2.7) == 0.0 and not e.enable  # over: nothing more
+    high = X.Experiment(p, DT)  # a drop_height at or below where the hip already is: refused, not a silent no-op
+    high.begin(X.DROP, 0.0, 20.0)
+    out.x_h = 0.31
+    assert high.step(out, 0.0) == 0.0 and high.outcome == X.FAILED and "not below drop_height" in high.reason
 
 
 def test_a_drop_that_never_reaches_its_height_fails_with_the_reason(cfg):
