@@ -205,10 +205,13 @@ def test_hung_loop_stops_the_heartbeat_and_the_drive_faults(drive_and_backend):
     """The loop stops calling write(): no heartbeat, the drive's consumer puts it in FAULT (0x6007 = 1); EMCY 0x8130."""
     drive, backend = drive_and_backend
     tick_until(backend, command(True, 2.0), lambda s: drive.applied_target == 2000)
-    assert wait_for(lambda: drive.heartbeat_losses == 1)
-    assert drive.state == co.FAULT and drive.fault_code == co.EMCY_HEARTBEAT
-    assert drive.applied_target == 0 and drive.torque_actual == 0
-    assert drive.emcy_sent == [co.EMCY_HEARTBEAT]
+    # the loss and the fault it causes are one step of the drive's thread: wait for the fault, read under its lock
+    # (reading between the two once saw the count and not yet the state, under the CPU+IO hog)
+    assert wait_for(lambda: drive.heartbeat_losses == 1 and drive.state == co.FAULT), (drive.heartbeat_losses, drive.state)
+    with drive.lock:
+        assert drive.state == co.FAULT and drive.fault_code == co.EMCY_HEARTBEAT
+        assert drive.applied_target == 0 and drive.torque_actual == 0
+        assert drive.emcy_sent == [co.EMCY_HEARTBEAT]
     s = backend.read()
     assert s.status & STATUS_DEVICE_FAULT and s.code == 0x8130
     # the loop resumes with enable still set: the drive is not re-enabled behind the operator's back
