@@ -87,11 +87,10 @@ SCRIPT_SETTLE = 0.5  # [s]
 _STOP_LEAD = 0.2  # [s] the stop is handed to the loop this long before its tick (the mailbox is free until then)
 
 
-async def run_sim(cfg: cfgmod.Config, duration: float, single_process: bool = False) -> int:
-    """Home, hop for `duration` seconds of loop time with a status line a second, stop, exit.
-
-    Exit 0 only if the run ended READY and no FAULT happened at any point (the stop included); every
-    fault's reason is printed."""
+async def scripted_supervisor(cfg: cfgmod.Config, single_process: bool) -> tuple[Supervisor, list[str], asyncio.Event]:
+    """The supervisor of a scripted run on the simulated test bed (`hopperd sim`, `hopperd experiment --sim`),
+    not yet started: the python-control warning said, every FAULT's reason collected into the list returned,
+    SIGINT/SIGTERM setting the event returned."""
     sup = Supervisor(cfg, single_process=single_process)
     if warning := clash.warning_at_start():
         print(f"hopperd: {warning}", file=sys.stderr, flush=True)
@@ -99,6 +98,15 @@ async def run_sim(cfg: cfgmod.Config, duration: float, single_process: bool = Fa
     sup.event_hooks.append(lambda ev: faults.append(ev["message"]) if ev["kind"] == "fault" else None)
     stop = asyncio.Event()
     await _until_signal(stop)
+    return sup, faults, stop
+
+
+async def run_sim(cfg: cfgmod.Config, duration: float, single_process: bool = False) -> int:
+    """Home, hop for `duration` seconds of loop time with a status line a second, stop, exit.
+
+    Exit 0 only if the run ended READY and no FAULT happened at any point (the stop included); every
+    fault's reason is printed."""
+    sup, faults, stop = await scripted_supervisor(cfg, single_process)
     rate = cfg.loop.rate_hz * cfg.loop.pace  # loop ticks per wall-clock second (pace: virtual time only)
     problem = ""
     try:

@@ -193,25 +193,13 @@ def _wait(c, done, timeout: float, poll: float) -> dict:
 async def run_sim(cfg: cfgmod.Config, name: str, single_process: bool = False) -> int:
     """The daemon on the simulated test bed in virtual time, recording from tick 0: home and then `name` at the
     ticks `hopperd sim` homes and starts at, wait for READY, shut down. Exit 0 only if it ended READY and no FAULT happened."""
-    from hopperd import clash
-    from hopperd.daemon import SCRIPT_HOME_AT, SCRIPT_SETTLE, _until_signal  # `hopperd sim`'s script: the same ticks
-    from hopperd.supervisor import ApiError, StartupError, Supervisor
+    from hopperd.daemon import SCRIPT_HOME_AT, SCRIPT_SETTLE, scripted_supervisor  # `hopperd sim`'s script and ticks
+    from hopperd.supervisor import ApiError, StartupError
 
-    sup = Supervisor(cfg, single_process=single_process)
-    if warning := clash.warning_at_start():
-        print(f"hopperd: {warning}", file=sys.stderr, flush=True)
-    faults: list[str] = []
+    sup, faults, stop = await scripted_supervisor(cfg, single_process)
     files: list[str] = []
-
-    def watch(ev: dict) -> None:
-        if ev["kind"] == "fault":
-            faults.append(ev["message"])
-        elif ev["kind"] == "recording" and ev["message"].startswith("opened"):
-            files.append(ev["path"])
-
-    sup.event_hooks.append(watch)
-    stop = asyncio.Event()
-    await _until_signal(stop)
+    sup.event_hooks.append(lambda ev: files.append(ev["path"]) if ev["kind"] == "recording"
+                           and ev["message"].startswith("opened") else None)
     rate = cfg.loop.rate_hz * cfg.loop.pace  # loop ticks per wall-clock second (virtual time)
     problem = ""
     try:
