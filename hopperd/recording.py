@@ -147,6 +147,18 @@ class RecorderHandle:
 
 
 # --------------------------------------------------------------------------- alarms
+def report(sup: Supervisor, news: list[tuple[str, dict]]) -> None:
+    """The recorder's news (RecorderHandle.poll) as events: files opened and closed, a failure as an alarm."""
+    for kind, payload in news:
+        if kind in ("opened", "closed"):
+            sup.event("recording", f"{kind} {payload['path']}", path=payload["path"])
+        elif kind == "error":
+            sup.recording_error = payload["cause"]
+            sup.event("recording_error", f"recording stopped: {payload['cause']} ({payload['rows_durable']} "
+                                         f"of {payload['rows_written']} rows written are on disk)",
+                      cause=payload["cause"])
+
+
 async def watch(sup: Supervisor) -> None:
     """Recorder news as events; a recording failure is an alarm (events, status, the console's banner);
     a dead recorder is replaced at once, so the next run is recorded (or refused, saying why)."""
@@ -155,14 +167,7 @@ async def watch(sup: Supervisor) -> None:
         rec = sup.recorder
         if rec is None:
             continue
-        for kind, payload in rec.poll():
-            if kind in ("opened", "closed"):
-                sup.event("recording", f"{kind} {payload['path']}", path=payload["path"])
-            elif kind == "error":
-                sup.recording_error = payload["cause"]
-                sup.event("recording_error", f"recording stopped: {payload['cause']} ({payload['rows_durable']} "
-                                             f"of {payload['rows_written']} rows written are on disk)",
-                          cause=payload["cause"])
+        report(sup, rec.poll())
         if not rec.alive():
             if not rec.dead_reported:
                 rec.dead_reported = True

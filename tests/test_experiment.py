@@ -309,7 +309,12 @@ def test_a_fault_during_an_experiment_exits_non_zero_with_the_reason(tmp_path):
     assert r.returncode == 1, r.stdout + r.stderr
     assert "FAULT: experiment drop: the hip did not reach" in r.stderr, r.stderr[-2000:]
     assert "ended FAULT" in r.stdout
-    _check_manoeuvre(_recorded(r.stdout, tmp_path), "drop", "fault")
+    path = _recorded(r.stdout, tmp_path)
+    # the file stays open in FAULT and is closed at shutdown, after the supervisor's watch has ended: it is
+    # reported all the same (under load, even its opening came too late for the watch once)
+    named = re.search(r"^recording: (\S+)$", r.stdout, re.M).group(1)
+    assert f"recording: closed {named}" in r.stderr, r.stderr[-2000:]
+    _check_manoeuvre(path, "drop", "fault")
 
 
 # --------------------------------------------------------------------------- the request on a running daemon
