@@ -32,7 +32,7 @@ DEFAULT_CONFIG_NAME = "default_config.yaml"
 # --------------------------------------------------------------------------- runtime sections
 class Loop(Params):
     rate_hz: num("[Hz] control loop rate", ge=10, le=10000)
-    rt_priority: num("[-] SCHED_FIFO priority of the RT loop (0 = do not ask)", ge=0, le=99, kind=int)
+    rt_priority: num("[-] SCHED_FIFO priority of the RT loop in real time (0 = do not ask; in virtual time the loop never takes one)", ge=0, le=99, kind=int)
     cpu: num("[-] CPU the RT loop is pinned to (-1 = no affinity)", ge=-1, le=1023, kind=int)
     spin: num("[s] busy-wait tail before each deadline (0 = sleep only)", ge=0, le=1e-3)
     lock_memory: flag("mlockall the RT process when permitted")

@@ -169,7 +169,7 @@ experiment:
 
 loop:
   rate_hz: 1000.0  # [Hz] control loop rate
-  rt_priority: 80  # [-] SCHED_FIFO priority of the RT loop (0 = do not ask)
+  rt_priority: 80  # [-] SCHED_FIFO priority of the RT loop in real time (0 = do not ask; in virtual time the loop never takes one)
   cpu: 1  # [-] CPU the RT loop is pinned to (-1 = no affinity)
   spin: 5e-05  # [s] busy-wait tail before each deadline (0 = sleep only)
   lock_memory: true  # mlockall the RT process when permitted

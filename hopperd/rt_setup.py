@@ -78,8 +78,10 @@ def hold_cpu_dma_latency(path: str = PM_QOS_DEVICE) -> str:
     return ""
 
 
-def setup_realtime(priority: int, cpu: int, lock_memory: bool, pm_qos: bool = True) -> tuple[int, list[str]]:
-    """Ask for each real-time feature; return (granted bit mask, one line per feature saying what happened)."""
+def setup_realtime(priority: int, cpu: int, lock_memory: bool, pm_qos: bool = True,
+                   no_fifo_why: str = "not requested") -> tuple[int, list[str]]:
+    """Ask for each real-time feature; return (granted bit mask, one line per feature saying what happened).
+    `priority` 0 asks for no SCHED_FIFO, for the reason `no_fifo_why`."""
     granted, report = 0, []
     if pm_qos:
         why = hold_cpu_dma_latency()
@@ -112,7 +114,7 @@ def setup_realtime(priority: int, cpu: int, lock_memory: bool, pm_qos: bool = Tr
         except OSError as exc:
             report.append(f"SCHED_FIFO priority {priority}: refused ({exc.strerror}); running SCHED_OTHER")
     else:
-        report.append("SCHED_FIFO: not requested")
+        report.append(f"SCHED_FIFO: {no_fifo_why}")
     if lock_memory:
         # Lock (and fault in) everything mapped now; lock later mappings page by page as they are touched.
         # Plain MCL_FUTURE would fault in each new 256 KiB CPython arena at once: 0.7-3.6 ms stalls in the loop.

@@ -14,6 +14,7 @@ from __future__ import annotations
 import pytest
 
 TIERS = ("unit", "process", "realtime", "hil")
+WALL_CLOCK = {"realtime", "hil"}
 
 _MODULE_TIER = {
     "test_daemon": "process",
@@ -49,6 +50,11 @@ def pytest_collection_modifyitems(config, items):
         tier = _MODULE_TIER.get(item.module.__name__.rsplit(".", 1)[-1], "unit")
         if tier not in have and not (tier == "unit" and have):
             item.add_marker(getattr(pytest.mark, tier))
+            have.add(tier)
+        if have & WALL_CLOCK:
+            # one after the other in one worker (pytest-xdist --dist loadgroup): two real-time loops on the
+            # loop's CPU would time each other, not the host
+            item.add_marker(pytest.mark.xdist_group("wall_clock"))
 
 
 @pytest.fixture(scope="session")
