@@ -47,7 +47,8 @@ class HostJitter:
         return sum(n * int((us + self.interval_us) // (1.5 * period_us)) for us, n in self.tail)
 
     def line(self) -> str:
-        return (f"cyclictest cpu {self.cpu} prio {self.priority}, {self.seconds:g} s: p50 {self.p50_us:g} us, "
+        prio = f"prio {self.priority}" if self.priority > 0 else "SCHED_OTHER"
+        return (f"cyclictest cpu {self.cpu} {prio}, {self.seconds:g} s: p50 {self.p50_us:g} us, "
                 f"p99 {self.p99_us:g} us, p99.9 {self.p999_us:g} us, max {self.max_us:g} us, "
                 f"{self.over_1ms} wake-ups over 1 ms")
 
@@ -87,15 +88,21 @@ def parse(text: str, seconds: float, cpu: int, priority: int, interval_us: int =
                       tail=tuple((us, n) for us, n in buckets if us >= TAIL_US), interval_us=interval_us)
 
 
+def _policy(priority: int) -> list[str]:
+    """cyclictest's arguments for SCHED_FIFO `priority`, or the fair scheduler for 0 (cyclictest's own default
+    would be FIFO 2)."""
+    return ["-p", str(priority)] if priority > 0 else ["--policy=other"]
+
+
 def measure(seconds: float, cpu: int, priority: int = 80, interval_us: int = 1000) -> HostJitter:
-    """Run cyclictest on `cpu` at SCHED_FIFO `priority` for `seconds` (raises RuntimeError if it cannot run)."""
+    """Run cyclictest on `cpu` at SCHED_FIFO `priority` (0: the fair scheduler) for `seconds` (raises RuntimeError
+    if it cannot run)."""
     exe = shutil.which("cyclictest")
     if exe is None:
         raise RuntimeError("cyclictest is not installed (Debian package rt-tests)")
     args = [exe, "-q", "-m", "-t", "1", "-i", str(interval_us), "-D", f"{max(1, round(seconds))}",
             "-h", str(HIST_MAX_US)]
-    if priority > 0:
-        args += ["-p", str(priority)]
+    args += _policy(priority)
     if cpu >= 0:
         args += ["-a", str(cpu)]
     r = subprocess.run(args, capture_output=True, text=True, timeout=seconds + 30)
@@ -136,7 +143,8 @@ class Alongside:
     `ref.result` (a HostJitter, or the reason it could not run)."""
 
     def __init__(self, cpu: int, loop_priority: int, interval_us: int = 1000):
-        self.cpu, self.priority, self.interval_us = cpu, max(1, loop_priority - 1), interval_us
+        # a loop on the fair scheduler (priority 0: virtual time) is compared with a cyclictest there too
+        self.cpu, self.priority, self.interval_us = cpu, max(1, loop_priority - 1) if loop_priority > 0 else 0, interval_us
         self.result: HostJitter | str = "not run"
         self._proc: subprocess.Popen | None = None
         self._t0 = 0.0
@@ -148,7 +156,7 @@ class Alongside:
         if exe is None:
             self.result = "cyclictest is not installed (Debian package rt-tests)"
             return self
-        args = [exe, "-q", "-m", "-t", "1", "-i", str(self.interval_us), "-h", str(HIST_MAX_US), "-p", str(self.priority)]
+        args = [exe, "-q", "-m", "-t", "1", "-i", str(self.interval_us), "-h", str(HIST_MAX_US), *_policy(self.priority)]
         if self.cpu >= 0:
             args += ["-a", str(self.cpu)]
         self._proc = subprocess.Popen(args, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True,

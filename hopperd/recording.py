@@ -138,12 +138,15 @@ class RecorderHandle:
         self.send("retry", {})
         self._status = dict(self._status, error="")
 
-    def close(self, timeout: float = 10.0) -> None:
+    def close(self, timeout: float = 10.0) -> list[tuple[str, dict]]:
+        """End the recorder (its file closed and indexed); its news not yet polled, as poll() gives them: what it
+        said after the supervisor's watch() ended (the file closed now, one opened just before a quick fault)."""
         self.send("close", {})
         self.proc.join(timeout)
         if self.proc.is_alive():
             self.proc.kill()
             self.proc.join(1.0)
+        return self.poll()
 
 
 # --------------------------------------------------------------------------- alarms

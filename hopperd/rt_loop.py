@@ -318,11 +318,9 @@ def process_main(cfg_dict: dict, backend_spec: dict, box_name: str, ring_name: s
     cfg = cfgmod.from_dict(cfg_dict, "rt")
     box = Mailbox(box_name)
     ring = TickRing(ring_name, ROW_COLUMNS)
-    # In virtual time the plant waits for the loop, so a real-time priority buys nothing but the power to
-    # delay a real-time loop on the same host (the rig's daemon, a HIL run beside a student's simulation).
-    virtual = timing.profile(cfg) == timing.VIRTUAL
-    granted, report = setup_realtime(0 if virtual else cfg.loop.rt_priority, cfg.loop.cpu, cfg.loop.lock_memory,
-                                     no_fifo_why="not taken in virtual time" if virtual else "not requested")
+    granted, report = setup_realtime(timing.loop_priority(cfg), cfg.loop.cpu, cfg.loop.lock_memory,
+                                     no_fifo_why="not taken in virtual time" if timing.profile(cfg) == timing.VIRTUAL
+                                     else "not requested")
     box.q[I.GRANTED] = granted
     box.q[I.PID] = __import__("os").getpid()
     print("hopperd rt: " + "; ".join(report), file=sys.stderr, flush=True)

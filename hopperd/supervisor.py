@@ -388,10 +388,7 @@ class Supervisor:
         if self.rt_thread is not None:
             self.rt_thread.join(timeout=2.0)
         if self.recorder is not None:
-            self.recorder.close()
-            # what it said after watch() ended (the last file closed, or opened just before a quick fault) is
-            # still news: the operator learns where every row went
-            recording.report(self, self.recorder.poll())
+            recording.report(self, self.recorder.close())  # after watch(): the file it closed now is news too
         if self.device is not None:
             self.device.stop()
         self.ring.close()

@@ -23,6 +23,14 @@ def profile(cfg) -> str:
     return VIRTUAL if cfg.hal.backend == "sim" and cfg.sim.clock == "lockstep" else REALTIME
 
 
+def loop_priority(cfg) -> int:
+    """The SCHED_FIFO priority the RT loop asks for: `loop.rt_priority` in real time; 0 (the fair scheduler) in
+    virtual time, where the plant waits for the loop. There a real-time priority would buy nothing but the
+    power to delay a real-time loop on the same host, and two simulations catching up at pace on one CPU
+    would starve each other (one of them then faults for a missing heartbeat)."""
+    return cfg.loop.rt_priority if profile(cfg) == REALTIME else 0
+
+
 def heartbeat_timeout(cfg) -> float:
     """[s] how long the supervisor waits for an RT tick before it declares the loop lost."""
     return cfg.loop.heartbeat_timeout_virtual if profile(cfg) == VIRTUAL else cfg.loop.heartbeat_timeout

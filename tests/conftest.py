@@ -7,6 +7,8 @@
 - hil: the hardware-in-the-loop scenarios of `hopperd selftest` (real time as well).
 
 A module's tier is in the table below (one place); a test may add `@pytest.mark.realtime` itself.
+The suite runs in three pytest-xdist workers (pyproject's addopts; `-n0` runs it in this process), grouped
+as `_group` says.
 """
 
 from __future__ import annotations
@@ -51,10 +53,19 @@ def pytest_collection_modifyitems(config, items):
         if tier not in have and not (tier == "unit" and have):
             item.add_marker(getattr(pytest.mark, tier))
             have.add(tier)
-        if have & WALL_CLOCK:
-            # one after the other in one worker (pytest-xdist --dist loadgroup): two real-time loops on the
-            # loop's CPU would time each other, not the host
-            item.add_marker(pytest.mark.xdist_group("wall_clock"))
+        item.add_marker(pytest.mark.xdist_group(_group(item, have)))
+
+
+def _group(item, tiers: set[str]) -> str:
+    """The pytest-xdist worker group of a test (pyproject: --dist loadgroup; a group runs in one worker, one
+    test after the other): every wall-clock test in one, since two real-time loops on the loop's CPU would
+    time each other rather than the host; the tests of the shared experiment runs in one, which are then
+    made once; otherwise a module's tests, whose module fixtures are then made once."""
+    if tiers & WALL_CLOCK:
+        return "wall_clock"
+    if "experiment_run" in item.fixturenames:
+        return "experiment_run"
+    return item.module.__name__
 
 
 @pytest.fixture(scope="session")

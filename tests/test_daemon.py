@@ -16,15 +16,17 @@ import time
 import pytest
 
 from hopperd import config as cfgmod
-from hopperd import hostjitter
+from hopperd import hostjitter, timing
 from hopperd.client import Client, DaemonError
 from hopperd.tools.harness import Daemon
 
-_LOOP = cfgmod.load().loop
+_CFG = cfgmod.load()  # what Daemon() runs: virtual time
+_LOOP = _CFG.loop
 
 
 def _host_reference() -> hostjitter.Alongside:
-    return hostjitter.Alongside(_LOOP.cpu, _LOOP.rt_priority)
+    """cyclictest on the loop's CPU, scheduled as the loop is (timing.loop_priority: the fair scheduler here)."""
+    return hostjitter.Alongside(_LOOP.cpu, timing.loop_priority(_CFG))
 
 
 @pytest.fixture

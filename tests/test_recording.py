@@ -12,7 +12,7 @@ import pytest
 from mcap.reader import make_reader
 
 from hopperd import config as cfgmod
-from hopperd import hostjitter
+from hopperd import hostjitter, timing
 from logs.reader import Recording, repair
 from hopperd.tools.harness import Daemon
 
@@ -91,8 +91,9 @@ def test_sixty_seconds_at_1khz_consecutive_and_schema_valid(tmp_path):
 
 def test_slow_recorder_loses_rows_but_never_the_loop_and_says_which(tmp_path):
     d, rec_dir = _recording_daemon(tmp_path, "loop.ring_rows=1024", extra_args=("--recorder-slow", "1.5"))
-    lp = cfgmod.load().loop
-    host = hostjitter.Alongside(lp.cpu, lp.rt_priority).__enter__()
+    cfg = cfgmod.load()  # virtual time: the loop and its reference on the fair scheduler
+    lp = cfg.loop
+    host = hostjitter.Alongside(lp.cpu, timing.loop_priority(cfg)).__enter__()
     try:
         d.call("record", action="start")
         d.home()

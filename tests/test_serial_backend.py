@@ -9,6 +9,7 @@ at the end run the board thread at 1 kHz against a 1 kHz loop.
 from __future__ import annotations
 
 import math
+import os
 import select
 import threading
 import time
@@ -27,6 +28,7 @@ from hal.types import (
     Sample,
 )
 from hopperd import config as C
+from hopperd import hostjitter
 from sim_backend.devices.daq_bridge import FirmwareBridge, FirstOrderDrive
 
 SENSORS = dict(u_pot=1.25, u_lc_dt=-0.4321, u_lc_grf=0.05)
@@ -443,17 +445,47 @@ def _loop(be, cmd, ticks, rate=1000.0, on_tick=None):
 
 
 @contextmanager
+def _scheduled(tid: int, priority: int):
+    """Thread `tid` (0: this one) at SCHED_FIFO `priority` while inside, as the daemon schedules its loop and the
+    simulated device (hopperd.rt_setup); left as it is where that is refused (no root)."""
+    try:
+        os.sched_setscheduler(tid, os.SCHED_FIFO, os.sched_param(priority))
+    except OSError:
+        yield
+        return
+    try:
+        yield
+    finally:
+        try:
+            os.sched_setscheduler(tid, os.SCHED_OTHER, os.sched_param(0))
+        except OSError:
+            pass
+
+
+@contextmanager
 def live(cfg=None):
+    """The firmware board thread at 1 kHz on the wall clock and the backend in this thread, both scheduled as
+    in the daemon (the loop's priority, the device's just below); `emu.host` is cyclictest's view of the host
+    over the run, just below the loop (filled in when the block ends, so read it in a finally or after)."""
     cfg = cfg if cfg is not None else _cfg()
+    lp = cfg.loop
     model = FirstOrderDrive.from_config(cfg, **SENSORS)
     emu = FirmwareBridge.from_config(cfg, model=model).start()
     be = SerialBackend.from_config(cfg, port=emu.port)
     try:
-        be.open()
-        yield emu, be
+        with (_scheduled(emu._thread.native_id, lp.rt_priority - 10), _scheduled(0, lp.rt_priority),
+              hostjitter.Alongside(-1, lp.rt_priority) as emu.host):
+            be.open()
+            yield emu, be
     finally:
         be.close()
         emu.stop()
+
+
+def _host(emu) -> str:
+    """The host reference of a live() run for a timing assertion's message (stopped first)."""
+    h = emu.host.stop()
+    return h.line() if isinstance(h, hostjitter.HostJitter) else h
 
 
 def _drain_live(emu, be):
@@ -477,9 +509,10 @@ def test_clean_1khz_run_has_zero_crc_errors_and_follows_the_command():
         _loop(be, cmd, 2000, on_tick=profile)
         _drain_live(emu, be)
         c = be.counters()
-        assert c["crc_errors"] == 0 and c["corrupt"] == 0 and c["missing"] == 0
-        assert c["frames"] == emu.frames_sent >= 1500, (c, emu.resyncs)
-        assert emu.rx_corrupt == 0 and emu.rx_bad_values == 0 and emu.tx_overflow == 0
+        said = (c, f"board: resyncs {emu.resyncs}, tx overflow {emu.tx_overflow}, partial {emu.tx_partial}", _host(emu))
+        assert c["crc_errors"] == 0 and c["corrupt"] == 0 and c["missing"] == 0, said
+        assert c["frames"] == emu.frames_sent >= 1500, said
+        assert emu.rx_corrupt == 0 and emu.rx_bad_values == 0 and emu.tx_overflow == 0, said
         assert emu.rx_frames == be.tx_frames
 
 
@@ -536,7 +569,8 @@ def test_unplug_is_link_lost_within_20ms_and_the_watchdog_drops_the_current():
         _loop(be, cmd, 1000, on_tick=hook)
         assert t["i_before"] == pytest.approx(4.0, abs=0.05) and t["trips_before"] == 0
         assert "lost" in t, "link loss never reported"
-        assert t["lost"] - t["unplug"] < 0.020
+        assert t["lost"] - t["unplug"] < 0.020, (f"link loss seen {(t['lost'] - t['unplug']) * 1e3:.1f} ms after the "
+                                                  f"unplug", _host(emu))
         assert emu.watchdog_tripped.wait(2.0)
         deadline = time.monotonic() + 2.0
         while emu.model.i_act > 0.01 and time.monotonic() < deadline:
