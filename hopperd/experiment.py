@@ -31,6 +31,7 @@ _BEGINS_AT = re.compile(r"^experiment (\S+) begins at tick (\d+)")
 _ENDS = re.compile(r"^experiment (\S+) ends: (\w+) at tick (\d+)")
 
 _MARGIN = 5.0  # [s] of loop time beyond the longest a manoeuvre and the stop after it can take
+_CLOSE_TIMEOUT = 10.0  # [s] for the recorder to close the file it was asked to stop
 
 
 class Tracker:
@@ -160,8 +161,11 @@ def run_on_daemon(name: str, path: str, poll: float = 0.05) -> int:
             if ours:
                 try:
                     c.call("record", action="stop")
-                except DaemonError:
-                    pass
+                    # the file is whole (its last rows and events written, indexed) only once the recorder has
+                    # closed it: a path given before that leads to a file still being written
+                    _wait(c, lambda s: not s["recording"].get("active"), _CLOSE_TIMEOUT, poll)
+                except DaemonError as exc:
+                    out(f"the recording may not be complete: {exc.message}")
     print(f"recording: {recorded or '(none: see the daemon status)'}")
     print(summary(last, cfg.loop.rate_hz) + f", ended {st['mode']}")
     if st["mode"] != Mode.READY.name:

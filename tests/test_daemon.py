@@ -90,6 +90,12 @@ def test_estop_zero_current_within_two_ticks_and_latched(daemon):
     assert d.wait_mode("IDLE", 5)["mode"] == "IDLE"
 
 
+def test_the_virtual_time_loop_runs_on_the_fair_scheduler(daemon):
+    st = daemon.status()
+    assert os.sched_getscheduler(st["rt_pid"]) == os.SCHED_OTHER and not st["realtime"]["sched_fifo"]
+    assert "SCHED_FIFO: not taken in virtual time" in daemon.log()
+
+
 @pytest.mark.realtime
 def test_sigkill_rt_loop_faults_within_50ms_and_drive_watchdog_cuts_current(tmp_path):
     # the device must outlive the loop: the wall-clock device process, with the limits this host holds
@@ -101,6 +107,10 @@ def test_sigkill_rt_loop_faults_within_50ms_and_drive_watchdog_cuts_current(tmp_
 
 
 def _sigkill_rt(d):
+    if os.geteuid() == 0:  # real time: the loop at the rig's priority (root may always take it)
+        pid = d.status()["rt_pid"]
+        assert os.sched_getscheduler(pid) == os.SCHED_FIFO
+        assert os.sched_getparam(pid).sched_priority == d.call("config")["config"]["loop"]["rt_priority"]
     d.home()
     d.call("start")
     _run_until(d, d.status()["telemetry"]["t"] + 1.0)

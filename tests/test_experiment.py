@@ -323,14 +323,15 @@ def test_the_command_on_a_running_daemon_homes_records_and_bad_requests_change_n
     from hopperd.client import DaemonError
     from hopperd.tools.harness import Daemon
 
-    d = Daemon(tmp_path, "loop.pace=4")
+    # a recorder a quarter of a second behind, as on a loaded host: the command still names a whole file
+    d = Daemon(tmp_path, "loop.pace=4", extra_args=("--recorder-slow", "0.25"))
     try:
         with pytest.raises(DaemonError, match="cannot experiment in IDLE: home first"):
             d.call("experiment", name="drop")
         r = cli(tmp_path, "current-steps", "--socket", d.socket)
         assert r.returncode == 0, r.stdout + r.stderr + d.log()[-3000:]
+        assert not d.status()["recording"]["active"], "the command ends once its own file is closed"
         _check_manoeuvre(_recorded(r.stdout, tmp_path), "current-steps")
-        d.wait_for(lambda: not d.status()["recording"]["active"], 10, "its own file closed")
         before = d.status()
         assert before["mode"] == "READY"
         n_events = len(_requests(d))

@@ -55,6 +55,24 @@ def test_a_quiet_host_explains_no_overrun_and_a_sliced_stall_explains_several():
     assert not ok and "none allowed" in why
 
 
+@pytest.mark.skipif(not hostjitter.available(), reason="needs cyclictest")
+def test_a_loop_on_the_fair_scheduler_is_compared_with_a_cyclictest_there():
+    with hostjitter.Alongside(-1, 0) as ref:
+        policy = os.sched_getscheduler(_measuring_thread(ref._proc.pid))
+    assert policy == os.SCHED_OTHER and ref.result.priority == 0 and "SCHED_OTHER" in ref.result.line()
+
+
+def _measuring_thread(pid: int) -> int:
+    """cyclictest's measuring thread (its main thread only waits), once it runs."""
+    deadline = time.monotonic() + 5
+    while time.monotonic() < deadline:
+        tids = [int(t) for t in os.listdir(f"/proc/{pid}/task") if int(t) != pid]
+        if tids:
+            return tids[0]
+        time.sleep(0.01)
+    raise AssertionError("cyclictest started no measuring thread")
+
+
 @pytest.mark.skipif(not hostjitter.available() or os.geteuid() != 0, reason="needs cyclictest and root")
 def test_a_killed_test_run_leaves_no_cyclictest_behind():
     code = ("import time; from hopperd import hostjitter as h; a = h.Alongside(-1, 2).__enter__(); "

@@ -120,6 +120,16 @@ def test_the_profile_follows_the_configuration_and_the_banner_names_the_limits()
     assert f"{rig.loop.heartbeat_timeout * 1e3:g} ms" in line
 
 
+def test_only_a_real_time_loop_asks_for_a_real_time_priority():
+    """In virtual time the loop stays on the fair scheduler: it cannot preempt a real-time loop on the same
+    host, and two simulations catching up at pace on one CPU share it instead of one starving the other."""
+    virtual = cfgmod.load(overrides=VIRTUAL)
+    wall = cfgmod.load(overrides={"hal": {"backend": "sim"}, "sim": {"clock": "wallclock"}})
+    rig = cfgmod.load(overrides={"hal": {"backend": "serial"}})
+    assert timing.loop_priority(virtual) == 0
+    assert timing.loop_priority(wall) == timing.loop_priority(rig) == rig.loop.rt_priority > 0
+
+
 def test_a_wall_clock_sim_config_gets_the_wall_clock_link():
     from hopperd.supervisor import Supervisor
 
