@@ -163,6 +163,11 @@ def threads_of(pid: int) -> list[int]:
         return []
 
 
+def device_priority(lp) -> int:
+    """The SCHED_FIFO priority of a simulated device: just below the loop's (`lp`: the `loop` config section)."""
+    return lp.rt_priority - 10
+
+
 def device_realtime(pid: int, lp) -> str:
     """Real devices keep hard time; give the simulated one SCHED_FIFO just below the loop, off its CPU.
 
@@ -176,13 +181,13 @@ def device_realtime(pid: int, lp) -> str:
             try:
                 if cpus:
                     os.sched_setaffinity(tid, cpus)
-                if lp.rt_priority > 1:
-                    os.sched_setscheduler(tid, os.SCHED_FIFO, os.sched_param(lp.rt_priority - 10))
+                if device_priority(lp) > 0:
+                    os.sched_setscheduler(tid, os.SCHED_FIFO, os.sched_param(device_priority(lp)))
             except ProcessLookupError:
                 continue  # a thread that ended meanwhile
     except OSError as exc:
         return f"hopperd: simulated device pid {pid}: real-time scheduling refused ({exc.strerror})"
-    return f"hopperd: simulated device pid {pid} ({len(tids)} threads): SCHED_FIFO {lp.rt_priority - 10} on cpus {sorted(cpus)}"
+    return f"hopperd: simulated device pid {pid} ({len(tids)} threads): SCHED_FIFO {device_priority(lp)} on cpus {sorted(cpus)}"
 
 
 def keep_off_cpu(cpu: int) -> str:

@@ -39,6 +39,7 @@ def status(sup: Supervisor) -> dict:
         "tick": int(q[I.TICK]),
         "overruns": int(q[I.OVERRUNS]),
         "missed": int(q[I.MISSED]),
+        "late_worst_us": int(q[I.LATE_WORST_US]),  # the latest a tick has been so far
         "realtime": rt_setup.granted_dict(q[I.GRANTED]),
         "rt_pid": int(q[I.PID]),
         "loop_stats": sup.loop_stats,

@@ -2,7 +2,8 @@
 
 It never blocks the loop: the ring overwrites when the recorder falls behind, and the
 recorder writes an event naming exactly which row sequence numbers it lost. It flushes a
-finished chunk at least once a second, so a killed recorder loses at most about a second.
+finished chunk twice a second, so a killed recorder loses at most a second, with half of it in hand for
+a loaded host that delays the recorder.
 Runs are recorded automatically (a file opens when the leg is homed, started or runs an
 experiment, and closes once it has been idle for `linger` seconds) or on operator request (`record start|stop`).
 
@@ -28,7 +29,7 @@ from logs.schema import EVENTS, LOOP_STATS, PARAMS, STATE, StateEncoder, event_m
 
 ACTIVE_MODES = sorted(int(m) for m in POWERED)  # a run is recorded while the drive may carry current
 LINGER_S = 2.0
-FLUSH_S = 1.0
+FLUSH_S = 0.5  # twice a second: a killed recorder loses at most a second even when a loaded host delays it
 
 
 class Recorder:

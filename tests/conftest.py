@@ -34,6 +34,7 @@ _MODULE_TIER = {
     "test_serial_daemon": "realtime",
     "test_bridge_device": "realtime",
     "test_canopen_kill": "realtime",
+    "test_canopen_backend": "realtime",  # the drive's heartbeats and timeouts on the wall clock
     "test_hil": "hil",
     "test_backend_registry": "unit",
     "test_calibrate": "unit",
@@ -96,11 +97,14 @@ def drive_and_backend(cfg):
     the test module's `cfg`."""
     from tests.canopen_rig import free_channel, make_backend, make_drive
 
+    from tests.scheduling import as_in_the_daemon
+
     ch = free_channel()
     drive = make_drive(cfg, ch).start()
     backend = make_backend(cfg, ch)
     backend.open()
-    yield drive, backend
+    with as_in_the_daemon(cfg.loop, drive._thread):  # its heartbeats and timeouts are on the wall clock
+        yield drive, backend
     backend.close()
     backend._bus.shutdown()
     drive.stop()

@@ -1,8 +1,8 @@
 """The daemon as a process on the simulated test bed: lifecycle, e-stop, loss of the RT loop, faults, hostile peers.
 
 In virtual time (what `hopperd run --sim` gives users) except where the device must outlive the
-loop, which needs the wall-clock device. Loop overruns are judged against cyclictest running
-beside the test on the loop's CPU (hopperd.hostjitter)."""
+loop, or the loop's wall-clock timing is the point: those run on the wall-clock device, their loop
+overruns judged against cyclictest running beside the test on the loop's CPU (hopperd.hostjitter)."""
 
 from __future__ import annotations
 
@@ -20,13 +20,7 @@ from hopperd import hostjitter, timing
 from hopperd.client import Client, DaemonError
 from hopperd.tools.harness import Daemon
 
-_CFG = cfgmod.load()  # what Daemon() runs: virtual time
-_LOOP = _CFG.loop
-
-
-def _host_reference() -> hostjitter.Alongside:
-    """cyclictest on the loop's CPU, scheduled as the loop is (timing.loop_priority: the fair scheduler here)."""
-    return hostjitter.Alongside(_LOOP.cpu, timing.loop_priority(_CFG))
+_LOOP = cfgmod.load().loop
 
 
 @pytest.fixture
@@ -41,10 +35,9 @@ def _run_until(d: Daemon, t_loop: float) -> dict:
 
 
 def test_start_hop_stop_ends_ready_at_rest(daemon):
-    with _host_reference() as host:
-        _start_hop_stop(daemon)
-    ok, why = hostjitter.judge_overruns(daemon.status()["overruns"], host.stop(), 1e6 / _LOOP.rate_hz)
-    assert ok, why
+    # virtual time: whatever the host does, the outcome is exact (late ticks are warnings, never faults); the
+    # loop's wall-clock timing is judged in real time (test_thousand_hostile_requests..., tests/hil)
+    _start_hop_stop(daemon)
     assert not [e for e in daemon.call("events")["events"] if e["kind"] == "fault"]
 
 
@@ -175,11 +168,21 @@ def _hostile_payloads(n: int, rng: random.Random, max_line: int) -> list[bytes]:
     return out
 
 
-def test_thousand_hostile_requests_leave_the_loop_undisturbed(daemon):
-    with _host_reference() as host:
-        before, after = _hostile(daemon)
-    ok, why = hostjitter.judge_overruns(after["overruns"] - before["overruns"], host.stop(), 1e6 / _LOOP.rate_hz)
-    assert ok, why
+@pytest.mark.realtime
+def test_thousand_hostile_requests_leave_the_loop_undisturbed(tmp_path):
+    """A real-time property, so on the wall clock: the loop at its SCHED_FIFO priority, judged against
+    cyclictest just below it on its CPU over the same stretch."""
+    d = Daemon(tmp_path, "recording.enabled=false", wallclock=True)
+    try:
+        with hostjitter.Alongside(_LOOP.cpu, timing.loop_priority(d.in_force())) as host:
+            before, after = _hostile(d)
+        if after["mode"] != "IDLE" and (why := d.host_explains(after["fault_reason"], host)):
+            pytest.skip(f"{after['fault_reason']} [{why}]")
+        assert after["mode"] == before["mode"] == "IDLE", (after["mode"], after["fault_reason"])
+        ok, why = hostjitter.judge_overruns(after["overruns"] - before["overruns"], host.stop(), 1e6 / _LOOP.rate_hz)
+        assert ok, why
+    finally:
+        d.close()
 
 
 def _hostile(d):
@@ -205,7 +208,6 @@ def _hostile(d):
     assert resp["ok"] is False and resp["error"]["code"] == "incomplete"
     s.close()
     after = d.status()
-    assert after["mode"] == before["mode"] == "IDLE"
     assert after["tick"] > before["tick"]
     return before, after
 

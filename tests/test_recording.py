@@ -12,7 +12,6 @@ import pytest
 from mcap.reader import make_reader
 
 from hopperd import config as cfgmod
-from hopperd import hostjitter, timing
 from logs.reader import Recording, repair
 from hopperd.tools.harness import Daemon
 
@@ -90,10 +89,8 @@ def test_sixty_seconds_at_1khz_consecutive_and_schema_valid(tmp_path):
 
 
 def test_slow_recorder_loses_rows_but_never_the_loop_and_says_which(tmp_path):
-    d, rec_dir = _recording_daemon(tmp_path, "loop.ring_rows=1024", extra_args=("--recorder-slow", "1.5"))
-    cfg = cfgmod.load()  # virtual time: the loop and its reference on the fair scheduler
-    lp = cfg.loop
-    host = hostjitter.Alongside(lp.cpu, timing.loop_priority(cfg)).__enter__()
+    ring_rows, slow_s = 256, 1.5  # a ring of a quarter second, a recorder that sleeps 1.5 s between drains
+    d, rec_dir = _recording_daemon(tmp_path, f"loop.ring_rows={ring_rows}", extra_args=("--recorder-slow", str(slow_s)))
     try:
         d.call("record", action="start")
         d.home()
@@ -106,10 +103,13 @@ def test_slow_recorder_loses_rows_but_never_the_loop_and_says_which(tmp_path):
         _wait_closed(d, rec_dir)
         status = d.status()
     finally:
-        host.stop()
         d.close()
-    ok, why = hostjitter.judge_overruns(status["overruns"], host.result, 1e6 / lp.rate_hz)  # the loop never waits for the recorder
-    assert ok, why
+    # The loop never waits for the recorder. A loop that did would wait for each drain once the ring was full:
+    # a tick at least this late every recorder cycle (in virtual time late ticks are only warnings, so it is
+    # the loop's worst that tells).
+    waiting = slow_s - ring_rows / cfgmod.load().loop.rate_hz
+    assert status["late_worst_us"] * 1e-6 < waiting, (f"a tick came {status['late_worst_us'] / 1e3:.1f} ms late; "
+                                                      f"waiting for the recorder would make it {waiting * 1e3:.0f} ms")
     assert not [e for e in rec_events(rec_dir) if e["kind"] == "fault"]
     rec = Recording(_files(rec_dir)[0])
     seqs = rec.state(columns=["seq"])["seq"].astype(int)

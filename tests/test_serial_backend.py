@@ -9,7 +9,6 @@ at the end run the board thread at 1 kHz against a 1 kHz loop.
 from __future__ import annotations
 
 import math
-import os
 import select
 import threading
 import time
@@ -30,6 +29,7 @@ from hal.types import (
 from hopperd import config as C
 from hopperd import hostjitter
 from sim_backend.devices.daq_bridge import FirmwareBridge, FirstOrderDrive
+from tests.scheduling import as_in_the_daemon
 
 SENSORS = dict(u_pot=1.25, u_lc_dt=-0.4321, u_lc_grf=0.05)
 
@@ -445,24 +445,6 @@ def _loop(be, cmd, ticks, rate=1000.0, on_tick=None):
 
 
 @contextmanager
-def _scheduled(tid: int, priority: int):
-    """Thread `tid` (0: this one) at SCHED_FIFO `priority` while inside, as the daemon schedules its loop and the
-    simulated device (hopperd.rt_setup); left as it is where that is refused (no root)."""
-    try:
-        os.sched_setscheduler(tid, os.SCHED_FIFO, os.sched_param(priority))
-    except OSError:
-        yield
-        return
-    try:
-        yield
-    finally:
-        try:
-            os.sched_setscheduler(tid, os.SCHED_OTHER, os.sched_param(0))
-        except OSError:
-            pass
-
-
-@contextmanager
 def live(cfg=None):
     """The firmware board thread at 1 kHz on the wall clock and the backend in this thread, both scheduled as
     in the daemon (the loop's priority, the device's just below); `emu.host` is cyclictest's view of the host
@@ -473,8 +455,7 @@ def live(cfg=None):
     emu = FirmwareBridge.from_config(cfg, model=model).start()
     be = SerialBackend.from_config(cfg, port=emu.port)
     try:
-        with (_scheduled(emu._thread.native_id, lp.rt_priority - 10), _scheduled(0, lp.rt_priority),
-              hostjitter.Alongside(-1, lp.rt_priority) as emu.host):
+        with as_in_the_daemon(lp, emu._thread), hostjitter.Alongside(-1, lp.rt_priority) as emu.host:
             be.open()
             yield emu, be
     finally:

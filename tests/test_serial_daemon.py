@@ -8,8 +8,8 @@ import time
 import pytest
 
 from hopperd import config as cfgmod
-from hopperd import hostjitter, timing
-from hopperd.tools.harness import Daemon
+from hopperd import hostjitter
+from hopperd.tools.harness import Daemon, Faulted
 
 # The bridge's 5 ms command watchdog is the rig's value; on this shared VM whole processes stall
 # for several ms now and then, so the tests give it 50 ms (the watchdog logic is the same).
@@ -30,17 +30,23 @@ def bridge_daemon(tmp_path):
 
 def _unless_the_host_explains(d, fault: str) -> None:
     """A timing FAULT the host's own stall over the same run explains is a SKIP naming both figures."""
-    d.host.stop()
-    in_force = cfgmod.load(overrides=cfgmod.assignments((*d.sets, "hal.backend=serial")))  # what --bridge runs
-    why = timing.host_explains(fault, in_force, d.host.loop.result, d.host.worst())
+    why = d.host_explains(fault, d.host)
     if why:
         pytest.skip(f"{fault} [{why}]")
+
+
+def _home(d) -> None:
+    try:
+        d.home()
+    except Faulted as exc:
+        _unless_the_host_explains(d, exc.reason)
+        raise
 
 
 def test_daemon_hops_through_the_emulated_bridge_with_a_clean_link(bridge_daemon):
     d = bridge_daemon
     assert d.status()["backend"] == "serial"
-    d.home()
+    _home(d)
     d.call("start")
     t0 = d.status()["telemetry"]["t"]
     phases, x_f_max = set(), 0.0
@@ -62,7 +68,7 @@ def test_daemon_hops_through_the_emulated_bridge_with_a_clean_link(bridge_daemon
 
 def test_unplugging_the_bridge_faults_and_its_watchdog_cuts_the_current(bridge_daemon):
     d = bridge_daemon
-    d.home()
+    _home(d)
     d.call("start")
     t0 = d.status()["telemetry"]["t"]
     d.wait_for(lambda: d.status()["telemetry"]["t"] > t0 + 1.0, 10, "hopping")

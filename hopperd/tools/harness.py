@@ -37,6 +37,14 @@ def wallclock_limits(log=None) -> list[str]:
 _said: set[str] = set()
 
 
+class Faulted(AssertionError):
+    """The daemon ended a step in FAULT or ESTOP: `mode`, `reason` (its fault reason), the tail of its log."""
+
+    def __init__(self, mode: str, reason: str, log: str):
+        super().__init__(f"{mode}: {reason}\n--- daemon log ---\n{log}")
+        self.mode, self.reason = mode, reason
+
+
 class Daemon:
     """`hopperd run --sim` as a subprocess: in virtual time by default, exactly as users run it; `wallclock=True`
     (the plant in its own device process, as HIL needs) or `--bridge` in extra_args run in real time with the
@@ -49,6 +57,7 @@ class Daemon:
         tmp_path.mkdir(parents=True, exist_ok=True)
         self.log_path = tmp_path / "daemon.log"
         realtime = wallclock or "--bridge" in extra_args
+        self.wallclock, self.args = wallclock, extra_args
         args = [sys.executable, "-m", "hopperd", "run", "--sim", "--socket", self.socket, *extra_args]
         if wallclock:
             args.append("--wallclock")
@@ -98,8 +107,29 @@ class Daemon:
         return self.wait_for(lambda: (s := self.status())["mode"] == mode and s, timeout, f"mode {mode}")
 
     def home(self) -> None:
+        """Home and wait for READY; a homing that ends otherwise raises Faulted with the daemon's reason at once."""
         self.call("home")
-        self.wait_mode("READY")
+        st = self.wait_for(lambda: (s := self.status())["mode"] in ("READY", "FAULT", "ESTOP") and s, 20,
+                           "homing to end")
+        if st["mode"] != "READY":
+            raise Faulted(st["mode"], st["fault_reason"], self.log()[-3000:])
+
+    def in_force(self):
+        """The configuration this daemon runs (its --set assignments and its profile's option)."""
+        from hopperd import config as cfgmod
+
+        profile = ("hal.backend=serial",) if "--bridge" in self.args else ("sim.clock=wallclock",) if self.wallclock else ()
+        return cfgmod.load(overrides=cfgmod.assignments((*self.sets, *profile)))
+
+    def host_explains(self, fault: str, host) -> str:
+        """Why a FAULT of this daemon is the host's own stall (timing.host_explains against `host`, a
+        hostjitter.Alongside or AlongsideAll run beside it, stopped here); '' when it is not."""
+        from hopperd import hostjitter, timing
+
+        host.stop()
+        loop = host.loop.result if isinstance(host, hostjitter.AlongsideAll) else host.result
+        worst = host.worst() if isinstance(host, hostjitter.AlongsideAll) else loop
+        return timing.host_explains(fault, self.in_force(), loop, worst)
 
     def close(self) -> None:
         """A last status (through the strict client: the test fails if it is not standard JSON), then SIGTERM."""
