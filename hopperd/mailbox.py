@@ -90,6 +90,7 @@ class Mailbox:
         else:
             self.shm = attach_shm(name)
         self.owner = create
+        self._stats_whole = b""  # the last whole copy stats() took
         self.name = self.shm.name
         self.q = self.shm.buf[:_F_OFF].cast("q")
         self.d = self.shm.buf[_F_OFF:_CMD_OFF].cast("d")
@@ -152,12 +153,22 @@ class Mailbox:
         self.q[I.FAULT_SEQ] = self.q[I.FAULT_SEQ] + 1
 
     def set_stats(self, data: bytes) -> None:
-        n = self._put(_STATS_OFF, STATS_MAX, data[:STATS_MAX])
-        self.q[I.STATS_LEN] = n
+        """Loop side, a seqlock: STATS_SEQ is odd while the bytes change, so the supervisor never takes a torn copy."""
+        self.q[I.STATS_SEQ] = self.q[I.STATS_SEQ] + 1
+        self.q[I.STATS_LEN] = self._put(_STATS_OFF, STATS_MAX, data[:STATS_MAX])
         self.q[I.STATS_SEQ] = self.q[I.STATS_SEQ] + 1
 
     def stats(self) -> bytes:
-        return self._get(_STATS_OFF, self.q[I.STATS_LEN])
+        """Supervisor side: the loop's last whole statistics (b"" before the first); while the loop is writing
+        them (it may be preempted mid-copy) the whole copy taken before."""
+        for _ in range(3):
+            seq = self.q[I.STATS_SEQ]
+            if seq % 2 == 0:
+                data = self._get(_STATS_OFF, self.q[I.STATS_LEN])
+                if self.q[I.STATS_SEQ] == seq:
+                    self._stats_whole = data
+                    break
+        return self._stats_whole
 
     def close(self) -> None:
         self.q.release()

@@ -46,7 +46,7 @@ def status(sup: Supervisor) -> dict:
         "estop": _estop_status(sup),
         "device": sup.device.truth() if sup.device is not None else None,
         "device_pid": sup.device.pid if sup.device is not None else None,
-        "link": json.loads(sup.box.stats()) if q[I.STATS_LEN] else None,
+        "link": json.loads(link) if (link := sup.box.stats()) else None,
         "rt_alive": sup.rt_alive(),
         "backend": sup.cfg.hal.backend,
         "timing": timing.profile(sup.cfg),

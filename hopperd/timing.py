@@ -8,7 +8,8 @@
   and `hopperd run --sim`): the plant advances one control period per tick inside the RT
   process. A stalled host delays the run but cannot make data stale or change the physics, so
   late ticks and overruns are warnings with their figures; only a dead loop, or one alive but
-  without a tick for `loop.heartbeat_timeout_virtual`, is a FAULT.
+  without a tick for `loop.heartbeat_timeout_virtual`, is a FAULT. The loop takes no real-time
+  priority there (`loop_priority`).
 
 The profile follows from the configuration alone; nothing else loosens a limit.
 """

@@ -121,6 +121,10 @@ def test_replay_serves_a_recording_as_recorded_decimated(tmp_path):
         v = Viewer(fox.url)
         await v.connect(topics_expected=4)
         await v.subscribe(STATE, "/loop_stats")
+        # the server takes a subscription's channels one by one (its own threads): under load /loop_stats came
+        # after the play began, and its one message went out to nobody
+        while not fox.viewers.watched("/loop_stats"):
+            await asyncio.sleep(0.01)
         player = asyncio.create_task(fox.play())
         got = await v.receive(2.0, keep=(STATE,))
         await player

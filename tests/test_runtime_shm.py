@@ -102,3 +102,35 @@ def test_lifecycle_allowed(request_, mode, expected):
 def test_lifecycle_refused(request_, mode, message):
     with pytest.raises(TransitionError, match=message):
         next_mode(request_, mode)
+
+
+def test_link_statistics_are_never_read_torn_while_the_loop_writes_them():
+    """The loop rewrites its link statistics while the supervisor reads them for `status` (from another
+    process): every copy read is one whole JSON document the loop wrote. Without the seqlock a torn copy
+    came to a status request under load as `internal: JSONDecodeError`."""
+    import json
+    import subprocess
+    import sys
+    import time
+
+    box = Mailbox(create=True)
+    writer = ("import sys, json; from hopperd.mailbox import Mailbox; b = Mailbox(sys.argv[1]); "
+              "docs = [json.dumps({'frames': k, 'pad': 'x' * (3000 if k % 2 else 10)}).encode() for k in range(2)]\n"
+              "for k in range(200000): b.set_stats(docs[k % 2])")
+    p = subprocess.Popen([sys.executable, "-c", writer, box.name])
+    try:
+        reads = torn = 0
+        t_end = time.monotonic() + 30
+        while p.poll() is None and time.monotonic() < t_end:
+            data = box.stats()
+            if data:
+                reads += 1
+                try:
+                    assert json.loads(data)["frames"] in (0, 1)
+                except ValueError:
+                    torn += 1
+        assert reads > 1000 and torn == 0, f"{torn} torn copies in {reads} reads"
+    finally:
+        p.kill()
+        p.wait()
+        box.close()

@@ -282,7 +282,9 @@ def run(name: str, work: Path) -> Result:
     _host.stop()
     if not r.ok:
         in_force = cfgmod.load(overrides=cfgmod.assignments([*wallclock_limits(), "hal.backend=serial"]))  # the bridge
-        r.host_stalled = timing.host_explains(r.summary + r.detail, in_force, _host.loop.result, _host.worst())
+        # on the summary alone: the detail holds daemon logs, whose banner names the timing limits (a torn
+        # JSON status was once taken for a timing FAULT that way and skipped)
+        r.host_stalled = timing.host_explains(r.summary, in_force, _host.loop.result, _host.worst())
     return r
 
 
