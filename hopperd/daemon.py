@@ -5,11 +5,10 @@ from __future__ import annotations
 import asyncio
 import signal
 import sys
-import time
 
 from hopperd import clash
 from hopperd import config as cfgmod
-from hopperd.lifecycle import Mode
+from hopperd.lifecycle import LATCHED, Mode
 from hopperd.mailbox import I
 from hopperd.supervisor import ApiError, StartupError, Supervisor
 
@@ -61,12 +60,37 @@ async def run_daemon(cfg: cfgmod.Config, single_process: bool = False, recorder_
     return 0
 
 
-async def _wait_mode(sup: Supervisor, modes: set[Mode], timeout: float) -> bool:
-    t_end = time.monotonic() + timeout
+# --------------------------------------------------------------------------- scripted runs
+def loop_deadline(sup: Supervisor, loop_s: float) -> int:
+    """The tick `loop_s` s of loop time from now: scripted waits count ticks, so a loaded host only delays them
+    (a loop that stops ticking is lost, a FAULT, after its heartbeat timeout)."""
+    return int(sup.box.q[I.TICK]) + round(loop_s * sup.cfg.loop.rate_hz)
+
+
+async def home_and_start(sup: Supervisor, timeout: float = 10.0, home_tick: int = 0, settle_ticks: int = 0,
+                         request: dict | None = None) -> int:
+    """Home (at loop tick `home_tick`, 0: now), wait for READY (`timeout` s of loop time), then start (or
+    `request`) `settle_ticks` after READY was entered (0: now); returns the tick it took effect. Scripted runs
+    (`hopperd sim`, `experiment --sim`, the benchmarks): with fixed ticks on the virtual-time test bed the run
+    repeats exactly."""
+    await sup.dispatch({"cmd": "home"}, at_tick=home_tick)
+    deadline = loop_deadline(sup, timeout) + max(0, home_tick - int(sup.box.q[I.TICK]))
+    while sup.mode != Mode.READY:
+        if sup.mode in LATCHED or sup.box.q[I.TICK] > deadline:
+            raise RuntimeError(f"homing did not finish: {sup.mode.name} {sup.fault_reason}")
+        await asyncio.sleep(0.002)
+    at = int(sup.box.q[I.MODE_TICK]) + settle_ticks if settle_ticks else 0
+    await sup.dispatch(request or {"cmd": "start"}, at_tick=at)
+    return int(sup.box.q[I.CMD_APPLIED_TICK])
+
+
+async def _wait_mode(sup: Supervisor, modes: set[Mode], loop_s: float) -> bool:
+    """Until the loop is in one of `modes` (True), a latched mode or `loop_s` seconds of loop time (False)."""
+    deadline = loop_deadline(sup, loop_s)
     while sup.mode not in modes:
         if sup.mode in (Mode.FAULT, Mode.ESTOP) and sup.mode not in modes:
             return False
-        if time.monotonic() > t_end:
+        if sup.box.q[I.TICK] > deadline:
             return False
         await asyncio.sleep(0.01)
     return True
@@ -118,7 +142,7 @@ async def run_sim(cfg: cfgmod.Config, duration: float, single_process: bool = Fa
         print(f"hopperd sim: socket {cfg.api.socket_path}", flush=True)
         try:
             ticks_per_s = cfg.loop.rate_hz
-            t_run = await sup.home_and_start(home_tick=round(SCRIPT_HOME_AT * ticks_per_s),
+            t_run = await home_and_start(sup, home_tick=round(SCRIPT_HOME_AT * ticks_per_s),
                                              settle_ticks=round(SCRIPT_SETTLE * ticks_per_s))
             stop_tick = t_run + round(duration * ticks_per_s)
             while sup.mode == Mode.RUNNING and not stop.is_set():

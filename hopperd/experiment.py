@@ -19,7 +19,6 @@ import msgspec
 
 from control import experiments
 from hopperd import config as cfgmod
-from hopperd import timing
 from hopperd.lifecycle import LATCHED, Mode
 
 if TYPE_CHECKING:
@@ -129,11 +128,11 @@ def run_on_daemon(name: str, path: str, poll: float = 0.05) -> int:
         if ours:  # a file of our own, with the rest before it (the recorder's pre-trigger)
             c.call("record", action="start", note=f"experiment {name}")
         try:
-            rate = cfg.loop.rate_hz * (cfg.loop.pace if st["timing"] == timing.VIRTUAL else 1.0)  # ticks per wall s
+            hz = cfg.loop.rate_hz
             if st["mode"] == Mode.IDLE.name:
                 c.call("home")
-                st = _wait(c, lambda s: s["mode"] != Mode.HOMING.name, (cfg.homing.tare_time + cfg.homing.timeout
-                                                                      + _MARGIN) * cfg.loop.rate_hz / rate, poll)
+                st = _wait(c, lambda s: s["mode"] != Mode.HOMING.name,
+                           cfg.homing.tare_time + cfg.homing.timeout + _MARGIN, poll, hz)
                 if st["mode"] != Mode.READY.name:
                     out(f"homing ended {st['mode']}: {st['fault_reason']}")
                     return 1
@@ -142,11 +141,10 @@ def run_on_daemon(name: str, path: str, poll: float = 0.05) -> int:
 
             rest_until = st["tick"] + round(SCRIPT_SETTLE * cfg.loop.rate_hz)
             st = _wait(c, lambda s: s["tick"] >= rest_until or s["mode"] != Mode.READY.name,
-                       2.0 * SCRIPT_SETTLE * cfg.loop.rate_hz / rate + _MARGIN, poll)
+                       2.0 * SCRIPT_SETTLE + _MARGIN, poll, hz)
             begin = c.call("experiment", name=name)
-            bound = loop_time_bound(cfg, name) * cfg.loop.rate_hz / rate
             st = _wait(c, lambda s: s["mode"] in (Mode.READY.name, *(m.name for m in LATCHED))
-                       and _ended(c, begin["tick"]), bound, poll)
+                       and _ended(c, begin["tick"]), loop_time_bound(cfg, name), poll, hz)
             recorded = st["recording"].get("path", "")
             last = _ended(c, begin["tick"])
         except DaemonError as exc:
@@ -163,7 +161,7 @@ def run_on_daemon(name: str, path: str, poll: float = 0.05) -> int:
                     c.call("record", action="stop")
                     # the file is whole (its last rows and events written, indexed) only once the recorder has
                     # closed it: a path given before that leads to a file still being written
-                    _wait(c, lambda s: not s["recording"].get("active"), _CLOSE_TIMEOUT, poll)
+                    _wait(c, lambda s: not s["recording"].get("active"), _CLOSE_TIMEOUT, poll, 0.0)
                 except DaemonError as exc:
                     out(f"the recording may not be complete: {exc.message}")
     print(f"recording: {recorded or '(none: see the daemon status)'}")
@@ -182,14 +180,20 @@ def _ended(c, begin_tick: int) -> dict | None:
     return None
 
 
-def _wait(c, done, timeout: float, poll: float) -> dict:
-    t_end = time.monotonic() + timeout
-    while not done(st := c.call("status")):
-        if time.monotonic() > t_end:
+def _wait(c, done, timeout: float, poll: float, rate_hz: float) -> dict:
+    """The daemon's status once done(status) holds, for at most `timeout` s: of loop time (counted in the
+    daemon's ticks, so a loaded host only delays it; a hung loop is a FAULT after its heartbeat timeout)
+    when `rate_hz` is the loop's rate, of the wall clock when it is 0."""
+    st = c.call("status")
+    t_end, tick_end = time.monotonic() + timeout, st["tick"] + timeout * rate_hz
+    while not done(st):
+        if (st["tick"] > tick_end) if rate_hz else (time.monotonic() > t_end):
             from hopperd.client import DaemonError
 
-            raise DaemonError("timeout", f"still {st['mode']} after {timeout:.1f} s")
+            raise DaemonError("timeout", f"still {st['mode']} after {timeout:.1f} s"
+                                         + (" of loop time" if rate_hz else ""))
         time.sleep(poll)
+        st = c.call("status")
     return st
 
 
@@ -197,14 +201,14 @@ def _wait(c, done, timeout: float, poll: float) -> dict:
 async def run_sim(cfg: cfgmod.Config, name: str, single_process: bool = False) -> int:
     """The daemon on the simulated test bed in virtual time, recording from tick 0: home and then `name` at the
     ticks `hopperd sim` homes and starts at, wait for READY, shut down. Exit 0 only if it ended READY and no FAULT happened."""
-    from hopperd.daemon import SCRIPT_HOME_AT, SCRIPT_SETTLE, scripted_supervisor  # `hopperd sim`'s script and ticks
+    from hopperd.daemon import SCRIPT_HOME_AT, SCRIPT_SETTLE, home_and_start, loop_deadline, scripted_supervisor
+    from hopperd.mailbox import I
     from hopperd.supervisor import ApiError, StartupError
 
     sup, faults, stop = await scripted_supervisor(cfg, single_process)
     files: list[str] = []
     sup.event_hooks.append(lambda ev: files.append(ev["path"]) if ev["kind"] == "recording"
                            and ev["message"].startswith("opened") else None)
-    rate = cfg.loop.rate_hz * cfg.loop.pace  # loop ticks per wall-clock second (virtual time)
     problem = ""
     try:
         try:
@@ -214,12 +218,12 @@ async def run_sim(cfg: cfgmod.Config, name: str, single_process: bool = False) -
             return 1
         try:
             ticks_per_s = cfg.loop.rate_hz
-            await sup.home_and_start(home_tick=round(SCRIPT_HOME_AT * ticks_per_s),
+            await home_and_start(sup, home_tick=round(SCRIPT_HOME_AT * ticks_per_s),
                                      settle_ticks=round(SCRIPT_SETTLE * ticks_per_s),
                                      request={"cmd": "experiment", "name": name})
-            t_end = time.monotonic() + loop_time_bound(cfg, name) * ticks_per_s / rate
+            deadline = loop_deadline(sup, loop_time_bound(cfg, name))
             while not stop.is_set() and not (sup.experiment.last and (sup.mode == Mode.READY or sup.mode in LATCHED)):
-                if time.monotonic() > t_end:
+                if sup.box.q[I.TICK] > deadline:
                     problem = f"still {sup.mode.name} after {loop_time_bound(cfg, name):g} s of loop time"
                     break
                 await asyncio.sleep(0.01)

@@ -20,7 +20,7 @@ from hal import registry
 from hopperd import config as cfgmod
 from hopperd import experiment, foxglove_live, recording, rt_setup, telemetry, timing
 from hopperd.api_server import ApiError, ApiServer, dispatch
-from hopperd.lifecycle import LATCHED, POWERED, Mode
+from hopperd.lifecycle import POWERED, Mode
 from hopperd.mailbox import F, I, Mailbox, Verb
 from hopperd.recording import RecorderHandle
 from hopperd.ring import TickRing
@@ -285,21 +285,6 @@ class Supervisor:
     async def dispatch(self, req: Any, at_tick: int = 0) -> dict:
         """One API request (parsed JSON) → its response (hopperd.api_server.COMMANDS); `at_tick`: see there."""
         return await dispatch(self, req, at_tick)
-
-    async def home_and_start(self, timeout: float = 10.0, home_tick: int = 0, settle_ticks: int = 0,
-                             request: dict | None = None) -> int:
-        """Home (at loop tick `home_tick`, 0: now), wait for READY, then start (or `request`) `settle_ticks` after
-        READY was entered (0: now); returns the tick it took effect. Scripted runs (`hopperd sim`, `experiment
-        --sim`, the benchmarks): with fixed ticks on the virtual-time test bed the run repeats exactly."""
-        await self.dispatch({"cmd": "home"}, at_tick=home_tick)
-        t_end = time.monotonic() + timeout
-        while self.mode != Mode.READY:
-            if self.mode in LATCHED or time.monotonic() > t_end:
-                raise RuntimeError(f"homing did not finish: {self.mode.name} {self.fault_reason}")
-            await asyncio.sleep(0.002)
-        at = int(self.box.q[I.MODE_TICK]) + settle_ticks if settle_ticks else 0
-        await self.dispatch(request or {"cmd": "start"}, at_tick=at)
-        return int(self.box.q[I.CMD_APPLIED_TICK])
 
     # ----------------------------------------------------------------- whole life
     def take_rig(self) -> None:

@@ -184,3 +184,19 @@ def test_snapshot_command_writes_the_main_screen(daemon, tmp_path, size):
     assert rc == 0
     svg = out.read_text()
     assert svg.startswith("<svg") and "E-STOP" in svg and "connected" in svg
+
+
+def test_a_refresh_while_the_layout_is_torn_down_does_not_kill_the_console(daemon):
+    """The display timer can fire while the app takes its screen apart (it did once, under load, at the end of
+    a test): the refresh must not look the layout up then, or the console dies of NoMatches."""
+    from textual.widgets import TabbedContent
+
+    async def body():
+        app = HopperConsole(daemon.socket)
+        async with app.run_test(size=(80, 24)) as pilot:
+            await connected(pilot, app)
+            await app.query_one(TabbedContent).remove()  # what a teardown does first to the default screen
+            app.refresh_all()
+            await pilot.pause(0.1)
+
+    run(body())

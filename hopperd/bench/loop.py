@@ -32,6 +32,7 @@ from hopperd.mailbox import I
 from hopperd.ring import TickRing
 from control.row import ROW_COLUMNS
 from hopperd.rt_setup import granted_dict
+from hopperd.daemon import home_and_start
 from hopperd.supervisor import Supervisor
 
 
@@ -139,7 +140,7 @@ async def _bench(seconds: float, overrides: dict, record_dir: str, viewers: int 
     stop, ready, counts, proc = ctx.Event(), ctx.Event(), ctx.Array("q", max(viewers, 1)), None
     try:
         try:
-            await sup.home_and_start()
+            await home_and_start(sup)
         except RuntimeError as exc:  # the loop keeps ticking (in FAULT): its timing is still measured
             start_problem = str(exc)
         # cyclictest beside the loop over the same minute, one priority below it: a host stall that hits the

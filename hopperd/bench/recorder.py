@@ -21,6 +21,7 @@ from hopperd import config as cfgmod
 from hopperd.lifecycle import Mode
 from hopperd.ring import TickRing
 from control.row import ROW_COLUMNS, ROW_KINDS
+from hopperd.daemon import home_and_start
 from hopperd.supervisor import Supervisor
 from logs.schema import StateEncoder
 
@@ -59,7 +60,7 @@ async def _run(seconds: float, d: str) -> dict:
     await sup.start()
     reader = TickRing(sup.ring.name, ROW_COLUMNS)
     try:
-        await sup.home_and_start()
+        await home_and_start(sup)
         pid = sup.recorder.proc.pid
         cpu0, t0 = _cpu_seconds(pid), time.monotonic()
         reader.read_new()

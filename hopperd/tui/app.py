@@ -108,6 +108,9 @@ class HopperConsole(App):
         self.stats = self.query_one(LoopStats)
         self.plots = list(self.query(TracePlot))
         self.params = self.query_one(ParamPanel)
+        # held, not looked up on each refresh: a timer firing while the app tears its screen down (under load,
+        # once) found no TabbedContent there and the console died of NoMatches
+        self.tabs = self.query_one(TabbedContent)
         self.banner.say("connecting to " + self.socket_path)
         self.refresh_display()
         self.set_interval(1.0 / REFRESH_HZ, self.refresh_all)
@@ -124,7 +127,7 @@ class HopperConsole(App):
         self.refresh_plots()
 
     def refresh_plots(self) -> None:
-        if self.query_one(TabbedContent).active == "live":  # hidden plots cost nothing
+        if self.tabs.active == "live":  # hidden plots cost nothing
             for plot in self.plots:
                 plot.redraw()
 
@@ -244,7 +247,7 @@ class HopperConsole(App):
         self.push_screen(NoteScreen(), answered)
 
     def action_tab(self, tab: str) -> None:
-        self.query_one(TabbedContent).active = tab
+        self.tabs.active = tab
 
     def _send(self, cmd: str, **args) -> None:
         self.run_worker(self._request(cmd, **args), group="request")
