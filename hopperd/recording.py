@@ -29,7 +29,6 @@ if TYPE_CHECKING:
 
 def _recorder_main(ring_name: str, rec: dict, metadata: dict, inbox, outbox, slow_s: float, parent_pid: int) -> None:
     """Entry of the recorder process; SIGTERM (also sent when the supervisor dies) finishes the file cleanly."""
-    import os
     import signal
 
     from hopperd.rt_setup import die_with_parent, leave_interrupts_to_the_supervisor
@@ -38,10 +37,9 @@ def _recorder_main(ring_name: str, rec: dict, metadata: dict, inbox, outbox, slo
     die_with_parent(signal.SIGTERM, parent_pid)
     leave_interrupts_to_the_supervisor()
 
-    try:
-        os.nice(5)  # below the loop and the supervisor
-    except OSError:
-        pass
+    # No lower priority than the supervisor's: a crash loses at most a second only while the recorder keeps up
+    # (niced, a loaded host once held it back past that), and it never competes with the loop, which is
+    # SCHED_FIFO in real time and on a CPU of its own in virtual time (rt_setup.keep_off_cpu).
     ring = TickRing(ring_name, ROW_COLUMNS)
     recorder = Recorder(ring, ROW_COLUMNS, ROW_KINDS, rec, metadata, inbox, outbox, slow_s=slow_s)
 
