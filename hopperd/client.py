@@ -50,6 +50,8 @@ class Client:
             resp = self.read()
         except ConnectionResetError:
             raise DaemonError("disconnected", "the daemon reset the connection") from None
+        except TimeoutError:
+            raise DaemonError("timeout", f"no answer to {cmd!r} within {self.sock.gettimeout():g} s") from None
         if not resp.get("ok"):
             err = resp.get("error", {})
             raise DaemonError(err.get("code", "?"), err.get("message", "?"))

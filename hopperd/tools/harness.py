@@ -138,14 +138,13 @@ class Daemon:
                 self.status()
             except DaemonError as exc:
                 if exc.code == "not_json":
+                    raise AssertionError(f"status is not strict JSON: {exc.message}") from None
+            finally:  # whatever the last status gave: a daemon left running would time the next tests' loops
+                self.proc.send_signal(signal.SIGTERM)
+                try:
+                    self.proc.wait(timeout=15)
+                except subprocess.TimeoutExpired:
                     self.proc.kill()
                     self.proc.wait()
-                    self._log.close()
-                    raise AssertionError(f"status is not strict JSON: {exc.message}") from None
-            self.proc.send_signal(signal.SIGTERM)
-            try:
-                self.proc.wait(timeout=15)
-            except subprocess.TimeoutExpired:
-                self.proc.kill()
-                self.proc.wait()
+                self._log.close()
         self._log.close()

@@ -280,6 +280,8 @@ def run(name: str, work: Path) -> Result:
             r = Result(name, False, f"{type(exc).__name__}: {text.splitlines()[0] if text else ''}",
                        detail=text + logs)
     _host.stop()
+    for rig in RIGS:  # each scenario closes its own; none may outlive it, whatever broke
+        rig.close()
     if not r.ok:
         in_force = cfgmod.load(overrides=cfgmod.assignments([*wallclock_limits(), "hal.backend=serial"]))  # the bridge
         # on the summary alone: the detail holds daemon logs, whose banner names the timing limits (a torn
