@@ -135,7 +135,7 @@ def test_sigkill_loses_at_most_a_second_and_repair_indexes(tmp_path, victim):
         status = d.status()
         pid = status["recording"]["pid"] if victim == "recorder" else d.proc.pid
         device_pid = status["device_pid"]
-        t_kill = time.time()
+        tick_kill = d.status()["tick"]  # the loss is counted in loop time: a slowed virtual time lags the wall clock
         os.kill(pid, signal.SIGKILL)
         if victim == "recorder":
             d.wait_for(lambda: not d.status()["recording"]["alive"], 5, "recorder death noticed")
@@ -150,14 +150,16 @@ def test_sigkill_loses_at_most_a_second_and_repair_indexes(tmp_path, victim):
                        open(f"/proc/{device_pid}/stat").read().split()[2] == "Z", 15, "orphaned device to end")
     finally:
         d.close()
-    (path,) = _files(rec_dir)
+    # the file being written at the kill (a replacement recorder may have opened the next before the close)
+    path = _files(rec_dir)[0]
     rec = Recording(path)
-    t_state = np.array([lt for _, lt, _ in rec.messages("/state")]) * 1e-9
-    assert len(t_state) > 1000
-    assert t_kill - t_state[-1] <= 1.0, f"last row {t_kill - t_state[-1]:.2f} s before the kill"
+    ticks = rec.state(columns=["tick"])["tick"]
+    assert len(ticks) > 1000
+    lost_s = (tick_kill - ticks[-1]) / cfgmod.load().loop.rate_hz
+    assert lost_s <= 1.0, f"the last row on disk is {lost_s:.2f} s of loop time before the kill"
     fixed = tmp_path / "fixed.mcap"
     r = repair(path, fixed)
-    assert r["messages"] >= len(t_state)
+    assert r["messages"] >= len(ticks)
     with open(fixed, "rb") as f:
         summary = make_reader(f).get_summary()
     assert summary is not None and summary.statistics.message_count == r["messages"]
