@@ -121,7 +121,11 @@ def test_device_fault_injection(device):
     cmd = Command()
     _drive(link, cmd, 30)
     device.inject("sag", 0.5)
-    _drive(link, cmd, 20)
+    # the drive's current follows the halved supply within a few of its time constants; on a loaded host the
+    # device process may need more wall-clock time for them than 20 ms of commands, so the condition decides
+    deadline = time.monotonic() + 2.0
+    while abs(device.truth()["i_act"] - 2.0) > 0.04 and time.monotonic() < deadline:
+        _drive(link, cmd, 5)
     assert device.truth()["i_act"] == pytest.approx(2.0, rel=0.02)
     device.inject("sag", 1.0)
     device.inject("drive_fault", True)
