@@ -86,8 +86,15 @@ class Viewers:
     def status(self) -> dict:
         return {"url": self.url, "port": self.port, "viewers": len(self._subs), "protocol": PROTOCOL}
 
-    def close(self) -> None:
-        self.server.stop()
+    def close(self, timeout: float = 2.0) -> None:
+        """Stop serving. A viewer that no longer reads (its socket full) once held the server's stop, and with it
+        the daemon's shutdown, for good: the stop gets `timeout` s in a thread of its own, then is left to the
+        process's exit."""
+        import threading
+
+        stopping = threading.Thread(target=self.server.stop, name="foxglove-stop", daemon=True)
+        stopping.start()
+        stopping.join(timeout)
         for ch in self.channels.values():
             ch.close()
 

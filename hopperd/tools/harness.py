@@ -69,7 +69,13 @@ class Daemon:
         # in its own directory: a relative path in the config (recording.directory: recordings) lands there,
         # never in the checkout the tests run from
         self.proc = subprocess.Popen(args, stdout=self._log, stderr=subprocess.STDOUT, cwd=tmp_path)
-        self.wait_for(lambda: self._up(), 60, "daemon socket")
+        try:
+            self.wait_for(lambda: self._up(), 60, "daemon socket")
+        except BaseException:  # nobody will close a daemon whose start failed: it must not live on
+            self.proc.kill()
+            self.proc.wait()
+            self._log.close()
+            raise
 
     def _up(self) -> bool:
         if self.proc.poll() is not None:
