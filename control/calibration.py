@@ -38,51 +38,56 @@ def pot_volts(x: float, p: Potentiometer, offset: float = 0.0) -> float:
 
 
 # --------------------------------------------------------------------------- load cells
+# (3.4) and (3.8) are printed as F = (g/1000)(-(0.0332223/2.56466) 10^5 U_Sout) - F_pl (and 0.0215042/6.51085).
+# Their constants are those of the weights' line fit U = p1 m + p2 (U [V] at the amplifier, m [g]) turned round,
+# m = (U - p2)/p1 = (U - 0.0332223)/2.56466 10^5. Read as printed the slope is -12.7 N/V and 0 N needs -15.7 V,
+# outside the 0-5 V the thesis gives for these signals (after 3.9); read as the fit the law rises with the load,
+# the pre-loaded cell reads 0.56 V, and p1 is 0.256 mV/kg at the sensor: 2.56 mV/V at the 10 V excitation (the
+# ground cell 1.95 mV/V), a strain-gauge cell's rated output.
 def load_cell_gain(lc: LoadCellDt | LoadCellGrf, g: float) -> float:
-    """Slope of the load-cell laws (3.4) and (3.8) [N/V]: (g/1000) (-(k_num/k_den) k_scale).
+    """Slope of the load-cell laws (3.4) and (3.8) as fits [N/V]: (g/1000) k_scale / k_den (1/p1 in N per V).
 
     The one definition: the calibrations below, their inverses, the simulator's sensor model
-    (sim_backend.physics.pack) and the fit (`_k_num`, its inverse) all use it. Negative with the
-    thesis constants (the lab's inverting amplifier chain).
+    (sim_backend.physics.pack) and the fit (`lc_dt_from_fit`, its inverse) all use it.
     """
-    return (g / 1000.0) * (-(lc.k_num / lc.k_den) * lc.k_scale)
+    return (g / 1000.0) * lc.k_scale / lc.k_den
 
 
 @tick_function
-def load_cell_force(u: float, gain: float, preload: float, offset: float) -> float:
-    """A load cell's force, (gain U - F_pl) - offset [N]: (3.4) with the drive-train cell's preload, (3.8) with none;
-    gain from `load_cell_gain`."""
-    return (gain * u - preload) - offset
+def load_cell_force(u: float, gain: float, u_zero: float, preload: float, offset: float) -> float:
+    """A load cell's force, (gain (U - u_zero) - F_pl) - offset [N]: (3.4) with the drive-train cell's preload,
+    (3.8) with none; gain from `load_cell_gain`."""
+    return (gain * (u - u_zero) - preload) - offset
 
 
 def f_dt_raw(u: float, lc: LoadCellDt, g: float) -> float:
-    """Drive-train load cell (3.4): F = `load_cell_gain` U - F_pl [N], before tare and averaging."""
-    return load_cell_force(u, load_cell_gain(lc, g), lc.f_preload, 0.0)
+    """Drive-train load cell (3.4): F = `load_cell_gain` (U - u_zero) - F_pl [N], before tare and averaging."""
+    return load_cell_force(u, load_cell_gain(lc, g), lc.u_zero, lc.f_preload, 0.0)
 
 
 def f_dt(u: float, lc: LoadCellDt, g: float, offset: float = 0.0) -> float:
     """(3.4) minus the tare offset [N] (one sample; `MovingAverage` gives (3.7))."""
-    return load_cell_force(u, load_cell_gain(lc, g), lc.f_preload, offset)
+    return load_cell_force(u, load_cell_gain(lc, g), lc.u_zero, lc.f_preload, offset)
 
 
 def f_dt_volts(force: float, lc: LoadCellDt, g: float, offset: float = 0.0) -> float:
     """Inverse of (3.4): the amplifier voltage U at which `f_dt` reads `force` [V]."""
-    return (force + offset + lc.f_preload) / load_cell_gain(lc, g)
+    return lc.u_zero + (force + offset + lc.f_preload) / load_cell_gain(lc, g)
 
 
 def amp_volts(u_sensor: float, lc: LoadCellDt | LoadCellGrf) -> float:
-    """The amplifier's output for a sensor voltage (3.9): U_a = K (U_e2 - U_e1), with the sign of the wiring [V]."""
-    return lc.amp_sign * lc.amp_gain * u_sensor
+    """The amplifier's output for a sensor voltage (3.9): U_a = K (U_e2 - U_e1) [V]."""
+    return lc.amp_gain * u_sensor
 
 
 def f_grf(u: float, lc: LoadCellGrf, g: float, offset: float = 0.0) -> float:
-    """Ground-reaction load cell (3.8): F_GRF = `load_cell_gain` U - offset [N]."""
-    return load_cell_force(u, load_cell_gain(lc, g), 0.0, offset)
+    """Ground-reaction load cell (3.8): F_GRF = `load_cell_gain` (U - u_zero) - offset [N]."""
+    return load_cell_force(u, load_cell_gain(lc, g), lc.u_zero, 0.0, offset)
 
 
 def f_grf_volts(force: float, lc: LoadCellGrf, g: float, offset: float = 0.0) -> float:
     """Inverse of (3.8) [V]."""
-    return (force + offset) / load_cell_gain(lc, g)
+    return lc.u_zero + (force + offset) / load_cell_gain(lc, g)
 
 
 # --------------------------------------------------------------------------- current monitor, encoder
@@ -382,38 +387,30 @@ def fit_calibration(
 
 
 # --------------------------------------------------------------------------- a fit in the form of the laws
-def _k_num(kg_per_v: float, lc: LoadCellDt | LoadCellGrf, law: str, at_sensor: bool) -> float:
-    """k_num for a fitted slope [kg per amplifier volt]: the inverse of `load_cell_gain` (3.4)/(3.8) in k_num.
+def _as_law(kg_per_v: float, offset_kg: float, lc, law: str):
+    """The fitted line m = kg_per_v U + offset_kg in the form of (3.4)/(3.8): u_zero and k_den (k_scale kept).
 
-    load_cell_gain(lc, g) = g kg_per_v, i.e. (g/1000)(-(k_num/k_den) k_scale) = g kg_per_v; g cancels.
-    """
-    if not kg_per_v < 0.0:
-        why = (
-            f"a sensor table: amplifier volts = {lc.amp_sign:+d} x {lc.amp_gain:g} x sensor volts rise with the load "
-            f"here; with mV that rise with the load the chain must invert (amp_sign -1)"
-            if at_sensor
-            else "the amplifier's inputs are swapped"
-        )
+    m = (U - u_zero)/k_den k_scale [g] gives u_zero = -offset_kg / kg_per_v and k_den = k_scale / (1000 kg_per_v)."""
+    if not kg_per_v > 0.0:
         raise CalibrationError(
-            f"the load rises with the amplifier's output ({kg_per_v:.6g} kg/V): {law} has a "
-            f"negative slope (the lab's inverting chain); {why}"
+            f"the load falls as the amplifier's output rises ({kg_per_v:.6g} kg/V): {law} rises with the load; "
+            "the amplifier's inputs U_e1, U_e2 (3.9) are swapped"
         )
-    # load_cell_gain solved for k_num (linear in it): k_num = -1000 kg_per_v k_den / k_scale
-    return -1000.0 * kg_per_v * lc.k_den / lc.k_scale
+    return msgspec.structs.replace(lc, u_zero=-offset_kg / kg_per_v, k_den=lc.k_scale / (1000.0 * kg_per_v))
 
 
-def lc_dt_from_fit(kg_per_v: float, lc: LoadCellDt, at_sensor: bool = False) -> LoadCellDt:
-    """(3.4) holding a fitted slope in k_num (k_den, k_scale kept).
+def lc_dt_from_fit(kg_per_v: float, offset_kg: float, lc: LoadCellDt) -> LoadCellDt:
+    """(3.4) holding a fitted line [kg per amplifier volt, kg]: its zero in u_zero, its slope in k_den.
 
-    The line's offset is not the pre-load: it is the cell's zero, which the tare at homing removes
-    along with whatever the pre-loaded cable reads at rest. F_pl stays the configured pre-load.
+    F_pl stays the configured pre-load: the cell is calibrated free, and the tare at homing removes whatever
+    the pre-loaded cable reads at rest.
     """
-    return msgspec.structs.replace(lc, k_num=_k_num(kg_per_v, lc, "(3.4)", at_sensor))
+    return _as_law(kg_per_v, offset_kg, lc, "(3.4)")
 
 
-def lc_grf_from_fit(kg_per_v: float, lc: LoadCellGrf, at_sensor: bool = False) -> LoadCellGrf:
-    """(3.8) holding a fitted slope (k_num; k_den, k_scale kept). (3.8) has no constant: the offset is the tare's."""
-    return msgspec.structs.replace(lc, k_num=_k_num(kg_per_v, lc, "(3.8)", at_sensor))
+def lc_grf_from_fit(kg_per_v: float, offset_kg: float, lc: LoadCellGrf) -> LoadCellGrf:
+    """(3.8) holding a fitted line (u_zero, k_den; k_scale kept)."""
+    return _as_law(kg_per_v, offset_kg, lc, "(3.8)")
 
 
 def pot_from_fit(m_per_v: float, offset_m: float, p: Potentiometer) -> Potentiometer:

@@ -136,8 +136,10 @@ class ControlCore:
         "c2_u0",
         "c2_k",
         "lc_dt_gain",
+        "lc_dt_u0",
         "lc_dt_preload",
         "lc_grf_gain",
+        "lc_grf_u0",
         "im_u0",
         "im_k",
         "enc_m_per_count",
@@ -193,8 +195,9 @@ class ControlCore:
         self.pot_u0, self.pot_k = calibration.pot.u_zero, calibration.pot.m_per_v
         self.c2_u0, self.c2_k = calibration.pot_c2.u_zero, calibration.pot_c2.m_per_v
         self.lc_dt_gain = K.load_cell_gain(calibration.load_cell_dt, testbed.g)
-        self.lc_dt_preload = calibration.load_cell_dt.f_preload
+        self.lc_dt_u0, self.lc_dt_preload = calibration.load_cell_dt.u_zero, calibration.load_cell_dt.f_preload
         self.lc_grf_gain = K.load_cell_gain(calibration.load_cell_grf, testbed.g)
+        self.lc_grf_u0 = calibration.load_cell_grf.u_zero
         self.im_u0, self.im_k = calibration.current_monitor.u_offset, calibration.current_monitor.a_per_v
         self.enc_m_per_count = K.m_per_count(calibration.encoder, drivetrain)
         self.k_sea, self.l_sea0 = drivetrain.k_sea, drivetrain.l_sea0
@@ -457,7 +460,7 @@ def core_tick(core, est, ma_dt, ma_pid, mon, sched, pid, th, vmc, s, o, period: 
         o.x_c2 = x_c2 = K.linear_position(s.u_pot_c2, core.c2_u0, core.c2_k, core.x_c2_off)
         o.f_dt = f_raw = laws.sea_force(x_bs, x_c2, core.k_sea, core.l_sea0)  # (4.20, 4.21)
     else:
-        f_raw = K.load_cell_force(s.u_lc_dt, core.lc_dt_gain, core.lc_dt_preload, core.f_dt_off)
+        f_raw = K.load_cell_force(s.u_lc_dt, core.lc_dt_gain, core.lc_dt_u0, core.lc_dt_preload, core.f_dt_off)
         if not (-1e300 < f_raw < 1e300):
             o.f_dt = f_raw  # show the bad value instead of the stale mean (push drops it)
         else:
@@ -468,7 +471,7 @@ def core_tick(core, est, ma_dt, ma_pid, mon, sched, pid, th, vmc, s, o, period: 
         f_pid = f_raw
     else:
         f_pid = ma_push(ma_pid, f_raw) if new else ma_pid.mean  # its own filter (controller.pid.force_window)
-    o.f_grf = K.load_cell_force(s.u_lc_grf, core.lc_grf_gain, 0.0, core.f_grf_off)
+    o.f_grf = K.load_cell_force(s.u_lc_grf, core.lc_grf_gain, core.lc_grf_u0, 0.0, core.f_grf_off)
     o.i_meas = i_meas = K.monitor_current(s.u_imon, core.im_u0, core.im_k)
 
     # --- estimation

@@ -132,29 +132,25 @@ class Potentiometer(Params, frozen=True):
     adc_bits: Annotated[int, num("[bit] ADC resolution", ge=8, le=24)]
 
 
-AMP_SIGN_DOC = (
-    "[-] sign of the amplifier output against the sensor's voltage (3.9): -1, the lab's chain inverts (a "
-    "load raises the sensor's mV and lowers the amplifier's output: the negative slope of (3.4)/(3.8)); a table "
-    "taken at the sensor is converted with amp_sign x amp_gain"
-)
+# (3.4)/(3.8) read as the calibration fits they are (see `control.calibration.load_cell_gain`): the weights' fit
+# U = p1 m + p2 [V, g] inverted, m = (U - p2)/p1 = (U - u_zero)/k_den * k_scale, with p1 = k_den/k_scale
+U_ZERO_DOC = "[V] amplifier output at zero load: the fit's offset p2 in (3.4)/(3.8), m = (U - u_zero)/k_den k_scale"
 
 
 class LoadCellDt(Params, frozen=True):
-    k_num: Annotated[float, num("[-] numerator constant of (3.4)", gt=0)]
-    k_den: Annotated[float, num("[-] denominator constant of (3.4)", gt=0)]
-    k_scale: Annotated[float, num("[-] scale factor of (3.4)", gt=0)]
+    u_zero: Annotated[float, num(U_ZERO_DOC.replace("(3.4)/(3.8)", "(3.4)"), ge=-10, le=10)]
+    k_den: Annotated[float, num("[-] (3.4): the fit's slope p1 = k_den / k_scale [V/g]", gt=0)]
+    k_scale: Annotated[float, num("[-] scale factor of (3.4) (p1 = k_den / k_scale)", gt=0)]
     f_preload: Annotated[float, num("[N] cable pre-load subtracted in (3.4)", ge=0, le=2000)]
     window: Annotated[int, num("[samples] moving-average window (3.7: N = 20 at 200 Hz)", ge=1, le=1000)]
     amp_gain: Annotated[float, num("[-] differential amplifier gain K (3.9)", gt=0)]
-    amp_sign: Annotated[Literal[-1, 1], Meta(description=AMP_SIGN_DOC)]
 
 
 class LoadCellGrf(Params, frozen=True):
-    k_num: Annotated[float, num("[-] numerator constant of (3.8)", gt=0)]
-    k_den: Annotated[float, num("[-] denominator constant of (3.8)", gt=0)]
-    k_scale: Annotated[float, num("[-] scale factor of (3.8)", gt=0)]
+    u_zero: Annotated[float, num(U_ZERO_DOC.replace("(3.4)/(3.8)", "(3.8)"), ge=-10, le=10)]
+    k_den: Annotated[float, num("[-] (3.8): the fit's slope p1 = k_den / k_scale [V/g]", gt=0)]
+    k_scale: Annotated[float, num("[-] scale factor of (3.8) (p1 = k_den / k_scale)", gt=0)]
     amp_gain: Annotated[float, num("[-] differential amplifier gain K (3.9)", gt=0)]
-    amp_sign: Annotated[Literal[-1, 1], Meta(description=AMP_SIGN_DOC)]
 
 
 class CurrentMonitor(Params, frozen=True):

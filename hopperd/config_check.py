@@ -164,6 +164,14 @@ REMOVED = {
     "(hopperd calibrate load-cell)",
     "calibration.load_cell_grf.linear_min_kg": "the calibration finds the non-linear low range in the data "
     "(hopperd calibrate load-cell --cell grf)",
+    # (3.4)/(3.8) were read as printed, a slope -(k_num/k_den) k_scale through zero; they are the weights' fit
+    # turned round, with its zero in u_zero (control.calibration): a fitted k_num is not a u_zero, so it is not moved
+    "calibration.load_cell_dt.k_num": "(3.4) is read as the calibration fit it is: the zero is u_zero (the "
+    "thesis' 0.0332223 V), the slope k_den / k_scale [V/g]; run hopperd calibrate load-cell again",
+    "calibration.load_cell_grf.k_num": "(3.8) is read as the calibration fit it is: the zero is u_zero (the "
+    "thesis' 0.0215042 V), the slope k_den / k_scale [V/g]; run hopperd calibrate load-cell --cell grf again",
+    "calibration.load_cell_dt.amp_sign": "the amplifier does not invert: (3.4) read as its fit rises with the load",
+    "calibration.load_cell_grf.amp_sign": "the amplifier does not invert: (3.8) read as its fit rises with the load",
 }
 
 

@@ -59,19 +59,17 @@ calibration:
   encoder:
     counts_per_rev: 2048  # [counts] motor encoder counts per motor revolution (x_bs = phi_M / (i_T i_bs), 3.1)
   load_cell_dt:
-    k_num: 0.0332223  # [-] numerator constant of (3.4)
-    k_den: 2.56466  # [-] denominator constant of (3.4)
-    k_scale: 100000.0  # [-] scale factor of (3.4)
+    u_zero: 0.0332223  # [V] amplifier output at zero load: the fit's offset p2 in (3.4), m = (U - u_zero)/k_den k_scale
+    k_den: 2.56466  # [-] (3.4): the fit's slope p1 = k_den / k_scale [V/g]
+    k_scale: 100000.0  # [-] scale factor of (3.4) (p1 = k_den / k_scale)
     f_preload: 200.0  # [N] cable pre-load subtracted in (3.4)
     window: 20  # [samples] moving-average window (3.7: N = 20 at 200 Hz)
     amp_gain: 100.0  # [-] differential amplifier gain K (3.9)
-    amp_sign: -1  # [-] sign of the amplifier output against the sensor's voltage (3.9): -1, the lab's chain inverts (a load raises the sensor's mV and lowers the amplifier's output: the negative slope of (3.4)/(3.8)); a table taken at the sensor is converted with amp_sign x amp_gain
   load_cell_grf:
-    k_num: 0.0215042  # [-] numerator constant of (3.8)
-    k_den: 6.51085  # [-] denominator constant of (3.8)
-    k_scale: 100000.0  # [-] scale factor of (3.8)
+    u_zero: 0.0215042  # [V] amplifier output at zero load: the fit's offset p2 in (3.8), m = (U - u_zero)/k_den k_scale
+    k_den: 6.51085  # [-] (3.8): the fit's slope p1 = k_den / k_scale [V/g]
+    k_scale: 100000.0  # [-] scale factor of (3.8) (p1 = k_den / k_scale)
     amp_gain: 100.0  # [-] differential amplifier gain K (3.9)
-    amp_sign: -1  # [-] sign of the amplifier output against the sensor's voltage (3.9): -1, the lab's chain inverts (a load raises the sensor's mV and lowers the amplifier's output: the negative slope of (3.4)/(3.8)); a table taken at the sensor is converted with amp_sign x amp_gain
   current_monitor:
     a_per_v: 3.75  # [A/V] ESCON analog monitor scaling (set in ESCON Studio)
     u_offset: 0.0  # [V] monitor voltage at zero current

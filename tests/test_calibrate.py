@@ -24,7 +24,7 @@ pytestmark = pytest.mark.unit
 ROOT = Path(__file__).resolve().parent.parent
 MASSES = [float(m) for m in range(0, 51)]  # 0..50 kg in 1 kg steps
 STEP = 1.0
-SIGMA_V = 0.01  # [V] amplifier noise: 13 g at the drive-train cell's 1.295 kg/V
+SIGMA_V = 0.0003  # [V] amplifier noise: 12 g at the drive-train cell's 39.0 kg/V
 CURVE = 0.006  # [1/kg] a non-linear cell: 3.75 kg off at the ends, about 0.3 kg rms over any half of the range
 
 
@@ -34,15 +34,15 @@ def cfg():
 
 
 def cell_volts(cfg, masses, dead_below=0.0, sigma=SIGMA_V, seed=0, curve=0.0):
-    """Voltages of the drive-train cell under `masses` [kg]: the shipped (3.4) inverted, an amplifier that
-    does not move below `dead_below` [kg], Gaussian noise, and an optional quadratic non-linearity."""
+    """Voltages of the free drive-train cell (no pre-load) under `masses` [kg]: the shipped (3.4) inverted, an
+    amplifier that does not move below `dead_below` [kg], Gaussian noise, and an optional quadratic non-linearity."""
     lc, g = cfg.calibration.load_cell_dt, cfg.testbed.g
     rnd = random.Random(seed)
     out = []
     for m in masses:
         m_eff = max(m, dead_below)
         m_eff += curve * (m_eff - 25.0) ** 2
-        out.append(K.f_dt_volts(m_eff * g, lc, g) + rnd.gauss(0.0, sigma))
+        out.append(K.f_dt_volts(m_eff * g - lc.f_preload, lc, g) + rnd.gauss(0.0, sigma))
     return out
 
 
@@ -62,8 +62,8 @@ def test_dead_zone_and_noise_slope_within_half_a_percent_breakpoint_within_one_p
     assert f.linear_from is not None and abs(f.linear_from - dead_below) <= STEP, f.linear_from
     assert f.n_total == len(MASSES) and f.n_used == sum(1 for m in MASSES if m >= f.linear_from)
     assert f.rms < 3 * SIGMA_V * abs(f.per_v)
-    lc_off = -cfg.calibration.load_cell_dt.f_preload / cfg.testbed.g
-    assert f.offset == pytest.approx(lc_off, abs=0.05)
+    lc = cfg.calibration.load_cell_dt  # the line's zero is the cell's: u_zero
+    assert -f.offset / f.per_v == pytest.approx(lc.u_zero, abs=0.002)
 
 
 def test_linear_data_have_no_dead_zone_and_a_single_stuck_low_pair_is_one(cfg):
@@ -128,14 +128,15 @@ def test_fitted_line_maps_back_exactly_through_3_4_3_8_and_the_pot(cfg):
     g = cfg.testbed.g
     us = cell_volts(cfg, MASSES, 4.3, seed=1)
     f = fit(us)
-    lc = K.lc_dt_from_fit(f.per_v, cfg.calibration.load_cell_dt)
-    assert lc.f_preload == cfg.calibration.load_cell_dt.f_preload  # the offset is the tare's, not the pre-load
+    lc = K.lc_dt_from_fit(f.per_v, f.offset, cfg.calibration.load_cell_dt)
+    assert lc.f_preload == cfg.calibration.load_cell_dt.f_preload  # the free cell's line leaves the pre-load as it is
     for u, m in zip(us, MASSES, strict=False):
-        assert K.f_dt(u, lc, g) == pytest.approx(g * f.per_v * u - lc.f_preload, rel=1e-12, abs=1e-9)
-        if m >= f.linear_from:  # the table was made with the shipped pre-load: its masses come back
-            assert K.f_dt(u, lc, g) / g == pytest.approx(m, abs=0.05)  # the masses, to the noise
-    grf = K.lc_grf_from_fit(f.per_v, cfg.calibration.load_cell_grf)
+        assert K.f_dt(u, lc, g) == pytest.approx(g * f.value(u) - lc.f_preload, rel=1e-9, abs=1e-9)
+        if m >= f.linear_from:  # the free cell's masses come back
+            assert (K.f_dt(u, lc, g) + lc.f_preload) / g == pytest.approx(m, abs=0.05)  # to the noise
+    grf = K.lc_grf_from_fit(f.per_v, f.offset, cfg.calibration.load_cell_grf)
     assert K.load_cell_gain(grf, g) == pytest.approx(g * f.per_v, rel=1e-12)
+    assert grf.u_zero == pytest.approx(lc.u_zero, rel=1e-12)
     pos = [0.01 * k for k in range(21)]
     volts = [K.pot_volts(x, cfg.calibration.pot) + 0.0001 * math.sin(7 * k) for k, x in enumerate(pos)]
     fp = K.fit_calibration(pos, volts, rms_max=0.0005, worst_max=0.0015, unit="m")
@@ -146,10 +147,12 @@ def test_fitted_line_maps_back_exactly_through_3_4_3_8_and_the_pot(cfg):
 
 
 def test_a_slope_the_law_cannot_hold_is_refused(cfg):
-    with pytest.raises(K.CalibrationError, match=r"rises with the amplifier's output .*\(3\.4\) has a negative slope"):
-        K.lc_dt_from_fit(1.3, cfg.calibration.load_cell_dt)
-    with pytest.raises(K.CalibrationError, match=r"\(3\.8\) has a negative slope.*inputs are swapped"):
-        K.lc_grf_from_fit(0.3, cfg.calibration.load_cell_grf)
+    with pytest.raises(K.CalibrationError, match=r"falls as the amplifier's output rises .*\(3\.4\) rises with"):
+        K.lc_dt_from_fit(-39.0, 0.0, cfg.calibration.load_cell_dt)
+    with pytest.raises(
+        K.CalibrationError, match=r"\(3\.8\) rises with the load.*inputs U_e1, U_e2 \(3\.9\) are swapped"
+    ):
+        K.lc_grf_from_fit(-15.4, 0.0, cfg.calibration.load_cell_grf)
     with pytest.raises(K.CalibrationError, match="swap the potentiometer"):
         K.pot_from_fit(-0.05, 0.0, cfg.calibration.pot)
 
@@ -229,13 +232,13 @@ def test_cli_load_cell_prints_a_block_that_loads_and_one_json_line(cfg, tmp_path
     assert abs(figures["kg_per_v"] / true_kg_per_v(cfg) - 1) < 0.005
     assert abs(figures["dead_zone_below_kg"] - 4.3) <= STEP and figures["n_total"] == 51
     text = "\n".join(block) + "\n"
-    assert "calibration:\n  load_cell_dt:\n    k_num: " in text and "(3.4)" in text
+    assert "calibration:\n  load_cell_dt:\n    u_zero: " in text and "(3.4)" in text
     over = yaml.load(text, Loader=C._Loader)
     new = C.load(overrides=over).calibration.load_cell_dt
     g = cfg.testbed.g
     for u, m in zip(us, MASSES, strict=False):
         if m >= figures["dead_zone_below_kg"]:
-            assert K.f_dt(u, new, g) / g == pytest.approx(m, abs=0.05)
+            assert (K.f_dt(u, new, g) + new.f_preload) / g == pytest.approx(m, abs=0.05)
     block_file = write(tmp_path, text, "block.yaml")
     r = hopperd("config", "check", block_file)
     assert r.returncode == 0 and "ok" in r.stdout, r.stderr
@@ -255,26 +258,26 @@ def test_cli_pot_and_grf(cfg, tmp_path):
     us = [K.f_grf_volts(m * g, lc, g) + 0.003 * math.cos(3 * k) for k, m in enumerate(masses)]
     r = hopperd("calibrate", "load-cell", write(tmp_path, table(masses, us), "grf.csv"), "--cell", "grf")
     assert r.returncode == 0, r.stderr
-    assert "  load_cell_grf:\n" in r.stdout and "f_preload" not in r.stdout and "tare" in r.stdout
-
-
-CELL_ZERO_N = -18.0  # what the free cell reads at no load: not the cable's pre-load
+    assert "  load_cell_grf:\n" in r.stdout and "f_preload" not in r.stdout
+    over = yaml.load("\n".join(r.stdout.strip().splitlines()[:-1]) + "\n", Loader=C._Loader)
+    assert C.load(overrides=over).calibration.load_cell_grf.u_zero == pytest.approx(lc.u_zero, abs=0.001)
 
 
 def _thesis_table(cfg):
     """A table taken the way the thesis' was ("Determining properties of the force sensors"): weights of 0.5 ...
     20 kg on the free cell (no pre-load) against the sensor's mV before the K = 100 amplifier, rising with the
-    load, flat below 2 kg; the shipped slope of (3.4) and a cell zero of CELL_ZERO_N."""
+    load, flat below 2 kg; the shipped (3.4), its zero included."""
     lc, g = cfg.calibration.load_cell_dt, cfg.testbed.g
     masses = [0.5 * k for k in range(1, 41)]
-    u_amp = [(max(m, 2.0) * g + CELL_ZERO_N) / K.load_cell_gain(lc, g) for m in masses]
-    mv = [1e3 * u / (lc.amp_sign * lc.amp_gain) + 0.002 * math.sin(3 * k) for k, u in enumerate(u_amp)]
+    u_amp = [K.f_dt_volts(max(m, 2.0) * g - lc.f_preload, lc, g) for m in masses]
+    mv = [1e3 * u / lc.amp_gain + 0.0005 * math.sin(3 * k) for k, u in enumerate(u_amp)]
     return masses, mv
 
 
 def test_a_table_taken_at_the_sensor_is_accepted_and_names_its_end(cfg, tmp_path):
     """Before: refused, "the load rises with the voltage (...): (3.4) has a negative slope; swap the amplifier
-    inputs"."""
+    inputs" (and then, through an inverting chain invented for the sign, F_pl -18 N). Read as the fit it is, (3.4)
+    rises with the load: the table gives back the thesis' constants."""
     masses, mv = _thesis_table(cfg)
     assert mv[-1] > mv[10]  # rising with the load, at the sensor
     r = hopperd("calibrate", "load-cell", write(tmp_path, table(masses, mv, "mass_kg,sensor_mv")))
@@ -282,35 +285,44 @@ def test_a_table_taken_at_the_sensor_is_accepted_and_names_its_end(cfg, tmp_path
     figures = json.loads(r.stdout.strip().splitlines()[-1])
     assert figures["table_at"] == "sensor" and abs(figures["kg_per_v"] / true_kg_per_v(cfg) - 1) < 0.005
     assert abs(figures["dead_zone_below_kg"] - 2.0) <= 0.5
-    assert "taken at the sensor (sensor_mv): amplifier volts = -1 x 100 x sensor volts" in r.stdout
+    assert "taken at the sensor (sensor_mv): amplifier volts = 100 x sensor volts" in r.stdout
     over = yaml.load("\n".join(r.stdout.strip().splitlines()[:-1]) + "\n", Loader=C._Loader)
     assert "f_preload" not in over["calibration"]["load_cell_dt"]
-    assert C.load(overrides=over).calibration.load_cell_dt.k_num == pytest.approx(0.0332223, rel=0.005)
+    new = C.load(overrides=over).calibration.load_cell_dt
+    assert new.u_zero == pytest.approx(0.0332223, abs=0.001) and new.k_den == pytest.approx(2.56466, rel=0.005)
+    assert new.f_preload == cfg.calibration.load_cell_dt.f_preload
 
 
-def test_an_offset_the_tare_removes_does_not_become_the_preload(cfg, tmp_path):
-    """Before: the same table at the amplifier's end was refused, its fitted offset making f_preload -18 N (< 0)."""
-    lc, g = cfg.calibration.load_cell_dt, cfg.testbed.g
+def test_the_same_table_at_the_amplifier_gives_the_same_law(cfg, tmp_path):
+    """Before: the table at the amplifier's end was refused, its fitted offset making f_preload -18 N (< 0)."""
+    lc = cfg.calibration.load_cell_dt
     masses, mv = _thesis_table(cfg)
     volts = [K.amp_volts(u * 1e-3, lc) for u in mv]  # the same table at the amplifier's output
     r = hopperd("calibrate", "load-cell", write(tmp_path, table(masses, volts)))
     assert r.returncode == 0, r.stderr
     figures = json.loads(r.stdout.strip().splitlines()[-1])
-    assert figures["table_at"] == "amplifier" and "the tare at homing removes it" in r.stdout
-    assert -g * figures["offset_kg"] == pytest.approx(CELL_ZERO_N, abs=0.5)  # what F_pl would have been: -18 N
-    assert "pre-load F_pl stays 200 N" in r.stdout
+    assert figures["table_at"] == "amplifier" and "the pre-load F_pl stays 200 N" in r.stdout
+    over = yaml.load("\n".join(r.stdout.strip().splitlines()[:-1]) + "\n", Loader=C._Loader)
+    assert C.load(overrides=over).calibration.load_cell_dt.u_zero == pytest.approx(lc.u_zero, abs=0.001)
 
 
-def test_a_sensor_table_refused_for_its_sign_says_why(cfg, tmp_path):
+def test_a_table_falling_with_the_load_is_refused_and_says_why(cfg, tmp_path):
     masses, mv = _thesis_table(cfg)
     r = hopperd("calibrate", "load-cell", write(tmp_path, table(masses, [-u for u in mv], "mass_kg,sensor_mv")))
-    assert r.returncode == T.EXIT_REFUSED and "a sensor table: amplifier volts = -1 x 100 x sensor volts" in r.stderr
+    assert r.returncode == T.EXIT_REFUSED and "inputs U_e1, U_e2 (3.9) are swapped" in r.stderr, r.stderr
 
 
 def test_a_slope_far_from_the_configured_one_is_warned_about(cfg, tmp_path):
     masses, mv = _thesis_table(cfg)
     r = hopperd("calibrate", "load-cell", write(tmp_path, table(masses, [u * 1e-3 for u in mv], "mass_kg,sensor_mv")))
     assert r.returncode == 0 and "# warning: the fitted slope is 1e+03 x the configured one" in r.stdout, r.stdout
+
+
+def test_an_old_file_with_the_printed_reading_is_told_what_replaced_it():
+    for key in ("k_num", "amp_sign"):
+        over = {"calibration": {"load_cell_dt": {key: 1}}}
+        with pytest.raises(C.ConfigError, match=f"{key}: removed key: .*(u_zero|does not invert).*delete it"):
+            C.load(overrides=over)
 
 
 def test_a_table_with_both_voltage_columns_must_say_which_end_it_is(tmp_path):

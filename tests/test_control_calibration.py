@@ -25,44 +25,52 @@ G = 9.81
 
 
 def test_load_cell_gain_is_the_one_slope_of_3_4_and_3_8(cal):
-    """The slope of (3.4)/(3.8) [N/V], hand values; the laws and the fit's inverse are it."""
+    """The slope of (3.4)/(3.8) read as the weights' fit [N/V], hand values; the laws and the fit's inverse are it."""
     lc, lg = cal.load_cell_dt, cal.load_cell_grf
-    assert K.load_cell_gain(lc, G) == pytest.approx(-12.7078, abs=1e-4)
-    assert K.load_cell_gain(lg, G) == pytest.approx(-3.24007, abs=1e-5)
-    assert K.f_dt_raw(1.0, lc, G) == K.load_cell_gain(lc, G) - lc.f_preload
-    assert K.f_grf(1.0, lg, G) == K.load_cell_gain(lg, G)
-    for kg_per_v in (-1.3, -0.33):  # the fit's k_num is the inverse: the gain it gives is g kg_per_v
-        assert K.load_cell_gain(K.lc_dt_from_fit(kg_per_v, lc), G) == pytest.approx(G * kg_per_v, rel=1e-12)
-        assert K.load_cell_gain(K.lc_grf_from_fit(kg_per_v, lg), G) == pytest.approx(G * kg_per_v, rel=1e-12)
+    assert K.load_cell_gain(lc, G) == pytest.approx(382.50684, abs=1e-5)  # (9.81/1000) 1e5 / 2.56466
+    assert K.load_cell_gain(lg, G) == pytest.approx(150.67157, abs=1e-5)  # (9.81/1000) 1e5 / 6.51085
+    assert K.f_dt_raw(1.0 + lc.u_zero, lc, G) == pytest.approx(K.load_cell_gain(lc, G) - lc.f_preload, rel=1e-15)
+    assert K.f_grf(1.0 + lg.u_zero, lg, G) == pytest.approx(K.load_cell_gain(lg, G), rel=1e-15)
+    for kg_per_v, off in ((1.3, -0.2), (39.0, -1.3)):  # the fit's u_zero and k_den are the inverse of the line
+        for law, from_fit in ((lc, K.lc_dt_from_fit), (lg, K.lc_grf_from_fit)):
+            fitted = from_fit(kg_per_v, off, law)
+            assert K.load_cell_gain(fitted, G) == pytest.approx(G * kg_per_v, rel=1e-12)
+            assert fitted.u_zero == pytest.approx(-off / kg_per_v, rel=1e-12) and fitted.k_scale == law.k_scale
 
 
 @pytest.mark.parametrize(
     "u, force",
-    [(0.0, -200.0), (-1.0, -187.2922429), (-20.0, 54.1551418), (-46.5, 390.9107047)],
+    [(0.0332223, -200.0), (0.5, -21.4543356), (1.0, 169.7990859), (5.0, 1699.8264580)],
 )
 def test_f_dt_3_4_hand_values(cal, u, force):
-    """(3.4): slope (g/1000)(-(0.0332223/2.56466) 1e5) = -12.7078 N/V, minus the 200 N pre-load."""
+    """(3.4) as the fit: F = (g/1000)((U - 0.0332223)/2.56466) 1e5 - 200 N = 382.50684 N/V (U - 33.2 mV) - 200 N."""
     assert K.f_dt(u, cal.load_cell_dt, G) == pytest.approx(force, abs=1e-6)
 
 
 def test_f_dt_tare_offset_and_inverse(cal):
     lc = cal.load_cell_dt
-    assert K.f_dt(-20.0, lc, G, offset=10.0) == pytest.approx(44.1551418, abs=1e-6)
+    assert K.f_dt(1.0, lc, G, offset=10.0) == pytest.approx(159.7990859, abs=1e-6)
     for f in (-50.0, 0.0, 391.0, 1200.0):
         assert K.f_dt(K.f_dt_volts(f, lc, G, 3.0), lc, G, 3.0) == pytest.approx(f)
 
 
-def test_load_cell_dt_voltage_at_rest_load_is_outside_the_adc_range(cal):
-    """Documents a problem in PHYSICS.md: with U in volts, (3.4) needs about -46.5 V for the 391 N rest load,
-    far outside the 0-5 V input (even 0 N needs -15.7 V because of the pre-load)."""
-    lc = cal.load_cell_dt
-    assert K.f_dt_volts(391.0, lc, G) == pytest.approx(-46.5, abs=0.1)
-    assert K.f_dt_volts(0.0, lc, G) == pytest.approx(-15.74, abs=0.01)
+def test_load_cell_voltages_fit_the_0_5_v_inputs(cal):
+    """Read as printed, (3.4) needed -15.7 V for 0 N and -46.5 V for 391 N, outside the 0-5 V the thesis gives
+    for these signals (after 3.9). Read as the fit: the pre-loaded cell at rest reads 0.556 V, 0-5 V spans
+    -200 ... +1700 N of F_dt; the GRF cell spans 0 ... 750 N."""
+    lc, lg = cal.load_cell_dt, cal.load_cell_grf
+    assert K.f_dt_volts(0.0, lc, G) == pytest.approx(0.5561, abs=1e-4)
+    assert K.f_dt_volts(391.0, lc, G) == pytest.approx(1.5783, abs=1e-4)
+    assert K.f_dt_volts(-lc.f_preload, lc, G) == lc.u_zero  # the free cell: its zero
+    assert K.f_grf_volts(0.0, lg, G) == lg.u_zero and 0.0 < lg.u_zero < 5.0
+    assert K.f_dt(5.0, lc, G) == pytest.approx(1699.83, abs=0.01) and K.f_grf(5.0, lg, G) == pytest.approx(
+        750.12, abs=0.01
+    )
 
 
-@pytest.mark.parametrize("u, force", [(0.0, 0.0), (-1.0, 3.2400716), (-5.0, 16.2003580), (2.0, -6.4801432)])
+@pytest.mark.parametrize("u, force", [(0.0215042, 0.0), (0.1, 11.8270855), (1.0, 147.4314997), (5.0, 750.1177849)])
 def test_f_grf_3_8_hand_values(cal, u, force):
-    """(3.8): slope (g/1000)(-(0.0215042/6.51085) 1e5) = -3.24007 N/V, no pre-load."""
+    """(3.8) as the fit: F = (g/1000)((U - 0.0215042)/6.51085) 1e5 = 150.67157 N/V (U - 21.5 mV), no pre-load."""
     assert K.f_grf(u, cal.load_cell_grf, G) == pytest.approx(force, abs=1e-6)
     assert K.f_grf_volts(force, cal.load_cell_grf, G) == pytest.approx(u, abs=1e-6)
 

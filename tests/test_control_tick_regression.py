@@ -1,6 +1,8 @@
 """ControlCore.tick regression: every TickOutput field, tick by tick, bit-identical to main's recorded tick.
 
-`tests/data/control_tick_main.npz` was recorded with the tick of main at d3e6f0a: raw samples
+`tests/data/control_tick_main.npz` was recorded with the tick of main at d3e6f0a and recorded again when (3.4)/(3.8)
+were read as the calibration fits they are (the samples' load-cell voltages changed with the law; every field not
+derived from a force came out bit for bit as in the d3e6f0a recording, the forces within the sensor noise): raw samples
 of the benchmark's synthetic hop, the configurations and every output field of five scenarios
 (modes, schedules, PID, faults, clearing, a parameter change, repeated samples). The tick is
 the one production runs (there is no second copy of it to compare with); a change of

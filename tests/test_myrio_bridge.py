@@ -270,17 +270,23 @@ def test_the_myrio_bridge_is_configured_as_the_rig_wires_it():
             C.load(overrides=C.assignments(sets))
 
 
-@pytest.mark.xfail(
-    strict=True,
-    reason="a finding (issue 27's note): the load-cell laws (3.4)/(3.8) as printed put the rest voltages at "
-    "-15.7 V and -1.8 V, outside the 0-5 V the thesis gives for the same signals (after 3.9)",
-)
 def test_the_simulated_sensor_voltages_fit_the_myrio_inputs():
     """The rig's signals into the myRIO: the amplified load cells and the pots on MXP A (0..5 V), the ESCON's monitor
-    on MSP C (+-10 V). The simulated test bed's voltages at rest must be readable there."""
+    on MSP C (+-10 V). The simulated test bed's voltages at rest must be readable there, and the load cells' over a
+    default hop too. Before: (3.4)/(3.8) read as printed put the rest voltages at -15.7 V and -1.8 V; read as the
+    calibration fits they are, at 0.56 V and 0.11 V."""
+    from control import calibration as K
+    from control.core import ControlCore
     from sim_backend.physics.machine import SimMachine
+    from sim_backend.physics.simulate import simulate
 
-    s = SimMachine(C.load(), seed=1).tick()
+    cfg = C.load()
+    s = SimMachine(cfg, seed=1).tick()
     assert -10.0 <= s.u_imon <= 10.0
     for name in ("u_pot", "u_lc_dt", "u_lc_grf"):
         assert 0.0 <= getattr(s, name) <= 5.0, (name, getattr(s, name))
+    tr = simulate(cfg, ControlCore.from_config(cfg), 5.0, seed=1)
+    lc, lg, g = cfg.calibration.load_cell_dt, cfg.calibration.load_cell_grf, cfg.testbed.g
+    u_dt = [K.f_dt_volts(f, lc, g) for f in (tr.f_cable.min(), tr.f_cable.max())]
+    u_grf = [K.f_grf_volts(f, lg, g) for f in (tr.f_grf.min(), tr.f_grf.max())]
+    assert 0.0 < u_dt[0] and u_dt[1] < 5.0 and 0.0 <= u_grf[0] and u_grf[1] < 5.0, (u_dt, u_grf)

@@ -66,7 +66,8 @@ def test_load_cells_invert_3_4_and_3_8():
     # at rest the cell still carries the mechanical pre-load: U corresponds to F_pl, not to 0
     m2 = SimMachine(cfg)
     u0 = m2.sample.u_lc_dt
-    assert K.load_cell_gain(lc, g) * u0 == pytest.approx(lc.f_preload)
+    assert K.load_cell_gain(lc, g) * (u0 - lc.u_zero) == pytest.approx(lc.f_preload)
+    assert 0.0 < u0 < 5.0 and 0.0 < m2.sample.u_lc_grf < 5.0  # inside the DAQ's 0-5 V (the thesis, after 3.9)
 
 
 def test_current_monitor_scaling_clip_and_quantization():

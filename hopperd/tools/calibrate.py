@@ -6,7 +6,7 @@ amplifier's output, what the DAQ reads, or `mass_kg,sensor_mv` for one taken at 
 the K = 100 differential amplifier of (3.9), as the thesis took its; potentiometer:
 `position_m,voltage_v`; other columns are ignored), then one pair per line; blank lines and
 lines starting with `#` are skipped. A sensor table is turned into amplifier volts with
-`calibration.load_cell_*.amp_gain` and `amp_sign` (`control.calibration.amp_volts`). The fit
+`calibration.load_cell_*.amp_gain` (`control.calibration.amp_volts`). The fit
 (`control.calibration.fit_calibration`) finds a
 dead zone or non-linear low range in the data, fits the rest and checks its residuals against
 the tolerance (`--max-rms`, `--max-residual`). The line is put into the form of the law the
@@ -15,8 +15,8 @@ pot law — and the block is checked by loading it onto the base configuration (
 the shipped defaults) before it is printed. The last line of the output is one JSON object,
 for example `{"kg_per_v": ..., "offset_kg": ..., "dead_zone_below_kg": ..., "rms_kg": ...,
 "n_used": ..., "n_total": ..., "table_at": "sensor"}` (kg_per_v and offset_kg per amplifier volt). The
-offset is the cell's zero, which the tare at homing removes: it is reported, not written (the
-pre-load F_pl of (3.4) stays the configured one).
+line's zero is the law's u_zero and its slope k_den (k_scale kept); the pre-load F_pl of (3.4) stays the
+configured one (the cell is calibrated free).
 
 Exit codes: 0 printed; 1 the file cannot be read or is not a calibration table (the message
 names the line); 2 the base configuration is invalid; 3 the data were refused (not linear within
@@ -65,10 +65,10 @@ class Sensor:
     to_config: Callable  # (fit, section struct, g) -> the section with the fitted line
 
 
-def _load_cell(fit: K.SensorFit, lc, g: float, at_sensor: bool = False):
+def _load_cell(fit: K.SensorFit, lc, g: float):
     if isinstance(lc, LoadCellDt):
-        return K.lc_dt_from_fit(fit.per_v, lc, at_sensor)
-    return K.lc_grf_from_fit(fit.per_v, lc, at_sensor)
+        return K.lc_dt_from_fit(fit.per_v, fit.offset, lc)
+    return K.lc_grf_from_fit(fit.per_v, fit.offset, lc)
 
 
 SENSORS = {
@@ -80,7 +80,7 @@ SENSORS = {
         0.3,
         {"dt": "load_cell_dt", "grf": "load_cell_grf"},
         "--cell",
-        ("k_num", "k_den", "k_scale"),
+        ("u_zero", "k_den", "k_scale"),
         _load_cell,
     ),
     "pot": Sensor(
@@ -216,11 +216,7 @@ def run(args) -> int:
     try:
         fit = K.fit_calibration(qs, us, rms_max=rms_max, worst_max=worst_max, unit=sensor.unit)
         base = getattr(cfg.calibration, section)
-        struct = (
-            sensor.to_config(fit, base, cfg.testbed.g, at_sensor)
-            if kind == "load-cell"
-            else sensor.to_config(fit, base, cfg.testbed.g)
-        )
+        struct = sensor.to_config(fit, base, cfg.testbed.g)
         fields = tuple(f for f in sensor.fields if f in struct.__struct_fields__)  # (3.8) has no pre-load
         block = yaml_block(section, struct, fields)
         cfgmod.load(args.config, {"calibration": {section: {f: getattr(struct, f) for f in fields}}})
@@ -246,8 +242,8 @@ def run(args) -> int:
     if at_sensor:
         lc = getattr(cfg.calibration, section)
         print(
-            f"# the table was taken at the sensor (sensor_mv): amplifier volts = {lc.amp_sign:+d} x {lc.amp_gain:g} x "
-            f"sensor volts (3.9; calibration.{section}.amp_sign, amp_gain)"
+            f"# the table was taken at the sensor (sensor_mv): amplifier volts = {lc.amp_gain:g} x sensor volts "
+            f"(3.9; calibration.{section}.amp_gain)"
         )
     print(
         f"# fit: {fit.per_v:.6g} {u}/V, offset {fit.offset:.6g} {u}; rms {fit.rms:.3g} {u}, worst "
@@ -263,11 +259,9 @@ def run(args) -> int:
             )
     if section == "load_cell_dt":
         print(
-            f"# the offset {fit.offset:.6g} kg is the cell's zero: the tare at homing removes it (not written; the "
-            f"pre-load F_pl stays {struct.f_preload:g} N)"
+            f"# the cell's zero is at {struct.u_zero:.6g} V (u_zero); the pre-load F_pl stays {struct.f_preload:g} N "
+            "(the cell was calibrated free; the tare at homing removes what the pre-loaded cable reads at rest)"
         )
-    elif section == "load_cell_grf":
-        print(f"# (3.8) has no constant: the offset {fit.offset:.6g} kg is taken by the tare at homing")
     sys.stdout.write(block)
     figures = summary(kind, sensor, fit, struct)
     if kind == "load-cell":

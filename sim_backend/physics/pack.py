@@ -145,9 +145,11 @@ def pack_params(tb: TestBed, dt: DriveTrain, cal: Calibration, sim: Sim, dt_tick
     p[L.P_POT_UMIN] = pot.u_min
     p[L.P_POT_UMAX] = pot.u_max
     p[L.P_POT_LEVELS] = 2**pot.adc_bits - 1
-    p[L.P_LC_DT_K] = load_cell_gain(lc, g)  # N per V of (3.4), signed as the calibration's slope
+    p[L.P_LC_DT_K] = load_cell_gain(lc, g)  # N per V of (3.4), as the calibration's slope
+    p[L.P_LC_DT_U0] = lc.u_zero  # the amplifier's output at zero load
     p[L.P_LC_PRELOAD] = lc.f_preload
-    p[L.P_LC_GRF_K] = load_cell_gain(lg, g)  # N per V of (3.8), signed as the calibration's slope
+    p[L.P_LC_GRF_K] = load_cell_gain(lg, g)  # N per V of (3.8), as the calibration's slope
+    p[L.P_LC_GRF_U0] = lg.u_zero
     p[L.P_IMON_APV] = im.a_per_v
     p[L.P_IMON_U0] = im.u_offset
     p[L.P_IMON_UMIN] = im.u_min

@@ -99,10 +99,10 @@ def sense(b, p):
 
     - foot pot: u = u_zero + x_f / m_per_v (inverse of x_f = (u - u_zero) m_per_v), + noise, ADC.
     - drive-train load cell (3.4): the cell sees F_cable + F_preload (a mechanical pre-load), so
-      U = (F_cable + F_pl) / lc_dt_k + noise, lc_dt_k = control.calibration.load_cell_gain (the
-      slope of (3.4), negative), as in its inverse `f_dt_volts`; (3.4) then returns F_cable.
+      U = u_zero + (F_cable + F_pl) / lc_dt_k + noise, lc_dt_k = control.calibration.load_cell_gain (the
+      slope of (3.4)), as in its inverse `f_dt_volts`; (3.4) then returns F_cable.
       The series-elastic layout has no cell: U is the amplifier noise.
-    - GRF load cell (3.8): U = F_GRF / lc_grf_k + noise, lc_grf_k = load_cell_gain (as `f_grf_volts`).
+    - GRF load cell (3.8): U = u_zero + F_GRF / lc_grf_k + noise, lc_grf_k = load_cell_gain (as `f_grf_volts`).
     - ESCON monitor: u = u_offset + i_act / a_per_v + noise, clipped to [u_min, u_max], ADC.
     - MPU-6050 on the thigh at the hip (x along the thigh knee -> hip, y towards the knee side):
       f_x = (a_h + g) cos psi, f_y = (a_h + g) sin psi, f_z = 0 [g]; gyro z = dpsi/dt + bias,
@@ -115,8 +115,8 @@ def sense(b, p):
     if p.layout == LAYOUT_SEA:
         b.u_lc_dt = noisy(b, p.n_lc)
     else:
-        b.u_lc_dt = (b.f_cable + p.lc_preload) / p.lc_dt_k + noisy(b, p.n_lc)
-    b.u_lc_grf = b.f_grf / p.lc_grf_k + noisy(b, p.n_lc)
+        b.u_lc_dt = p.lc_dt_u0 + (b.f_cable + p.lc_preload) / p.lc_dt_k + noisy(b, p.n_lc)
+    b.u_lc_grf = p.lc_grf_u0 + b.f_grf / p.lc_grf_k + noisy(b, p.n_lc)
     u = p.imon_u0 + b.i_act / p.imon_apv + noisy(b, p.n_imon)
     b.u_imon = adc(u, p.imon_umin, p.imon_umax, p.imon_levels)
 
