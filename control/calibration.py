@@ -42,8 +42,8 @@ def pot_volts(x: float, p: Potentiometer, offset: float = 0.0) -> float:
 # Their constants are those of the weights' line fit U = p1 m + p2 (U [V] at the amplifier, m [g]) turned round,
 # m = (U - p2)/p1 = (U - 0.0332223)/2.56466 10^5. Read as printed the slope is -12.7 N/V and 0 N needs -15.7 V,
 # outside the 0-5 V the thesis gives for these signals (after 3.9); read as the fit the law rises with the load,
-# the pre-loaded cell reads 0.56 V, and p1 is 0.256 mV/kg at the sensor: 2.56 mV/V at the 10 V excitation (the
-# ground cell 1.95 mV/V), a strain-gauge cell's rated output.
+# the pre-loaded cell reads 0.56 V, and p1 is 0.256 mV/kg at the sensor: at the rated 100 kg and the 10 V
+# excitation 2.56 mV/V (the ground cell, rated 30 kg: 1.95 mV/V), a strain-gauge cell's rated output.
 def load_cell_gain(lc: LoadCellDt | LoadCellGrf, g: float) -> float:
     """Slope of the load-cell laws (3.4) and (3.8) as fits [N/V]: (g/1000) k_scale / k_den (1/p1 in N per V).
 

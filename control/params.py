@@ -144,6 +144,16 @@ class LoadCellDt(Params, frozen=True):
     f_preload: Annotated[float, num("[N] cable pre-load subtracted in (3.4)", ge=0, le=2000)]
     window: Annotated[int, num("[samples] moving-average window (3.7: N = 20 at 200 Hz)", ge=1, le=1000)]
     amp_gain: Annotated[float, num("[-] differential amplifier gain K (3.9)", gt=0)]
+    u_sat: Annotated[
+        float,
+        num(
+            "[V] the signal's saturation: at or above it the cell is at its input's end (the myRIO's MXP AI reads "
+            "0-5 V, full code 4.9988 V; the Teensy front end 0-5 V) and the sample faults: the cable force is beyond "
+            "what can be read",
+            gt=0,
+            le=10.5,
+        ),
+    ]
 
 
 class LoadCellGrf(Params, frozen=True):

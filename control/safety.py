@@ -82,6 +82,7 @@ class SafetyMonitor:
         "c2_hi",
         "im_lo",
         "im_hi",
+        "lc_hi",
         "check_c2",
         *_LIMITS,
         "last_seq",
@@ -98,6 +99,9 @@ class SafetyMonitor:
         self.pot_lo, self.pot_hi = cal.pot.u_min, cal.pot.u_max
         self.c2_lo, self.c2_hi = cal.pot_c2.u_min, cal.pot_c2.u_max
         self.im_lo, self.im_hi = cal.current_monitor.u_min, cal.current_monitor.u_max
+        # the drive-train cell's signal at its input's end: the cable force is beyond what can be read (and the
+        # cable-force limit unreachable); the series-elastic layout has no cell
+        self.lc_hi = math.inf if sea_layout else cal.load_cell_dt.u_sat
         self.check_c2 = sea_layout
         for name in _LIMITS:
             setattr(self, name, float(getattr(safety, name)))
@@ -106,13 +110,15 @@ class SafetyMonitor:
     def lift_limits(self) -> None:
         """The simulator's study mode (sim.actuator ideal_unlimited): no measured-current or cable-force limit, any
         current-monitor voltage, and no plausibility range of x_h, x_f, φ, x_bs (an ideal source drives the leg
-        through its knee stop; the thesis' ideal-source studies had no safety layer). Still checked: freshness,
+        through its knee stop; the thesis' ideal-source studies had no safety layer), no load-cell saturation.
+        Still checked: freshness,
         the sequence and the timestamps, the link status, NaN and the pot's ADC range."""
         inf = math.inf
         self.f_cable_max = self.i_meas_max = inf
         self.x_h_min = self.x_f_min = self.phi_min = self.x_bs_min = -inf
         self.x_h_max = self.x_f_max = self.phi_max = self.x_bs_max = inf
         self.im_lo, self.im_hi = -inf, inf
+        self.lc_hi = inf
 
     def reset(self) -> None:
         self.last_seq = -1
@@ -186,6 +192,8 @@ def check_sample(mon, s, active: bool) -> int:
         return FAULT_SENSOR_RANGE
     if not (mon.im_lo <= u_im <= mon.im_hi):
         return FAULT_SENSOR_RANGE
+    if not s.u_lc_dt < mon.lc_hi:
+        return FAULT_SENSOR_RANGE
     if mon.check_c2 and not (mon.c2_lo <= s.u_pot_c2 <= mon.c2_hi):
         return FAULT_SENSOR_RANGE
     return FAULT_NONE
@@ -219,6 +227,11 @@ def explain_sample(code: int, mon: SafetyMonitor, s) -> str:
         ):
             if not (lo <= value <= hi):
                 return f"{name} = {value:.6g} V outside [{lo:g}, {hi:g}] V"
+        if not s.u_lc_dt < mon.lc_hi:
+            return (
+                f"u_lc_dt = {s.u_lc_dt:.6g} V at the end of the drive-train load cell's input "
+                f"(calibration.load_cell_dt.u_sat {mon.lc_hi:g} V): the cable force is beyond what it reads"
+            )
     return f"fault code {code}"
 
 

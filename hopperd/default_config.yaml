@@ -65,6 +65,7 @@ calibration:
     f_preload: 200.0  # [N] cable pre-load subtracted in (3.4)
     window: 20  # [samples] moving-average window (3.7: N = 20 at 200 Hz)
     amp_gain: 100.0  # [-] differential amplifier gain K (3.9)
+    u_sat: 4.99  # [V] the signal's saturation: at or above it the cell is at its input's end (the myRIO's MXP AI reads 0-5 V, full code 4.9988 V; the Teensy front end 0-5 V) and the sample faults: the cable force is beyond what can be read
   load_cell_grf:
     u_zero: 0.0215042  # [V] amplifier output at zero load: the fit's offset p2 in (3.8), m = (U - u_zero)/k_den k_scale
     k_den: 6.51085  # [-] (3.8): the fit's slope p1 = k_den / k_scale [V/g]

@@ -361,3 +361,21 @@ def test_a_recording_of_an_older_hopperd_still_replays_its_configuration(tmp_pat
     path = write_trace({"t": np.arange(3) * 1e-3, "x_h": np.full(3, 0.2)}, tmp_path / "old.mcap", text)
     cfg = config_of(Recording(path))
     assert cfg.controller.pid.d_cutoff == 40.0 and cfg.controller.pid.force_window == 0
+
+
+def test_a_recording_made_with_the_printed_reading_is_refused_by_replay_with_the_reason(tmp_path):
+    """Its raw load-cell voltages follow (3.4) read as printed (k_num, a negative slope through zero), which today's
+    law cannot express: replayed under today's u_zero every force would be another, so replay says so instead."""
+    import numpy as np
+
+    from hopperd.tools.replay import config_of
+    from logs.export import write_trace
+    from logs.reader import Recording, RecordingError
+
+    text = C.dump_yaml().replace(
+        "    u_zero: 0.0332223", "    k_num: 0.0332223\n    amp_sign: -1\n    u_zero: 0.0332223", 1
+    )
+    assert "k_num" in text
+    path = write_trace({"t": np.arange(3) * 1e-3, "x_h": np.full(3, 0.2)}, tmp_path / "old.mcap", text)
+    with pytest.raises(RecordingError, match=r"read as printed \(calibration.load_cell_dt.k_num.*u_zero"):
+        config_of(Recording(path))

@@ -57,7 +57,7 @@ def test_f_dt_tare_offset_and_inverse(cal):
 def test_load_cell_voltages_fit_the_0_5_v_inputs(cal):
     """Read as printed, (3.4) needed -15.7 V for 0 N and -46.5 V for 391 N, outside the 0-5 V the thesis gives
     for these signals (after 3.9). Read as the fit: the pre-loaded cell at rest reads 0.556 V, 0-5 V spans
-    -200 ... +1700 N of F_dt; the GRF cell spans 0 ... 750 N."""
+    -213 ... +1700 N of F_dt; the GRF cell spans 0 ... 750 N."""
     lc, lg = cal.load_cell_dt, cal.load_cell_grf
     assert K.f_dt_volts(0.0, lc, G) == pytest.approx(0.5561, abs=1e-4)
     assert K.f_dt_volts(391.0, lc, G) == pytest.approx(1.5783, abs=1e-4)

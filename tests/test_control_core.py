@@ -196,7 +196,27 @@ FAULT_CASES = [
     ("t_dev stuck", _bad(t_dev=0.0), R.FAULT_TIME, "t_dev"),
     ("pot voltage", _bad(u_pot=5.5), R.FAULT_SENSOR_RANGE, "u_pot"),
     ("monitor voltage", _bad(u_imon=-4.2), R.FAULT_SENSOR_RANGE, "u_imon"),
+    # the myRIO's full code: the cable force is beyond what the cell's input reads (1.70 kN), so beyond the limit too
+    ("load cell saturated", _bad(u_lc_dt=4.99878), R.FAULT_SENSOR_RANGE, "end of the drive-train load cell's input"),
 ]
+
+
+def test_a_load_cell_just_below_its_saturation_reads_a_force_and_the_study_mode_lifts_it(cfg):
+    """1.69 kN is read (below safety.f_cable_max 2500 N); the same signal at u_sat faults on the rig's limits only."""
+    lc, g = cfg.calibration.load_cell_dt, cfg.testbed.g
+    below = K.f_dt_volts(1690.0, lc, g)
+    assert below < lc.u_sat < K.f_dt_volts(1700.0, lc, g)
+    core, feed, o = _run_fault(cfg, _bad(u_lc_dt=below))
+    assert o.fault == 0, o.fault_reason
+    core = ControlCore(
+        cfg.testbed, cfg.drivetrain, cfg.calibration, cfg.estimator, cfg.controller, cfg.safety, 1e-3, study_i_max=60.0
+    )
+    feed = Feeder(cfg)
+    settle(core, feed, 30)
+    core.start()
+    s = feed.sample()
+    s.u_lc_dt = lc.u_sat
+    assert core.tick(s).fault == 0
 
 
 @pytest.mark.parametrize("name, inject, code, word", FAULT_CASES, ids=[c[0] for c in FAULT_CASES])
@@ -238,7 +258,9 @@ STATE_CASES = [
     ("hip high", dict(length=0.4), {"safety.x_h_max": 0.3}, R.FAULT_RANGE_X_H, "x_h"),
     ("knee", dict(length=0.485), {}, R.FAULT_RANGE_PHI, "phi"),
     ("carriage", dict(x_bs=0.5), {}, R.FAULT_RANGE_X_BS, "x_bs"),
-    ("cable force", dict(f_dt=2600.0), {}, R.FAULT_CABLE_FORCE, "f_dt"),  # 100 N past safety.f_cable_max
+    # 100 N past a limit the cell's input can read (4.7 V; the shipped 2500 N lies beyond its 1.70 kN end, where the
+    # sample faults first: "load cell saturated" above)
+    ("cable force", dict(f_dt=1600.0), {"safety.f_cable_max": 1500.0}, R.FAULT_CABLE_FORCE, "f_dt"),
     ("current", dict(i=13.0), {}, R.FAULT_CURRENT, "i_meas"),
 ]
 

@@ -274,7 +274,7 @@ def test_the_simulated_sensor_voltages_fit_the_myrio_inputs():
     """The rig's signals into the myRIO: the amplified load cells and the pots on MXP A (0..5 V), the ESCON's monitor
     on MSP C (+-10 V). The simulated test bed's voltages at rest must be readable there, and the load cells' over a
     default hop too. Before: (3.4)/(3.8) read as printed put the rest voltages at -15.7 V and -1.8 V; read as the
-    calibration fits they are, at 0.56 V and 0.11 V."""
+    calibration fits they are, at 0.56 V and 0.06 V."""
     from control import calibration as K
     from control.core import ControlCore
     from sim_backend.physics.machine import SimMachine

@@ -73,6 +73,15 @@ def config_of(rec: Recording) -> cfgmod.Config:
     # removed ones are dropped
     recorded = yaml.load(meta["config_yaml"], Loader=cfgmod._Loader)
     if isinstance(recorded, dict):
+        cal = recorded.get("calibration")
+        old = [c for c in ("load_cell_dt", "load_cell_grf") if isinstance(cal, dict) and "k_num" in (cal.get(c) or {})]
+        if old:  # its load-cell voltages follow a law today's cannot express: replayed, every force would be wrong
+            raise RecordingError(
+                f"{rec.path}: recorded with (3.4)/(3.8) read as printed (calibration.{old[0]}.k_num, a slope through "
+                "zero); today's law reads them as the calibration fits they are (u_zero), so the recorded load-cell "
+                "voltages would replay as other forces. Replay it with a hopperd from before that change (it was "
+                f"recorded by hopperd {meta.get('version', '?')})"
+            )
         recorded = cfgmod.merge(cfgmod.default_dict(), without_removed(recorded))
     return cfgmod.from_dict(recorded, str(rec.path))
 
