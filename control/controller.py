@@ -98,6 +98,12 @@ class Schedule:
         return schedule_step(self, x_h, length, l_dot, dt)
 
 
+# controller.pid.in_fall as the core's tick compares it: reset, run (states on, output off: a PID block times
+# c_switch), hold (states held: a PID in an enabled subsystem)
+IN_FALL = ("reset", "run", "hold")
+IN_FALL_RESET, IN_FALL_RUN, IN_FALL_HOLD = range(3)
+
+
 class ForcePid:
     """PID on the force error F_err = F_des - F_dt (4.14), output as a current.
 
@@ -106,11 +112,26 @@ class ForcePid:
     Model II (4.18, "current"): the sum is the current itself (gains in A/N). Either is clamped to ±limit. The
     integrator
     stops while the output is saturated in the error's direction (anti-windup; `pid.anti_windup` off: it runs on); the
-    derivative is low-pass filtered. `reset()` on FALL (the knee-stop impact would wind it up).
+    derivative is low-pass filtered. In FALL its output is off and its states reset (the knee-stop impact would wind
+    it up), run on or held (`pid.in_fall`, the two ways a Simulink model switches a PID: see IN_FALL).
     The force it is fed back is filtered by the caller (`controller.pid.force_window`, see control.core).
     """
 
-    __slots__ = ("k_p", "k_i", "k_d", "a_per_n", "limit", "hold", "beta", "integ", "e_prev", "d_f", "fresh", "i_out")
+    __slots__ = (
+        "k_p",
+        "k_i",
+        "k_d",
+        "a_per_n",
+        "limit",
+        "hold",
+        "in_fall",
+        "beta",
+        "integ",
+        "e_prev",
+        "d_f",
+        "fresh",
+        "i_out",
+    )
 
     def __init__(self, pid: Pid, drive: DriveTrain, dt: float, limit: float):
         self.configure(pid, drive, dt, limit)
@@ -122,6 +143,7 @@ class ForcePid:
         self.a_per_n = laws.amps_per_newton(drive) if pid.model == "force" else 1.0
         self.limit = limit
         self.hold = pid.anti_windup
+        self.in_fall = IN_FALL.index(pid.in_fall)
         self.beta = laws.lowpass_alpha(pid.d_cutoff, dt)  # the derivative's low-pass
 
     def reset(self) -> None:

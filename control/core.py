@@ -38,7 +38,17 @@ import msgspec
 from control import calibration as K
 from control import laws
 from control.calibration import ma_push
-from control.controller import ForcePid, Schedule, ThermalBudget, pid_reset, pid_step, schedule_step, thermal_step
+from control.controller import (
+    IN_FALL_RESET,
+    IN_FALL_RUN,
+    ForcePid,
+    Schedule,
+    ThermalBudget,
+    pid_reset,
+    pid_step,
+    schedule_step,
+    thermal_step,
+)
 from control.estimator import LegEstimator, accel_scale, est_update, gyro_scale
 from control.params import Calibration, Controller, DriveTrain, Estimator, Safety, TestBed, controller_problems
 from control.row import (
@@ -521,7 +531,9 @@ def core_tick(core, est, ma_dt, ma_pid, mon, sched, pid, th, vmc, s, o, period: 
             if core.pid_on:
                 if phase == PUSH:
                     i_pid = pid_step(pid, f_des - f_pid, dt)  # (4.15)
-                elif not pid.fresh:
+                elif pid.in_fall == IN_FALL_RUN:
+                    pid_step(pid, f_des - f_pid, dt)  # its states run on, its output is switched off
+                elif pid.in_fall == IN_FALL_RESET and not pid.fresh:
                     pid_reset(pid)  # off in FALL: the knee-stop impact would wind it up
         if phase == PUSH:  # (4.12), c_switch = 1 while the force is tracked
             o.f_err_int = laws.force_error_step(o.f_err_int, f_des, f_dt, dt)

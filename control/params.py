@@ -244,6 +244,15 @@ class Pid(Params, frozen=True):
             "off: it integrates on, as Simulink's PID block does by default (anti-windup method none)"
         ),
     ]
+    in_fall: Annotated[
+        Literal["reset", "run", "hold"],
+        Meta(
+            description="the PID in FALL, where its output is off: reset (integrator and derivative zeroed, it "
+            "starts afresh at each PUSH), run (its states run on through FALL and only the output is switched, "
+            "as a Simulink PID block whose output is multiplied by c_switch) or hold (its states held through FALL "
+            "and resumed at PUSH, as a PID inside an enabled subsystem)"
+        ),
+    ]
     d_cutoff: Annotated[
         float,
         num(

@@ -346,6 +346,11 @@ def _read_text(path: str | Path, source: str) -> str:
         raise ConfigError([f"not UTF-8 text: byte {exc.start} is 0x{raw[exc.start]:02x}"], source) from None
 
 
+def overlay(path: str | Path) -> dict:
+    """The mapping of a configuration overlay (a file or `preset:NAME`) as written, not merged onto the defaults."""
+    return _parse_yaml(_read_text(path, str(path)), str(path))
+
+
 def default_text() -> str:
     return resources.files("hopperd").joinpath(DEFAULT_CONFIG_NAME).read_text()
 

@@ -119,6 +119,7 @@ controller:
     k_d: 0.03  # [s] derivative gain (model II: [A s/N])
     i_limit: 3.0  # [A] clamp of the PID current contribution
     anti_windup: true  # hold the integrator while the PID's output is clamped in the error's direction (conditional integration); off: it integrates on, as Simulink's PID block does by default (anti-windup method none)
+    in_fall: "reset"  # the PID in FALL, where its output is off: reset (integrator and derivative zeroed, it starts afresh at each PUSH), run (its states run on through FALL and only the output is switched, as a Simulink PID block whose output is multiplied by c_switch) or hold (its states held through FALL and resumed at PUSH, as a PID inside an enabled subsystem)
     d_cutoff: 15.915494309189533  # [Hz] low-pass corner of the derivative term (15.9 Hz = 100 rad/s: the filter coefficient N = 100 of Simulink's PID block, the thesis' set-up)
     force_window: 0  # [samples] the PID's own moving average of the drive-train force (1 = the raw force); 0 = the PID sees the recorded F_dt, the load-cell average of calibration.load_cell_dt.window (3.7)
   thermal:
@@ -231,6 +232,7 @@ sim:
   integrator: "sync"  # euler: semi-implicit Euler, velocity forces at the stored half-step velocity (first order; the 10 us reference); sync: the same with velocity forces at the synchronised velocity v + h/2 a (second order in them)
   drivetrain_substeps: 5  # [-] leg steps per step of the drive-train carriage's own forces (friction, damping, travel stops; multi-rate r-RESPA, 5 x 20 us = 100 us; coupling forces and the ESCON lag stay at the leg step; 1 = single rate); must divide the substeps per tick
   seed: 0  # [-] random seed for noise and spikes
+  cable_slack: 0.0  # [m] cable slack at reset: the carriage starts this far behind the point where the cable is taut (0: just taut; (3.24) as printed, with the carriage at 0 and the leg at rest, leaves r_p phi0/2 = 14.0 mm)
   true_state: false  # study only (simulate(): hopperd sweep, hopperd reproduce; the daemon refuses it): the controller's switch and laws see the plant's true x_h, L, dL/dt and phi instead of its estimate, as the thesis' Simulink model had no estimator
   clock: "lockstep"  # lockstep: virtual time, the plant advances one control period per loop tick (in the RT process; host stalls delay the run, never the physics); wallclock: the plant in its own device process in real time, like hardware (HIL, loop benchmark)
   watchdog_timeout: 0.005  # [s] simulated device disables the drive after this long without a command

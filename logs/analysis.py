@@ -110,6 +110,16 @@ def stalls(state: dict[str, np.ndarray]) -> int | None:
     return int(d[d > 0].sum())  # the count restarts at each start(): add up its rises
 
 
+def pushes(phase: np.ndarray) -> list[tuple[int, int]]:
+    """(first, last + 1) sample of each PUSH in the controller's `phase` column (control.row.PUSH); a PUSH still on
+    at the end runs to the last sample."""
+    from control.row import PUSH
+
+    on = np.r_[False, np.asarray(phase) == PUSH, False]
+    d = np.diff(on.astype(np.int8))
+    return list(zip(np.flatnonzero(d == 1).tolist(), np.flatnonzero(d == -1).tolist(), strict=True))
+
+
 def summary(hs: list[Hop], state: dict[str, np.ndarray] | None = None) -> dict:
     """Mean and spread of each hop metric; with `state`, also the stall timeouts of the run."""
     n_stalls = stalls(state) if state is not None else None

@@ -115,6 +115,37 @@ def test_pid_runs_in_push_and_is_reset_in_fall(cfg):
     assert o.k_v == 0.0 and o.i_comp == -2.5
 
 
+@pytest.mark.parametrize("in_fall", ["run", "hold"])
+def test_the_pid_in_fall_either_runs_on_or_holds_its_states_with_its_output_off(cfg, in_fall):
+    """controller.pid.in_fall: run = a Simulink PID whose output is multiplied by c_switch (its integrator takes
+    the FALL's error too), hold = one inside an enabled subsystem (states held while disabled, resumed at PUSH)."""
+    c2 = C.replace(
+        cfg, {"controller.pid.enabled": True, "controller.pid.in_fall": in_fall, "controller.pid.anti_windup": False}
+    )
+    core, feed = core_for(c2), Feeder(c2)
+    settle(core, feed, f_dt=380.0)
+    core.start()
+    for _ in range(50):
+        core.tick(feed.sample(f_dt=380.0))
+    held = core.pid.integ
+    assert held > 0.0
+    pose(core, 0.42)
+    errs = []
+    for _ in range(20):  # the core reuses its TickOutput: read each tick's values as it comes
+        o = core.tick(feed.sample(x_f=0.05, length=0.42, f_dt=100.0))
+        assert o.phase == FALL and o.i_pid == 0.0 and o.i_cmd == o.i_comp + o.i_ff
+        errs.append(o.f_des - o.f_dt)
+    if in_fall == "hold":
+        assert core.pid.integ == held
+    else:  # the FALL's F_des - F_dt (the PID's feedback: the recorded F_dt) winds it down
+        assert max(errs) < 0.0 and core.pid.integ == pytest.approx(held + sum(errs) * DT, rel=1e-9)
+
+
+def test_an_unknown_in_fall_mode_is_refused_by_name(cfg):
+    with pytest.raises(C.ConfigError, match="in_fall"):
+        C.replace(cfg, {"controller.pid.in_fall": "freeze"})
+
+
 def test_f_err_int_accumulates_in_push_and_restarts_with_a_run(cfg):
     core, feed = core_for(cfg), Feeder(cfg)
     settle(core, feed, f_dt=50.0)

@@ -223,6 +223,23 @@ def test_the_compiled_tick_matches_the_interpreted_one_bit_for_bit(recorded, sce
         assert_same(name, to_array(name, rows[name]), data[f"{scenario}__{name}"], scenario)
 
 
+@pytest.mark.parametrize("in_fall", ["run", "hold"])
+@pytest.mark.parametrize("scenario", ["stall"])  # the PID below its clamp, FALLs between the PUSHes
+def test_the_pids_fall_modes_compile_to_the_interpreted_ticks(recorded, scenario, in_fall):
+    """controller.pid.in_fall reaches the compiled core (its record carries the mode): through the recorded samples
+    the compiled tick gives every field as CPython's does, and the mode changes the PID's current after a FALL."""
+    from sim_backend.physics.control_kernel import compiled_tick
+
+    stored, samples, data = recorded
+    changes, events = SCENARIOS[scenario]
+    cfg = scenario_config(stored, {**changes, "controller.pid.in_fall": in_fall})
+    interpreted = run_scenario(cfg, samples, events, lambda core, s: core.tick(s))
+    compiled = run_scenario(cfg, samples, events, compiled_tick)
+    for name in TickOutput.FIELDS:
+        assert_same(name, to_array(name, compiled[name]), to_array(name, interpreted[name]), f"{scenario}/{in_fall}")
+    assert not np.array_equal(to_array("i_pid", interpreted["i_pid"]), data[f"{scenario}__i_pid"])
+
+
 def test_fixture_exercises_what_it_claims(recorded):
     """The recording is not trivially constant: it runs, switches phase, faults and recovers."""
     _, samples, data = recorded

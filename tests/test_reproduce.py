@@ -8,6 +8,7 @@ import math
 import subprocess
 import sys
 
+import numpy as np
 import pytest
 
 from hopperd import cli
@@ -92,3 +93,47 @@ def test_a_figure_ratio_is_project_over_thesis_and_undefined_without_a_thesis_nu
         "bound": ">",
     }
     assert studies.fig(True, False, "check", "Fig. 4.14")["ratio"] == 0.0
+
+
+def test_the_alternatives_are_the_values_the_thesis_prints_beside_the_shipped_ones():
+    """The `alternatives` study's factors: Table 3.8's theta_T, the m-file's eta_spindel and friction, and the slack
+    (3.24) leaves as printed (r_p phi0/2 with phi0 = 2 arcsin(x_h0 / 2 l1): 14.0 mm); all of them at once load."""
+    from hopperd import config as C
+
+    cfg = C.load()
+    factors = {f[0]: f for f in studies._alternative_factors(cfg)}
+    assert list(factors) == ["theta_T", "eta_bs", "friction", "slack"]
+    assert factors["theta_T"][3] == {"drivetrain.theta_t": 15e-6} and cfg.drivetrain.theta_t == 1.5e-6
+    assert factors["eta_bs"][3] == {"drivetrain.eta_bs": 0.85} and cfg.drivetrain.eta_bs == 0.72
+    assert (
+        factors["friction"][3]["sim.friction.hip.f_c"] == 0.8 and factors["friction"][3]["drivetrain.rho_bs"] == 0.016
+    )
+    assert (
+        factors["slack"][3]["sim.cable_slack"]
+        == pytest.approx(0.034 * math.asin(0.2 / 0.5))
+        == pytest.approx(0.013992, abs=1e-6)
+    )
+    every = {k: v for f in factors.values() for k, v in f[3].items()}
+    both = C.replace(cfg, every)
+    assert both.drivetrain.theta_t == 15e-6 and both.sim.cable_slack > 0.0
+
+
+def test_the_standing_rate_is_f_err_ints_slope_over_a_push_that_never_reached_x_h_plus():
+    """A hop (a 0.3 s push over x_h+ = 0.45 m), a fall, then a push that stands at 0.43 m while F_err,int grows at
+    150 N s/s: the rate is read over the stand only; without a stand there is none."""
+    from types import SimpleNamespace
+
+    from control.row import FALL, PUSH
+
+    dt = 1e-3
+    t = np.arange(0, 3.0 + dt / 2, dt)
+    phase = np.where((t < 0.3) | (t >= 0.8), PUSH, FALL)
+    x_h = np.where(t < 0.3, 0.22 + t * 0.8, np.where(t < 0.8, 0.3, 0.43))
+    rate = np.where(t < 0.3, 40.0, np.where(t < 0.8, 0.0, 150.0))
+    f_err_int = np.concatenate([[0.0], np.cumsum(rate[1:] * dt)])
+    tr = SimpleNamespace(t=t, phase=phase, x_h=x_h, f_err_int=f_err_int)
+    from logs import analysis
+
+    assert analysis.pushes(phase) == [(0, 300), (800, t.size)]
+    assert studies._standing_rate(tr, 0.45) == pytest.approx(150.0, rel=1e-6)
+    assert studies._standing_rate(tr, 0.42) is None  # that push reached "x_h+": no stand

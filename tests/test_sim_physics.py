@@ -293,6 +293,20 @@ def test_reset_leaves_the_cable_just_taut_at_any_pose(pose, layout):
     )
 
 
+def test_a_reset_with_cable_slack_pulls_only_after_the_carriage_has_taken_it_up():
+    """sim.cable_slack: the carriage starts that far behind the taut point (the thesis' (3.24) as printed leaves
+    r_p phi0/2 = 14.0 mm): no force until the carriage has moved the slack, then k_c per metre beyond it."""
+    slack = 0.014
+    m = SimMachine(C.load(overrides={"sim": {"cable_slack": slack}}))
+    k_c = m.cfg.drivetrain.k_c
+    for pulled, want in ((0.0, 0.0), (slack - 1e-5, 0.0), (slack + 1e-5, k_c * 1e-5)):
+        m.b[L.B_X_BS] = pulled
+        kernel.settle(m.ba, m.pa)
+        assert m.b[L.B_F_CABLE] == pytest.approx(want, rel=1e-3, abs=1e-9), (pulled, m.b[L.B_F_CABLE])
+    with pytest.raises(C.ConfigError, match="cable_slack"):
+        C.load(overrides={"sim": {"cable_slack": -0.001}})
+
+
 def test_series_elastic_layout_spring_carries_the_cable_force():
     """Series-elastic layout (thesis 4.3): at steady state the spring deflection is F_cable / k_sea."""
     cfg = C.load(overrides={"drivetrain": {"layout": "series_elastic"}})

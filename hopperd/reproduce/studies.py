@@ -29,9 +29,11 @@ from hopperd.reproduce.thesis import (  # noqa: F401 (names the tests read throu
     DW_HOPPING,
     DW_IDEAL,
     DW_LIFTOFF,
+    ETA_SPINDEL,
     EXAMPLE_SRC,
     EXAMPLES,
     F_DT_M,
+    F_ERR_RATE_3_5,
     F_ERR_REF_3S,
     F_ERR_REF_5S,
     GRF_MAX_RIG,
@@ -45,6 +47,7 @@ from hopperd.reproduce.thesis import (  # noqa: F401 (names the tests read throu
     MAP_KD_WORST,
     MAP_OPT_KD,
     MAP_OPT_KP_MIN,
+    MFILE_PRESET,
     OPT_F_ERR,
     OPT_K_D,
     OPT_K_P,
@@ -54,6 +57,7 @@ from hopperd.reproduce.thesis import (  # noqa: F401 (names the tests read throu
     SINE_S,
     SINE_TRAVEL,
     STALLS,
+    THETA_T_PRINTED,
 )
 
 # ------------------------------------------------------------------ the studies' conditions
@@ -71,6 +75,7 @@ IDEAL_LEG = {
     "controller.i_m_plus": 0.0,
     "controller.i_m_minus": 0.0,
 }
+REF_BAND = (0.7, 1.3)  # [-] the band issue 25 asks of the uncontrolled benchmarks (project / thesis)
 LIFTOFF_S = 5.0
 DW_LIST = (0.25, 0.5, 1.0, 2.0, 3.0, 4.0, 5.0, 6.0)  # [J] the ΔW tried, smallest first
 DW_S = 5.0  # [s] per ΔW
@@ -286,12 +291,9 @@ def _sweep(name: str, over: dict, opt: Options):
     return sp, out, rows, kps, kds, z, best, ref, ctx
 
 
-def pid_map(over: dict, opt: Options) -> Outcome:
-    from hopperd.sweep import cell, engine
-
-    sp, out, rows, kps, kds, z, (best, b_kp, b_kd), ref3, ctx = _sweep("pid_map_thesis", over, opt)
-    job = dict(engine.job_of(sp, next(c for c in out.plan if c.label)), duration=5.0)  # Table 4.2's benchmark, 5 s
-    ref5 = cell.run_cell(job).get("f_err_int")
+def _map_checks(kps, kds, z, b_kp: float, b_kd: float) -> tuple[bool, bool, bool]:
+    """Fig. 4.14's shape on a map z[k_P, k_D]: (the error falls with k_P in every column k_D >= MAP_KD_FALLS, the
+    k_D = MAP_KD_WORST column is the worst in every row, the optimum (b_kp, b_kd) lies in the thesis' region)."""
     cols = [j for j, kd in enumerate(kds) if kd >= MAP_KD_FALLS - 1e-9]
     falls = bool(cols) and all(bool(np.all(np.diff(z[:, j]) < 0)) for j in cols)
     worst = (
@@ -300,6 +302,16 @@ def pid_map(over: dict, opt: Options) -> Outcome:
         and all(z[i, kds.index(MAP_KD_WORST)] == z[i].max() for i in range(len(kps)))
     )
     region = b_kp >= MAP_OPT_KP_MIN - 1e-9 and MAP_OPT_KD[0] - 1e-9 <= b_kd <= MAP_OPT_KD[1] + 1e-9
+    return falls, worst, bool(region)
+
+
+def pid_map(over: dict, opt: Options) -> Outcome:
+    from hopperd.sweep import cell, engine
+
+    sp, out, rows, kps, kds, z, (best, b_kp, b_kd), ref3, ctx = _sweep("pid_map_thesis", over, opt)
+    job = dict(engine.job_of(sp, next(c for c in out.plan if c.label)), duration=5.0)  # Table 4.2's benchmark, 5 s
+    ref5 = cell.run_cell(job).get("f_err_int")
+    falls, worst, region = _map_checks(kps, kds, z, b_kp, b_kd)
     src = "§4.1.4, Fig. 4.14 (Table A.2 withheld)"
     figures = {
         "optimum_f_err_int": fig(OPT_F_ERR, best, "N s", src),
@@ -318,9 +330,11 @@ def pid_map(over: dict, opt: Options) -> Outcome:
     }
     note = (
         f"the spec's grid tops at k_P = {max(kps):g}, below the thesis' optimum k_P = 2 (itself outside the "
-        "thesis' stated grid 0.3-1.9); the thesis' uncontrolled error grows by 150 N s/s in its last 2 s, the "
-        "project's by 40 (its hops are steady): neither the m-file's gear inertia nor its eta_spindel 0.85 closes "
-        "that (measured: 750 / 311 N s at 5 s)" + ("; --quick: every other grid value" if opt.quick else "")
+        "thesis' stated grid 0.3-1.9); reference_5s: the thesis' uncontrolled error grows by 150 N s/s over 3-5 s, "
+        "2.1x its mean rate over 0-3 s, which no steady hopping does (F_err,int(5 s) <= about 2x F_err,int(3 s) when "
+        "every push adds the same), the project's hops are steady (40 N s/s); no combination of the thesis' own "
+        "alternative values gives both benchmarks with Fig. 4.14's shape (study `alternatives`)"
+        + ("; --quick: every other grid value" if opt.quick else "")
     )
     return Outcome(figures, note, ctx, {"sweep": (sp, rows)})
 
@@ -334,14 +348,180 @@ def pid_map_limited(over: dict, opt: Options) -> Outcome:
         f"best cell F_err,int {best:.4g} N s at k_P {b_kp:g}, k_D {b_kd:g}; without PID "
         f"{ref if ref is None else f'{ref:.4g}'} N s"
     )
+    cells = [r for r in rows if not r["label"] and r["status"] == "ok" and not r.get("fault")]
+    stood = [r for r in cells if (r.get("push_max") or 0.0) >= STAND_S]
+    hopping = [r["f_err_int"] for r in cells if r not in stood]
+    ctx.append(
+        f"{len(stood)} of {len(cells)} cells stand at the knee stop in a push that never reaches x_h+ (a push of "
+        f"{STAND_S:g} s or more; the thesis' model had no stall timeout), the best of those that hop throughout "
+        f"{min(hopping):.4g} N s ({min(hopping) / ref:.3g} of no PID)"
+        if hopping and ref
+        else f"{len(stood)} of {len(cells)} cells stand at the knee stop"
+    )
     note = (
         "not reproduced: without the PID the 10.5 A clamp binds in about 80 % of PUSH and the lift-off at the knee "
-        "stop adds about a third of F_err,int; the PID (model I) brakes the carriage into that impact and lowers both. "
-        "Ruled out as the cause (measured): no anti-windup as Simulink's default, model II with k_I by (4.17) or "
-        "(4.19), the m-file's gear inertia 15e-6, a PID off at the knee stop, the m-file's current lag "
-        "t_delay_M = 1.82 ms as sim.escon.tau_i (0.70)" + ("; --quick: every other grid value" if opt.quick else "")
+        "stop adds about a third of F_err,int; the PID (model I) brakes the carriage into that impact and lowers both "
+        "(the best cell stands at the knee stop, where the PID integrates the static error away). Ruled out as the "
+        "cause (measured; the best cell that hops throughout / no PID): no anti-windup as Simulink's default (0.66), "
+        "the PID's states running on or held through FALL (controller.pid.in_fall run 0.67, hold 0.71), the m-file's "
+        "current lag t_delay_M = 1.82 ms as sim.escon.tau_i (0.70), model II, a PID off at the knee stop, and every "
+        "combination of the thesis' own alternative values (study `alternatives`: best / no PID 0.23-0.80)"
+        + ("; --quick: every other grid value" if opt.quick else "")
     )
     return Outcome(figures, note, ctx, {"sweep": (sp, rows)})
+
+
+# ------------------------------------------------------------------ 4b. the PID study, the thesis' own alternatives
+def _alternative_factors(cfg) -> tuple:
+    """(name, shipped label, alternative label, overrides, where the thesis has it) for each quantity the thesis
+    gives two values for, or an equation whose literal reading differs from the shipped one."""
+    from hopperd import config
+    from hopperd.sweep.spec import flatten
+
+    tb = cfg.testbed
+    slack = cfg.drivetrain.r_p * math.asin(tb.x_hs / (2.0 * tb.l1))  # r_p phi0 / 2, (3.24) as printed
+    friction = flatten(config.overlay(MFILE_PRESET), MFILE_PRESET)
+    return (
+        (
+            "theta_T",
+            f"{cfg.drivetrain.theta_t:g}",
+            f"{THETA_T_PRINTED:g}",
+            {"drivetrain.theta_t": THETA_T_PRINTED},
+            "Table 3.8, m-file line 25 (the catalogue: 15 g cm^2)",
+        ),
+        (
+            "eta_bs",
+            f"{cfg.drivetrain.eta_bs:g}",
+            f"{ETA_SPINDEL:g}",
+            {"drivetrain.eta_bs": ETA_SPINDEL},
+            "m-file line 35 eta_spindel, (3.6)'s 471 N (Table 3.9: 0.72)",
+        ),
+        ("friction", "tables", "m-file", friction, "m-file lines 38-43, 87-94 (Tables 3.9/3.10)"),
+        (
+            "slack",
+            "0",
+            f"{slack * 1e3:.1f}mm",
+            {"sim.cable_slack": slack},
+            "(3.24) as printed, carriage at 0: r_p phi0/2",
+        ),
+    )
+
+
+STAND_S = 1.0  # [s] a PUSH this long has stopped hopping (a hop's push lasts 0.2-0.5 s here): the leg stands on it
+
+
+def _standing_rate(tr, x_h_plus: float) -> float | None:
+    """F_err,int's rate [N s/s] while a push stands: over the pushes that last STAND_S or more without the hip reaching
+    x_h+, from STAND_S / 2 after the push began to its end (None: no push stood)."""
+    from logs import analysis
+
+    dt = tr.t[1] - tr.t[0]
+    skip = int(round(0.5 * STAND_S / dt))
+    rates = [
+        (tr.f_err_int[b - 1] - tr.f_err_int[a + skip]) / ((b - 1 - a - skip) * dt)
+        for a, b in analysis.pushes(tr.phase)
+        if (b - a) * dt >= STAND_S and tr.x_h[a:b].max() < x_h_plus
+    ]
+    return float(np.median(rates)) if rates else None
+
+
+def alternatives(over: dict, opt: Options) -> Outcome:
+    """Every combination of the thesis' own alternative values (theta_T, eta_bs, friction, the cable's slack at t = 0)
+    in the thesis' conditions (pid_map_thesis): the uncontrolled benchmark at 3 s and 5 s, Fig. 4.14's shape and
+    Fig. 4.18's verdict, so the remaining differences of `pid_map` and `pid_map_limited` are measured against every
+    reading the thesis allows, not only the shipped one."""
+    from hopperd.sweep import spec as S
+
+    sp = S.load("pid_map_thesis", extra_base=over)
+    base = sp.full_base()
+    ref_over = next(iter(sp.reference.values()), {"controller.pid.enabled": False})
+    cfg0, _ = _cfg(base)
+    factors = _alternative_factors(cfg0)
+    rows, ctx = [], []
+    for picks in itertools.product((False, True), repeat=len(factors)):
+        combo = {k: v for pick, f in zip(picks, factors, strict=True) if pick for k, v in f[3].items()}
+        label = " ".join(f"{f[0]} {f[2] if pick else f[1]}" for pick, f in zip(picks, factors, strict=True))
+        cfg, _ = _cfg(base, combo, ref_over)
+        tr = _run(cfg, EXAMPLE_S, sp.seed, sp.tare)
+        k3 = int(round(MAP_S / (tr.t[1] - tr.t[0])))
+        f3, f5 = float(tr.f_err_int[k3]), float(tr.f_err_int[-1])
+        stand = _standing_rate(tr, cfg.controller.x_h_plus)
+        _, _, _, kps, kds, z, (best, b_kp, b_kd), _, _ = _sweep("pid_map_thesis", {**over, **combo}, opt)
+        falls, worst, region = _map_checks(kps, kds, z, b_kp, b_kd)
+        *_, (lbest, _, _), lref, _ = _sweep("pid_map_thesis", {**over, **combo, **LIMIT_10_5}, opt)
+        r3, r5 = f3 / F_ERR_REF_3S, f5 / F_ERR_REF_5S
+        shape = "/".join("y" if c else "n" for c in (falls, worst, region))
+        row: dict[str, Any] = {
+            "label": label,
+            "r3": r3,
+            "r5": r5,
+            "growth": f5 / f3,
+            "rate_3_5": (f5 - f3) / (EXAMPLE_S - MAP_S),
+            "stand": stand,
+            "shape": falls and worst and region,
+            "limited": lbest / lref if lref else math.nan,
+            "meets": REF_BAND[0] <= r3 <= REF_BAND[1]
+            and REF_BAND[0] <= r5 <= REF_BAND[1]
+            and falls
+            and worst
+            and region,
+        }
+        rows.append(row)
+        ctx.append(
+            f"{label}: no PID {f3:.4g} / {f5:.4g} N s ({r3:.2f} / {r5:.2f} of the thesis'), 3-5 s "
+            f"{row['rate_3_5']:.4g} N s/s"
+            + (f", a push stood ({stand:.4g} N s/s)" if stand is not None else "")
+            + f"; map shape {'yes' if row['shape'] else 'no'} ({shape}); 10.5 A best/no PID {row['limited']:.3g}"
+        )
+    standing = [r["stand"] for r in rows if r["stand"] is not None]
+    figures = {
+        "growth_max": fig(
+            F_ERR_REF_5S / F_ERR_REF_3S,
+            max(r["growth"] for r in rows),
+            "-",
+            "Table 4.2 / §4.1.4: F_err,int at 5 s over 3 s, without PID",
+        ),
+        "standing_rate": fig(
+            F_ERR_RATE_3_5,
+            float(np.median(standing)) if standing else None,
+            "N s/s",
+            "Table 4.2 / §4.1.4: (513.5 - 214) / 2 s; project: a push that stands at the knee stop",
+        ),
+        "limited_best_over_reference_max": fig(
+            LIMITED_RATIO, max(r["limited"] for r in rows), "-", "§4.1.4 'Current limitation', Fig. 4.18", ">="
+        ),
+        "one_meets_fig4_14": fig(
+            True,
+            any(r["meets"] for r in rows),
+            "check",
+            f"Fig. 4.14's shape with both benchmarks within {REF_BAND[0]:g}-{REF_BAND[1]:g}x (issue 25)",
+        ),
+    }
+    note = (
+        f"of the {len(rows)} combinations of the thesis' own alternatives none gives both benchmarks within "
+        f"{REF_BAND[0]:g}-{REF_BAND[1]:g}x with Fig. 4.14's shape, and in every one the PID beats no PID at 10.5 A; "
+        "steady hopping from t = 0 cannot make F_err,int(5 s) more than about 2x F_err,int(3 s) (the thesis: 2.40), "
+        "a push that falls short of x_h+ and stands at the knee stop adds it at about the thesis' 150 N s/s"
+        + ("; --quick: every other grid value" if opt.quick else "")
+    )
+    names = [str(i + 1) for i in range(len(rows))]
+    plot = {
+        "title": "the PID study under the thesis' own alternatives (combinations in the order of the context lines)",
+        "panels": [
+            {
+                "ylabel": "no PID, 5 s / thesis",
+                "bars": (names, [r["r5"] for r in rows]),
+                "hlines": [(REF_BAND[0], "band"), (REF_BAND[1], "")],
+            },
+            {
+                "ylabel": "10.5 A: best / no PID",
+                "xlabel": "combination",
+                "bars": (names, [r["limited"] for r in rows]),
+                "hlines": [(LIMITED_RATIO, "thesis: >= 1")],
+            },
+        ],
+    }
+    return Outcome(figures, note, ctx, plot)
 
 
 # ------------------------------------------------------------------ 5. the drive-train alone (Figs. 3.12, 3.13)
@@ -532,6 +712,11 @@ STUDIES = {
         ),
         Study(
             "pid_map_limited", "Fig. 4.18: the thesis-conditions map at 10.5 A: best PID cell / no PID", pid_map_limited
+        ),
+        Study(
+            "alternatives",
+            "Figs. 4.14/4.18 and the benchmarks under every combination of the thesis' own alternative values",
+            alternatives,
         ),
         Study(
             "drivetrain_sine",

@@ -70,3 +70,12 @@ DW_IDEAL, DW_BED = 1.0, 5.0  # [J] §5.1.3: the ideal leg hops with ΔW = 1 J; "
 DH_REDUCTION = 0.8  # [-] §2.2.1 after (2.41): "Δh_red = 0.8 Δh(m4 = 0)" for the test bed's masses
 M2 = 0.135  # [kg] Table 3.1: mass of one segment
 F_DT_M = 471.0  # [N] Table 3.4, eq. (3.6): the largest drive-train force the motor makes at i_M,max
+
+# The thesis' own alternatives to values the project ships (the `alternatives` study): where the thesis prints two
+# values for one quantity, or an equation whose literal reading differs from the shipped one.
+THETA_T_PRINTED = 15e-6  # [kg m^2] Table 3.8 and m-file line 25 (the maker's catalogue: 15 g cm^2 = 1.5e-6)
+ETA_SPINDEL = 0.85  # [-] m-file line 35 eta_spindel, the only screw efficiency the simulation had (Table 3.9: 0.72)
+MFILE_PRESET = "preset:thesis-mfile"  # m-file lines 38-43 and 87-94: the friction values the simulation ran with
+# (3.24) prints the pulley end of the cable as r_p (phi - arcsin(x_h0 / 2 l1)); with the leg at rest (phi0 =
+# 2 arcsin(x_h0 / 2 l1)) and the carriage at 0 that leaves r_p phi0 / 2 of slack
+F_ERR_RATE_3_5 = (F_ERR_REF_5S - F_ERR_REF_3S) / 2.0  # [N s/s] the benchmark's growth over 3-5 s: 149.75

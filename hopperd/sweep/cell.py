@@ -41,6 +41,7 @@ METRICS = {
     "knee_work_per_hop": "[J] mean knee work per hop, integral of tau dphi",
     "energy_per_hop": "[J] electrical energy per hop",
     "stalls": "[-] push-phase stall timeouts",
+    "push_max": "[s] longest PUSH (one that falls short of x_h+ lasts to the stall timeout, or to the run's end)",
 }
 
 
@@ -180,6 +181,7 @@ def metrics(tr, cfg) -> dict:
         i_peak=float(np.max(np.abs(tr.i_act))),
         f_cable_peak=float(np.max(tr.f_cable)),
         stalls=int(tr.stall_count[-1]),
+        push_max=max(((b - a) * (tr.t[1] - tr.t[0]) for a, b in analysis.pushes(tr.phase[1:])), default=0.0),
         fault=fault_name(code) if code else "",
         fault_reason=tr.meta.get("fault_reason", "") if code else "",
     )

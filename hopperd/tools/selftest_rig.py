@@ -48,7 +48,6 @@ class Rig:
         self.dir = Path(workdir)
         self.dir.mkdir(parents=True, exist_ok=True)
         self.rec_dir = self.dir / "rec"
-        RIGS.append(self)
         self.d = Daemon(
             self.dir,
             "recording.enabled=true",
@@ -59,6 +58,7 @@ class Rig:
             socket_dir=socket_dir,
             wallclock=CLOCK["wallclock"],
         )
+        RIGS.append(self)  # only a rig whose daemon came up has one to close (a start that fails says why itself)
 
     def t(self) -> float:
         return self.d.status()["telemetry"]["t"]

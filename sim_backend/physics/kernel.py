@@ -124,15 +124,16 @@ def run_commands(ba, pa, rec, enc, i_set, enable, n):
 
 @njit(cache=True, error_model="numpy", fastmath={"contract", "arcp", "nsz"})
 def take_up_cable(ba, pa):
-    """Set the cable's rest angle psi0 so the cable is just taut in the present state: no stretch, no slack.
+    """Set the cable's rest angle psi0 so the cable is just taut in the present state (no stretch), or slack by
+    sim.cable_slack (slack0).
 
-    (3.24) with the stretch x_end - r_p (psi0 - psi) = 0: psi0 = psi + x_end / r_p, psi from the
-    present leg length and x_end the cable's carriage (the second one in the series-elastic layout).
+    (3.24) with the stretch x_end - r_p (psi0 - psi) = -slack0: psi0 = psi + (x_end + slack0) / r_p, psi from
+    the present leg length and x_end the cable's carriage (the second one in the series-elastic layout).
     """
     b = ba[0]
     p = pa[0]
     x_end = b.x_c2 if p.layout == LAYOUT_SEA else b.x_bs
-    p.psi0 = thigh_angle(b.x_h - b.x_f, p) + x_end / p.r_p
+    p.psi0 = thigh_angle(b.x_h - b.x_f, p) + (x_end + p.slack0) / p.r_p
 
 
 @njit(cache=True, error_model="numpy", fastmath={"contract", "arcp", "nsz"})

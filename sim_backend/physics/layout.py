@@ -142,6 +142,7 @@ P_NAMES = (
     "eta_c",
     "k_c",
     "psi0",
+    "slack0",
     "k_force",
     "eta_f",
     "eta_b",

@@ -95,6 +95,7 @@ def pack_params(tb: TestBed, dt: DriveTrain, cal: Calibration, sim: Sim, dt_tick
     p[L.P_ETA_C] = dt.eta_c
     p[L.P_K_C] = dt.k_c
     p[L.P_PSI0] = 0.0  # set at each reset, from the pose (kernel.take_up_cable)
+    p[L.P_SLACK0] = sim.cable_slack
     p[L.P_K_FORCE] = dt.k_m * n_gear
     # the screw's friction angle rho acts in (3.19)/(3.20) only; (3.21) is tau = F r_bs tan(alpha_bs) - F_bs,v
     eta_fwd, eta_back = (dt.eta_fwd, dt.eta_back) if f.screw_model == "stribeck" else (1.0, 1.0)

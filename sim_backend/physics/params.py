@@ -186,6 +186,15 @@ class Sim(Params, frozen=True):
         ),
     ]
     seed: Annotated[int, num("[-] random seed for noise and spikes", ge=0)]
+    cable_slack: Annotated[
+        float,
+        num(
+            "[m] cable slack at reset: the carriage starts this far behind the point where the cable is taut (0: "
+            "just taut; (3.24) as printed, with the carriage at 0 and the leg at rest, leaves r_p phi0/2 = 14.0 mm)",
+            ge=0,
+            le=0.05,
+        ),
+    ]
     true_state: Annotated[
         bool,
         flag(

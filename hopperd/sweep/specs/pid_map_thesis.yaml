@@ -4,7 +4,7 @@
 # a 10 kHz controller), filtered the derivative with Simulink's N = 100 rad/s (the shipped d_cutoff), used the
 # hopping screw model (3.21, the shipped one), had no estimator (sim.true_state: the switch and the laws see the
 # plant's state) and modelled the knee stop as a one-sided rotational damper (d_knee = 100 N m s/rad, m-file
-# line 76). F_err,int (4.12) over k_P x k_D, k_I by model I (4.17), ΔW = 5 J, 3 s, on the unlimited actuator;
+# line 76), and had no stall timeout (a push that falls short of x_h+ stands until the run ends). F_err,int (4.12) over k_P x k_D, k_I by model I (4.17), ΔW = 5 J, 3 s, on the unlimited actuator;
 # the reference cell is the run without the PID.
 name: pid_map_thesis
 title: "F_err,int over k_P x k_D (k_I by 4.17), ΔW = 5 J, 3 s, unlimited actuator, the thesis' conditions"
@@ -20,6 +20,7 @@ base:
   sim.friction.screw_model: brake  # (3.21), the thesis' model for hopping (the shipped one)
   sim.true_state: true  # no estimator in the thesis' model
   sim.contacts.knee_stop: damper  # the thesis' knee stop
+  controller.stall_timeout: 600.0  # none in the thesis' model: a push that falls short stands
 grid:
   controller.pid.k_p: {start: 0.1, stop: 1.9, step: 0.2}
   controller.pid.k_d: {start: 0.01, stop: 0.19, step: 0.02}
@@ -27,7 +28,7 @@ derived:
   controller.pid.k_i: k_i_critical_model1
 reference:
   without PID: {controller.pid.enabled: false}
-metrics: [f_err_int, hops, apex, clearance, i_peak, p_m_peak, p_m_mean, f_cable_peak, stalls]
+metrics: [f_err_int, hops, apex, clearance, i_peak, p_m_peak, p_m_mean, f_cable_peak, stalls, push_max]
 plot:
   metric: f_err_int
   log: true
