@@ -87,6 +87,22 @@ def test_a_clean_run_exits_zero_without_an_unexplained_estop(tmp_path):
     assert np.all(np.diff(st["seq"]) == 1)  # a complete recording
 
 
+def test_homing_takes_up_a_slack_cable_before_the_leg_hops(tmp_path):
+    """sim.cable_slack 14 mm (the thesis' (3.24) as printed leaves that at rest): homing pulls the carriage through
+    the slack, the drive-train force staying below homing.slack_force until the cable is taut, then the run hops."""
+    r, rec = _sim(tmp_path, "sim.cable_slack=0.014", duration=3.0)
+    assert r.returncode == 0, (r.stdout + r.stderr)[-2000:]
+    st = _state(rec)
+    modes = st["mode"].astype(int)
+    homing = np.flatnonzero(modes == int(Mode.HOMING))
+    assert homing.size and int(Mode.RUNNING) in modes[homing[-1] :], "homed, then ran"
+    x_bs, f_dt = st["x_bs"][homing], st["f_dt"][homing]
+    assert x_bs[0] == 0.0 and x_bs[-1] == pytest.approx(0.014, abs=1e-3), "the carriage travelled the slack"
+    assert np.max(f_dt[x_bs < 0.013]) < 5.0, "no force while the cable is slack"
+    phase = st["phase"][modes == int(Mode.RUNNING)].astype(int)
+    assert np.count_nonzero(np.diff(phase) != 0) >= 2, "it hops: PUSH and FALL alternate"
+
+
 def test_status_finds_a_running_sim_daemon_without_flags(tmp_path):
     env = _env(tmp_path)
     log = open(tmp_path / "daemon.log", "wb")
