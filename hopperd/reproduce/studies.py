@@ -312,6 +312,7 @@ def pid_map(over: dict, opt: Options) -> Outcome:
     job = dict(engine.job_of(sp, next(c for c in out.plan if c.label)), duration=5.0)  # Table 4.2's benchmark, 5 s
     ref5 = cell.run_cell(job).get("f_err_int")
     falls, worst, region = _map_checks(kps, kds, z, b_kp, b_kd)
+    growth = "?" if ref3 is None or ref5 is None else f"{(ref5 - ref3) / (EXAMPLE_S - MAP_S):.3g}"
     src = "§4.1.4, Fig. 4.14 (Table A.2 withheld)"
     figures = {
         "optimum_f_err_int": fig(OPT_F_ERR, best, "N s", src),
@@ -332,8 +333,8 @@ def pid_map(over: dict, opt: Options) -> Outcome:
         f"the spec's grid tops at k_P = {max(kps):g}, below the thesis' optimum k_P = 2 (itself outside the "
         "thesis' stated grid 0.3-1.9); reference_5s: the thesis' uncontrolled error grows by 150 N s/s over 3-5 s, "
         "2.1x its mean rate over 0-3 s, which no steady hopping does (F_err,int(5 s) <= about 2x F_err,int(3 s) when "
-        "every push adds the same), the project's hops are steady (40 N s/s); no combination of the thesis' own "
-        "alternative values gives both benchmarks with Fig. 4.14's shape (study `alternatives`)"
+        f"every push adds the same), the project's {growth} N s/s; the thesis' own "
+        "alternative values against both benchmarks and Fig. 4.14's shape: study `alternatives`"
         + ("; --quick: every other grid value" if opt.quick else "")
     )
     return Outcome(figures, note, ctx, {"sweep": (sp, rows)})
@@ -360,8 +361,13 @@ def pid_map_limited(over: dict, opt: Options) -> Outcome:
     )
     note = (
         "not reproduced: without the PID the 10.5 A clamp binds in about 80 % of PUSH and the lift-off at the knee "
-        "stop adds about a third of F_err,int; the PID (model I) brakes the carriage into that impact and lowers both "
-        "(the best cell stands at the knee stop, where the PID integrates the static error away). Ruled out as the "
+        "stop adds about a third of F_err,int; the PID (model I) brakes the carriage into that impact and lowers both"
+        + (
+            " (the best cell stands at the knee stop, where the PID integrates the static error away)"
+            if any(r.get(K_P) == b_kp and r.get(K_D) == b_kd for r in stood)
+            else ""
+        )
+        + ". Ruled out as the "
         "cause (measured; the best cell that hops throughout / no PID): no anti-windup as Simulink's default (0.66), "
         "the PID's states running on or held through FALL (controller.pid.in_fall run 0.67, hold 0.71), the m-file's "
         "current lag t_delay_M = 1.82 ms as sim.escon.tau_i (0.70), model II, a PID off at the knee stop, and every "
@@ -437,7 +443,8 @@ def alternatives(over: dict, opt: Options) -> Outcome:
     ref_over = next(iter(sp.reference.values()), {"controller.pid.enabled": False})
     cfg0, _ = _cfg(base)
     factors = _alternative_factors(cfg0)
-    rows, ctx = [], []
+    rows: list[dict[str, Any]] = []
+    ctx = ["the alternatives: " + "; ".join(f"{f[0]} {f[1]} or {f[2]} ({f[4]})" for f in factors)]
     for picks in itertools.product((False, True), repeat=len(factors)):
         combo = {k: v for pick, f in zip(picks, factors, strict=True) if pick for k, v in f[3].items()}
         label = " ".join(f"{f[0]} {f[2] if pick else f[1]}" for pick, f in zip(picks, factors, strict=True))
@@ -497,11 +504,13 @@ def alternatives(over: dict, opt: Options) -> Outcome:
             f"Fig. 4.14's shape with both benchmarks within {REF_BAND[0]:g}-{REF_BAND[1]:g}x (issue 25)",
         ),
     }
+    n_meet = sum(r["meets"] for r in rows)
+    n_beat = sum(r["limited"] < LIMITED_RATIO for r in rows)
     note = (
-        f"of the {len(rows)} combinations of the thesis' own alternatives none gives both benchmarks within "
-        f"{REF_BAND[0]:g}-{REF_BAND[1]:g}x with Fig. 4.14's shape, and in every one the PID beats no PID at 10.5 A; "
-        "steady hopping from t = 0 cannot make F_err,int(5 s) more than about 2x F_err,int(3 s) (the thesis: 2.40), "
-        "a push that falls short of x_h+ and stands at the knee stop adds it at about the thesis' 150 N s/s"
+        f"of the {len(rows)} combinations of the thesis' own alternatives {n_meet or 'none'} give both benchmarks "
+        f"within {REF_BAND[0]:g}-{REF_BAND[1]:g}x with Fig. 4.14's shape, and in {n_beat} the PID beats no PID at "
+        "10.5 A; steady hopping from t = 0 cannot make F_err,int(5 s) more than about 2x F_err,int(3 s) (the thesis: "
+        "2.40), a push that falls short of x_h+ and stands at the knee stop adds F_err,int at standing_rate"
         + ("; --quick: every other grid value" if opt.quick else "")
     )
     names = [str(i + 1) for i in range(len(rows))]
