@@ -250,7 +250,8 @@ class Pid(Params, frozen=True):
             description="the PID in FALL, where its output is off: reset (integrator and derivative zeroed, it "
             "starts afresh at each PUSH), run (its states run on through FALL and only the output is switched, "
             "as a Simulink PID block whose output is multiplied by c_switch) or hold (its states held through FALL "
-            "and resumed at PUSH, as a PID inside an enabled subsystem)"
+            "and resumed at PUSH, as a PID inside an enabled subsystem: its derivative then sees the step from the "
+            "last PUSH's error at once)"
         ),
     ]
     d_cutoff: Annotated[

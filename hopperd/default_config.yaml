@@ -119,7 +119,7 @@ controller:
     k_d: 0.03  # [s] derivative gain (model II: [A s/N])
     i_limit: 3.0  # [A] clamp of the PID current contribution
     anti_windup: true  # hold the integrator while the PID's output is clamped in the error's direction (conditional integration); off: it integrates on, as Simulink's PID block does by default (anti-windup method none)
-    in_fall: "reset"  # the PID in FALL, where its output is off: reset (integrator and derivative zeroed, it starts afresh at each PUSH), run (its states run on through FALL and only the output is switched, as a Simulink PID block whose output is multiplied by c_switch) or hold (its states held through FALL and resumed at PUSH, as a PID inside an enabled subsystem)
+    in_fall: "reset"  # the PID in FALL, where its output is off: reset (integrator and derivative zeroed, it starts afresh at each PUSH), run (its states run on through FALL and only the output is switched, as a Simulink PID block whose output is multiplied by c_switch) or hold (its states held through FALL and resumed at PUSH, as a PID inside an enabled subsystem: its derivative then sees the step from the last PUSH's error at once)
     d_cutoff: 15.915494309189533  # [Hz] low-pass corner of the derivative term (15.9 Hz = 100 rad/s: the filter coefficient N = 100 of Simulink's PID block, the thesis' set-up)
     force_window: 0  # [samples] the PID's own moving average of the drive-train force (1 = the raw force); 0 = the PID sees the recorded F_dt, the load-cell average of calibration.load_cell_dt.window (3.7)
   thermal:

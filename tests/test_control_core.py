@@ -139,6 +139,15 @@ def test_the_pid_in_fall_either_runs_on_or_holds_its_states_with_its_output_off(
         assert core.pid.integ == held
     else:  # the FALL's F_des - F_dt (the PID's feedback: the recorded F_dt) winds it down
         assert max(errs) < 0.0 and core.pid.integ == pytest.approx(held + sum(errs) * DT, rel=1e-9)
+    carried = core.pid.integ
+    pose(core, 0.21)
+    o = core.tick(feed.sample(length=0.21, f_dt=100.0))  # x_h <= x_h-: PUSH again, the PID resumes
+    assert o.phase == PUSH and core.pid.integ == pytest.approx(carried + (o.f_des - o.f_dt) * DT, rel=1e-9)
+    # a fault zeroes it in either mode: no current, no state carried into the next start
+    bad = feed.sample(length=0.21, f_dt=100.0)
+    bad.u_pot = math.nan
+    o = core.tick(bad)
+    assert o.fault and o.i_cmd == 0.0 and o.i_pid == 0.0 and core.pid.integ == 0.0
 
 
 def test_an_unknown_in_fall_mode_is_refused_by_name(cfg):

@@ -119,21 +119,20 @@ def test_the_alternatives_are_the_values_the_thesis_prints_beside_the_shipped_on
 
 
 def test_the_standing_rate_is_f_err_ints_slope_over_a_push_that_never_reached_x_h_plus():
-    """A hop (a 0.3 s push over x_h+ = 0.45 m), a fall, then a push that stands at 0.43 m while F_err,int grows at
-    150 N s/s: the rate is read over the stand only; without a stand there is none."""
+    """Row 0 (the initial state), a hop (a 0.3 s push), a fall, then a push that stands for 2.2 s while F_err,int
+    grows at 150 N s/s: the rate is read over the stand only; a push shorter than STAND_S is no stand."""
     from types import SimpleNamespace
 
     from control.row import FALL, PUSH
+    from logs import analysis
 
     dt = 1e-3
     t = np.arange(0, 3.0 + dt / 2, dt)
     phase = np.where((t < 0.3) | (t >= 0.8), PUSH, FALL)
-    x_h = np.where(t < 0.3, 0.22 + t * 0.8, np.where(t < 0.8, 0.3, 0.43))
     rate = np.where(t < 0.3, 40.0, np.where(t < 0.8, 0.0, 150.0))
     f_err_int = np.concatenate([[0.0], np.cumsum(rate[1:] * dt)])
-    tr = SimpleNamespace(t=t, phase=phase, x_h=x_h, f_err_int=f_err_int)
-    from logs import analysis
-
-    assert analysis.pushes(phase) == [(0, 300), (800, t.size)]
-    assert studies._standing_rate(tr, 0.45) == pytest.approx(150.0, rel=1e-6)
-    assert studies._standing_rate(tr, 0.42) is None  # that push reached "x_h+": no stand
+    tr = SimpleNamespace(t=t, phase=phase, f_err_int=f_err_int)
+    assert analysis.pushes(phase[1:]) == [(0, 299), (799, t.size - 1)]
+    assert studies._standing_rate(tr) == pytest.approx(150.0, rel=1e-6)
+    short = SimpleNamespace(t=t[:1700], phase=phase[:1700], f_err_int=f_err_int[:1700])  # that push: 0.9 s
+    assert studies._standing_rate(short) is None

@@ -303,6 +303,8 @@ def test_a_reset_with_cable_slack_pulls_only_after_the_carriage_has_taken_it_up(
         m.b[L.B_X_BS] = pulled
         kernel.settle(m.ba, m.pa)
         assert m.b[L.B_F_CABLE] == pytest.approx(want, rel=1e-3, abs=1e-9), (pulled, m.b[L.B_F_CABLE])
+    ideal = SimMachine(C.load(overrides={"sim": {"cable_slack": slack, "drivetrain": "ideal_torque"}}))
+    assert ideal.b[L.B_X_BS] == pytest.approx(0.0, abs=1e-9)  # no cable to be slack: its end reads 0 at rest
     with pytest.raises(C.ConfigError, match="cable_slack"):
         C.load(overrides={"sim": {"cable_slack": -0.001}})
 

@@ -103,3 +103,16 @@ def test_a_spec_is_found_by_path_or_by_shipped_name(tmp_path):
     assert S.find("pulley").name == "pulley.yaml"
     with pytest.raises(S.SpecError, match="shipped: .*pid_map"):
         S.find("no_such_spec")
+
+
+def test_push_max_is_the_longest_push_so_the_stall_timeout_bounds_it():
+    """The metric push_max [s]: with a 0.15 s stall timeout and an x_h+ the leg cannot reach, every push ends in the
+    timeout, so the longest lasts the timeout (to the tick); with the shipped timeout and x_h+ the pushes are hops."""
+    from hopperd.sweep.cell import run_cell
+
+    job = {"base": {}, "derived": {}, "seed": 0, "duration": 2.0, "tare": None}
+    stalled = run_cell({**job, "overrides": {"controller.stall_timeout": 0.15, "controller.x_h_plus": 0.6}})
+    assert stalled["status"] == "ok" and stalled["stalls"] >= 2, stalled
+    assert stalled["push_max"] == pytest.approx(0.15, abs=2e-3)
+    hopping = run_cell({**job, "overrides": {}})
+    assert hopping["stalls"] == 0 and 0.1 < hopping["push_max"] < 1.0, hopping

@@ -142,6 +142,11 @@ def _head(tr, seconds: float):
     )
 
 
+def _f_err_at(tr, seconds: float) -> float:
+    """F_err,int (4.12) of a trace at `seconds` (the same run, read earlier: the 3 s of a 5 s run)."""
+    return float(tr.f_err_int[int(round(seconds / (tr.t[1] - tr.t[0])))])
+
+
 def _hops(tr, cfg):
     from logs import analysis
 
@@ -209,10 +214,9 @@ def pid_examples(over: dict, opt: Options) -> Outcome:
     ref_over = next(iter(sp.reference.values()), {"controller.pid.enabled": False})
     cfg, _ = _cfg(base, ref_over)
     ref = _run(cfg, EXAMPLE_S, sp.seed, sp.tare)
-    k3 = int(round(MAP_S / (ref.t[1] - ref.t[0])))
     figures, ctx, panels = (
         {},
-        [f"without PID: F_err,int {ref.f_err_int[k3]:.4g} (3 s), {ref.f_err_int[-1]:.4g} (5 s) N s"],
+        [f"without PID: F_err,int {_f_err_at(ref, MAP_S):.4g} (3 s), {ref.f_err_int[-1]:.4g} (5 s) N s"],
         [],
     )
     for name, ex_over, rule, th in EXAMPLES:
@@ -340,7 +344,28 @@ def pid_map(over: dict, opt: Options) -> Outcome:
     return Outcome(figures, note, ctx, {"sweep": (sp, rows)})
 
 
+STAND_S = 1.0  # [s] a PUSH this long has stopped hopping: a push ends when the hip reaches x_h+ (0.2-0.5 s here)
+# Fig. 4.18 under the ways of the thesis' Simulink model it does not print, each run again by pid_map_limited
+LIMITED_VARIANTS = (
+    ("no anti-windup (Simulink's default)", {"controller.pid.anti_windup": False}),
+    ("the PID's states running on through FALL", {"controller.pid.in_fall": "run"}),
+    ("held through FALL", {"controller.pid.in_fall": "hold"}),
+    ("the m-file's t_delay_M = 1.82 ms as the current lag", {"sim.escon.tau_i": 1.82e-3}),
+)
+
+
+def _standing(rows, ref: float | None) -> tuple[list, float | None]:
+    """(the clean cells of a map that stand: a push of STAND_S or more, so one that never reached x_h+; the best
+    F_err,int of the cells that hop throughout over the reference's)."""
+    cells = [r for r in rows if not r["label"] and r["status"] == "ok" and not r.get("fault")]
+    stood = [r for r in cells if (r.get("push_max") or 0.0) >= STAND_S]
+    hopping = [r["f_err_int"] for r in cells if r not in stood]
+    return stood, (min(hopping) / ref if hopping and ref else None)
+
+
 def pid_map_limited(over: dict, opt: Options) -> Outcome:
+    from control.row import PUSH
+
     # Fig. 4.18 is Fig. 4.14's map at the rig's 10.5 A: the thesis' conditions (pid_map_thesis) with the clamp
     sp, out, rows, kps, kds, z, (best, b_kp, b_kd), ref, ctx = _sweep("pid_map_thesis", {**LIMIT_10_5, **over}, opt)
     ratio = best / ref if ref else math.nan
@@ -349,29 +374,33 @@ def pid_map_limited(over: dict, opt: Options) -> Outcome:
         f"best cell F_err,int {best:.4g} N s at k_P {b_kp:g}, k_D {b_kd:g}; without PID "
         f"{ref if ref is None else f'{ref:.4g}'} N s"
     )
-    cells = [r for r in rows if not r["label"] and r["status"] == "ok" and not r.get("fault")]
-    stood = [r for r in cells if (r.get("push_max") or 0.0) >= STAND_S]
-    hopping = [r["f_err_int"] for r in cells if r not in stood]
+    stood, hop_ratio = _standing(rows, ref)
     ctx.append(
-        f"{len(stood)} of {len(cells)} cells stand at the knee stop in a push that never reaches x_h+ (a push of "
-        f"{STAND_S:g} s or more; the thesis' model had no stall timeout), the best of those that hop throughout "
-        f"{min(hopping):.4g} N s ({min(hopping) / ref:.3g} of no PID)"
-        if hopping and ref
-        else f"{len(stood)} of {len(cells)} cells stand at the knee stop"
+        f"{len(stood)} cells stand in a push that never reaches x_h+ (one of {STAND_S:g} s or more: the thesis' "
+        "model had no stall timeout); the best of those that hop throughout "
+        + (f"{hop_ratio:.3g} of no PID" if hop_ratio is not None else "-")
     )
+    # where the error of the run without the PID comes from: the clamp, and the lift-off at the knee stop
+    cfg, _ = _cfg(sp.full_base(), next(iter(sp.reference.values()), {"controller.pid.enabled": False}))
+    tr = _run(cfg, MAP_S, sp.seed, sp.tare)
+    push = tr.phase[1:] == PUSH
+    err = np.abs(tr.f_des[1:] - tr.f_dt[1:]) * (tr.t[1] - tr.t[0]) * push
+    clamped = float(np.mean(np.abs(tr.i_cmd[1:][push]) >= 0.999 * LIMIT_10_5["sim.study_i_max"]))
+    at_stop = float(err[tr.phi[1:] >= cfg.testbed.phi_max].sum() / err.sum())
+    variants = []
+    for label, v_over in LIMITED_VARIANTS:
+        *_, v_rows, _, _, _, _, v_ref, _ = _sweep("pid_map_thesis", {**LIMIT_10_5, **v_over, **over}, opt)
+        v_ratio = _standing(v_rows, v_ref)[1]
+        variants.append(f"{label} {'-' if v_ratio is None else f'{v_ratio:.2f}'}")
+    best_stands = any(r.get(K_P) == b_kp and r.get(K_D) == b_kd for r in stood)
     note = (
-        "not reproduced: without the PID the 10.5 A clamp binds in about 80 % of PUSH and the lift-off at the knee "
-        "stop adds about a third of F_err,int; the PID (model I) brakes the carriage into that impact and lowers both"
-        + (
-            " (the best cell stands at the knee stop, where the PID integrates the static error away)"
-            if any(r.get(K_P) == b_kp and r.get(K_D) == b_kd for r in stood)
-            else ""
-        )
-        + ". Ruled out as the "
-        "cause (measured; the best cell that hops throughout / no PID): no anti-windup as Simulink's default (0.66), "
-        "the PID's states running on or held through FALL (controller.pid.in_fall run 0.67, hold 0.71), the m-file's "
-        "current lag t_delay_M = 1.82 ms as sim.escon.tau_i (0.70), model II, a PID off at the knee stop, and every "
-        "combination of the thesis' own alternative values (study `alternatives`: best / no PID 0.23-0.80)"
+        ("not reproduced" if ratio < LIMITED_RATIO else "reproduced")
+        + f": without the PID the 10.5 A clamp binds in {clamped:.0%} of PUSH and the lift-off at the knee stop "
+        f"adds {at_stop:.0%} of F_err,int; the PID (model I) brakes the carriage into that impact"
+        + (" (the best cell stands, and the PID integrates a standing leg's error away)" if best_stands else "")
+        + ". Ruled out as the cause (the best cell that hops throughout / no PID, run here): "
+        + ", ".join(variants)
+        + "; the thesis' own alternative values: study `alternatives`"
         + ("; --quick: every other grid value" if opt.quick else "")
     )
     return Outcome(figures, note, ctx, {"sweep": (sp, rows)})
@@ -413,20 +442,18 @@ def _alternative_factors(cfg) -> tuple:
     )
 
 
-STAND_S = 1.0  # [s] a PUSH this long has stopped hopping (a hop's push lasts 0.2-0.5 s here): the leg stands on it
-
-
-def _standing_rate(tr, x_h_plus: float) -> float | None:
-    """F_err,int's rate [N s/s] while a push stands: over the pushes that last STAND_S or more without the hip reaching
-    x_h+, from STAND_S / 2 after the push began to its end (None: no push stood)."""
+def _standing_rate(tr) -> float | None:
+    """F_err,int's rate [N s/s] while a push stands: over the pushes of STAND_S or more (ones that never reached
+    x_h+), from STAND_S / 2 after the push began to its end (None: no push stood). Row 0 is the initial state."""
     from logs import analysis
 
     dt = tr.t[1] - tr.t[0]
     skip = int(round(0.5 * STAND_S / dt))
+    f = tr.f_err_int[1:]
     rates = [
-        (tr.f_err_int[b - 1] - tr.f_err_int[a + skip]) / ((b - 1 - a - skip) * dt)
-        for a, b in analysis.pushes(tr.phase)
-        if (b - a) * dt >= STAND_S and tr.x_h[a:b].max() < x_h_plus
+        (f[b - 1] - f[a + skip]) / ((b - 1 - a - skip) * dt)
+        for a, b in analysis.pushes(tr.phase[1:])
+        if (b - a) * dt >= STAND_S
     ]
     return float(np.median(rates)) if rates else None
 
@@ -445,33 +472,34 @@ def alternatives(over: dict, opt: Options) -> Outcome:
     factors = _alternative_factors(cfg0)
     rows: list[dict[str, Any]] = []
     ctx = ["the alternatives: " + "; ".join(f"{f[0]} {f[1]} or {f[2]} ({f[4]})" for f in factors)]
-    for picks in itertools.product((False, True), repeat=len(factors)):
+    for n, picks in enumerate(itertools.product((False, True), repeat=len(factors)), start=1):
+        # the caller's overrides win, as in the other studies (a factor they set is then the same in both halves)
         combo = {k: v for pick, f in zip(picks, factors, strict=True) if pick for k, v in f[3].items()}
-        label = " ".join(f"{f[0]} {f[2] if pick else f[1]}" for pick, f in zip(picks, factors, strict=True))
-        cfg, _ = _cfg(base, combo, ref_over)
+        label = f"{n}. " + " ".join(f"{f[0]} {f[2] if pick else f[1]}" for pick, f in zip(picks, factors, strict=True))
+        cfg, _ = _cfg(base, combo, over, ref_over)
         tr = _run(cfg, EXAMPLE_S, sp.seed, sp.tare)
-        k3 = int(round(MAP_S / (tr.t[1] - tr.t[0])))
-        f3, f5 = float(tr.f_err_int[k3]), float(tr.f_err_int[-1])
-        stand = _standing_rate(tr, cfg.controller.x_h_plus)
-        _, _, _, kps, kds, z, (best, b_kp, b_kd), _, _ = _sweep("pid_map_thesis", {**over, **combo}, opt)
+        if int(tr.fault[-1]):
+            ctx.append(f"{label}: the run without the PID faulted ({tr.meta.get('fault_reason', '')}); left out")
+            continue
+        f3, f5 = _f_err_at(tr, MAP_S), float(tr.f_err_int[-1])
+        stand = _standing_rate(tr)
+        _, _, _, kps, kds, z, (best, b_kp, b_kd), _, _ = _sweep("pid_map_thesis", {**combo, **over}, opt)
         falls, worst, region = _map_checks(kps, kds, z, b_kp, b_kd)
-        *_, (lbest, _, _), lref, _ = _sweep("pid_map_thesis", {**over, **combo, **LIMIT_10_5}, opt)
+        *_, (lbest, _, _), lref, _ = _sweep("pid_map_thesis", {**combo, **LIMIT_10_5, **over}, opt)
         r3, r5 = f3 / F_ERR_REF_3S, f5 / F_ERR_REF_5S
         shape = "/".join("y" if c else "n" for c in (falls, worst, region))
+        shape_ok = falls and worst and region
         row: dict[str, Any] = {
+            "n": n,
             "label": label,
             "r3": r3,
             "r5": r5,
             "growth": f5 / f3,
             "rate_3_5": (f5 - f3) / (EXAMPLE_S - MAP_S),
             "stand": stand,
-            "shape": falls and worst and region,
+            "shape": shape_ok,
             "limited": lbest / lref if lref else math.nan,
-            "meets": REF_BAND[0] <= r3 <= REF_BAND[1]
-            and REF_BAND[0] <= r5 <= REF_BAND[1]
-            and falls
-            and worst
-            and region,
+            "meets": shape_ok and REF_BAND[0] <= r3 <= REF_BAND[1] and REF_BAND[0] <= r5 <= REF_BAND[1],
         }
         rows.append(row)
         ctx.append(
@@ -484,7 +512,7 @@ def alternatives(over: dict, opt: Options) -> Outcome:
     figures = {
         "growth_max": fig(
             F_ERR_REF_5S / F_ERR_REF_3S,
-            max(r["growth"] for r in rows),
+            max((r["growth"] for r in rows), default=None),
             "-",
             "Table 4.2 / §4.1.4: F_err,int at 5 s over 3 s, without PID",
         ),
@@ -492,10 +520,14 @@ def alternatives(over: dict, opt: Options) -> Outcome:
             F_ERR_RATE_3_5,
             float(np.median(standing)) if standing else None,
             "N s/s",
-            "Table 4.2 / §4.1.4: (513.5 - 214) / 2 s; project: a push that stands at the knee stop",
+            "Table 4.2 / §4.1.4: (513.5 - 214) / 2 s; project: a push that stands, never reaching x_h+",
         ),
         "limited_best_over_reference_max": fig(
-            LIMITED_RATIO, max(r["limited"] for r in rows), "-", "§4.1.4 'Current limitation', Fig. 4.18", ">="
+            LIMITED_RATIO,
+            max((r["limited"] for r in rows), default=None),
+            "-",
+            "§4.1.4 'Current limitation', Fig. 4.18",
+            ">=",
         ),
         "one_meets_fig4_14": fig(
             True,
@@ -509,13 +541,13 @@ def alternatives(over: dict, opt: Options) -> Outcome:
     note = (
         f"of the {len(rows)} combinations of the thesis' own alternatives {n_meet or 'none'} give both benchmarks "
         f"within {REF_BAND[0]:g}-{REF_BAND[1]:g}x with Fig. 4.14's shape, and in {n_beat} the PID beats no PID at "
-        "10.5 A; steady hopping from t = 0 cannot make F_err,int(5 s) more than about 2x F_err,int(3 s) (the thesis: "
-        "2.40), a push that falls short of x_h+ and stands at the knee stop adds F_err,int at standing_rate"
-        + ("; --quick: every other grid value" if opt.quick else "")
+        "10.5 A; by arithmetic, pushes that each add the same every T from t = 0 give F_err,int(5 s) at most about "
+        f"2x F_err,int(3 s) (the thesis: {F_ERR_REF_5S / F_ERR_REF_3S:.2f}); a push that falls short of x_h+ and "
+        "stands adds F_err,int at standing_rate" + ("; --quick: every other grid value" if opt.quick else "")
     )
-    names = [str(i + 1) for i in range(len(rows))]
+    names = [str(r["n"]) for r in rows]
     plot = {
-        "title": "the PID study under the thesis' own alternatives (combinations in the order of the context lines)",
+        "title": "the PID study under the thesis' own alternatives (bars: the numbered combinations of the context)",
         "panels": [
             {
                 "ylabel": "no PID, 5 s / thesis",

@@ -466,7 +466,7 @@ def run(name: str, work: Path, lockstep: bool = False, myrio: bool = False) -> R
             logs = "".join(
                 f"\n--- daemon log ({rig.dir.name}) ---\n{rig.d.log()[-3000:]}"
                 for rig in RIGS
-                if hasattr(rig, "d") and "--- daemon log" not in text
+                if "--- daemon log" not in text
             )
             r = Result(
                 name,

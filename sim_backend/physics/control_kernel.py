@@ -60,7 +60,7 @@ _INTS = {
     "LegEstimator": {"spike_max", "spike_hold", "rejects", "hold", "spikes"},
     "SafetyMonitor": {"stale_ticks", "max_seq_gap", "last_seq", "repeats", "fault_status", "fault_code"},
     "Schedule": {"phase", "stall_count"},
-    "ForcePid": set(),
+    "ForcePid": {"in_fall"},
     "ThermalBudget": set(),
     "MovingAverage": {"window", "idx", "count"},
 }

@@ -133,7 +133,8 @@ def take_up_cable(ba, pa):
     b = ba[0]
     p = pa[0]
     x_end = b.x_c2 if p.layout == LAYOUT_SEA else b.x_bs
-    p.psi0 = thigh_angle(b.x_h - b.x_f, p) + (x_end + p.slack0) / p.r_p
+    slack = p.slack0 if p.dt_mode != DT_IDEAL else 0.0  # the ideal torque source has no cable to be slack
+    p.psi0 = thigh_angle(b.x_h - b.x_f, p) + (x_end + slack) / p.r_p
 
 
 @njit(cache=True, error_model="numpy", fastmath={"contract", "arcp", "nsz"})

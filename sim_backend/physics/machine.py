@@ -130,7 +130,8 @@ class SimMachine:
         """Back to t = 0 at rest (the static equilibrium) or at the pose given; new seed if given.
 
         The drive train is reset with the leg: the cable's rest angle psi0 is set from the state at
-        reset (pose and carriage), so the cable starts just taut there, neither pre-stretched nor slack.
+        reset (pose and carriage), so the cable starts just taut there, never pre-stretched, and slack by
+        sim.cable_slack (0: none).
         """
         if seed is not None:
             self.seed = seed
